@@ -1,0 +1,408 @@
+"""Model files: the TOML schema of DESIGN.md, validated into frozen dataclasses."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+WHEELS: tuple[str, ...] = ("FL", "FR", "RL", "RR")
+FRONT_WHEELS: tuple[str, ...] = ("FL", "FR")
+GRAVITY = 9.81
+
+
+class ModelFileError(ValueError):
+    """A model file or table is invalid; the message names the file and the key."""
+
+
+@dataclass(frozen=True)
+class Chassis:
+    """Sprung body: frame, engine, cab, rear axle and rear wheels."""
+
+    mass: float
+    inertia: tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class FrontAxle:
+    """Pendulum front axle, rolling about a longitudinal pivot."""
+
+    mass: float
+    roll_inertia: float
+    pivot: tuple[float, float, float]
+    roll_stop_deg: float
+
+
+@dataclass(frozen=True)
+class Wheel:
+    """Hub centre and tyre of one wheel."""
+
+    position: tuple[float, float, float]
+    stiffness: float
+    damping: float
+    lateral_stiffness: float = 0.0
+
+
+@dataclass(frozen=True)
+class Actuator:
+    """Position loop of each actuator: second order with a pure delay."""
+
+    natural_frequency: float
+    damping_ratio: float
+    delay: float
+
+
+@dataclass(frozen=True)
+class LateralBar:
+    """A lateral bar restraining one hub's lateral motion."""
+
+    wheel: str
+    stiffness: float
+    damping: float
+
+
+@dataclass(frozen=True)
+class Rig:
+    """Four-poster: controller rate, actuator limits, position loop and lateral bars."""
+
+    sample_rate: float
+    stroke: float
+    max_velocity: float
+    max_acceleration: float
+    actuator: Actuator | None = None
+    lateral_bars: tuple[LateralBar, ...] = ()
+
+
+@dataclass(frozen=True)
+class Simulation:
+    """What only the simulated rig reads: nonlinear tyre, stops, noise, integration."""
+
+    tyre_progression: float = 0.3
+    lift_off: bool = True
+    axle_stop_stiffness: float = 2.0e6
+    sensor_noise: float = 0.0
+    seed: int = 0
+    substeps: int = 4
+
+
+@dataclass(frozen=True)
+class RigModel:
+    """A tractor on the four-poster, as read from a model file."""
+
+    name: str
+    chassis: Chassis
+    front_axle: FrontAxle
+    wheels: Mapping[str, Wheel]
+    rig: Rig
+    simulation: Simulation = field(default_factory=Simulation)
+    source: str = "<memory>"
+
+    @property
+    def total_mass(self) -> float:
+        """Chassis plus front axle, kg."""
+        return self.chassis.mass + self.front_axle.mass
+
+
+def _number(table: Mapping[str, Any], key: str, where: str, source: str, *,
+            positive: bool = False, non_negative: bool = False,
+            default: float | None = None) -> float:
+    if key not in table:
+        if default is not None:
+            return default
+        raise ModelFileError(f"{source}: missing required key '{where}{key}'")
+    value = table[key]
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        raise ModelFileError(f"{source}: '{where}{key}' must be a finite number, got {value!r}")
+    value = float(value)
+    if positive and value <= 0:
+        raise ModelFileError(f"{source}: '{where}{key}' must be positive, got {value:g}")
+    if non_negative and value < 0:
+        raise ModelFileError(f"{source}: '{where}{key}' must not be negative, got {value:g}")
+    return value
+
+
+def _vector(table: Mapping[str, Any], key: str, where: str, source: str, *,
+            positive: bool = False) -> tuple[float, float, float]:
+    if key not in table:
+        raise ModelFileError(f"{source}: missing required key '{where}{key}'")
+    value = table[key]
+    if not isinstance(value, list) or len(value) != 3:
+        raise ModelFileError(f"{source}: '{where}{key}' must be a list of three numbers, got {value!r}")
+    parts = {str(i): v for i, v in enumerate(value)}
+    numbers = [_number(parts, str(i), f"{where}{key}[", source, positive=positive) for i in range(3)]
+    return (numbers[0], numbers[1], numbers[2])
+
+
+def _table(data: Mapping[str, Any], key: str, where: str, source: str,
+           allowed: set[str], required: bool = True) -> dict[str, Any]:
+    if key not in data:
+        if required:
+            raise ModelFileError(f"{source}: missing required table '[{where}{key}]'")
+        return {}
+    table = data[key]
+    if not isinstance(table, dict):
+        raise ModelFileError(f"{source}: '{where}{key}' must be a table, got {table!r}")
+    _reject_unknown(table, f"{where}{key}.", source, allowed)
+    return table
+
+
+def _reject_unknown(table: Mapping[str, Any], where: str, source: str, allowed: set[str]) -> None:
+    unknown = sorted(set(table) - allowed)
+    if unknown:
+        raise ModelFileError(
+            f"{source}: unknown key '{where}{unknown[0]}'; allowed here: {', '.join(sorted(allowed))}"
+        )
+
+
+def model_from_dict(data: Mapping[str, Any], source: str = "<dict>") -> RigModel:
+    """Validate a parsed model file and build a :class:`RigModel`.
+
+    Parameters
+    ----------
+    data
+        The parsed TOML document.
+    source
+        Named in every error message (the file path).
+
+    Raises
+    ------
+    ModelFileError
+        On an unknown or missing key, a wrong type, or a non-physical value.
+    """
+    _reject_unknown(data, "", source,
+                    {"name", "chassis", "front_axle", "wheels", "rig", "simulation"})
+    name = data.get("name")
+    if not isinstance(name, str) or not name.strip():
+        raise ModelFileError(f"{source}: missing required key 'name' (a non-empty string)")
+
+    chassis_table = _table(data, "chassis", "", source, {"mass", "inertia"})
+    chassis = Chassis(
+        _number(chassis_table, "mass", "chassis.", source, positive=True),
+        _vector(chassis_table, "inertia", "chassis.", source, positive=True),
+    )
+
+    axle_table = _table(data, "front_axle", "", source,
+                        {"mass", "roll_inertia", "pivot", "roll_stop_deg"})
+    front_axle = FrontAxle(
+        _number(axle_table, "mass", "front_axle.", source, positive=True),
+        _number(axle_table, "roll_inertia", "front_axle.", source, positive=True),
+        _vector(axle_table, "pivot", "front_axle.", source),
+        _number(axle_table, "roll_stop_deg", "front_axle.", source, positive=True),
+    )
+    if front_axle.roll_stop_deg >= 45:
+        raise ModelFileError(
+            f"{source}: 'front_axle.roll_stop_deg' must be below 45 degrees (small angles), "
+            f"got {front_axle.roll_stop_deg:g}"
+        )
+
+    wheels_table = _table(data, "wheels", "", source, set(WHEELS))
+    wheels: dict[str, Wheel] = {}
+    for wheel_name in WHEELS:
+        where = f"wheels.{wheel_name}."
+        table = _table(wheels_table, wheel_name, "wheels.", source,
+                       {"position", "stiffness", "damping", "lateral_stiffness"})
+        wheels[wheel_name] = Wheel(
+            _vector(table, "position", where, source),
+            _number(table, "stiffness", where, source, positive=True),
+            _number(table, "damping", where, source, positive=True),
+            _number(table, "lateral_stiffness", where, source, non_negative=True, default=0.0),
+        )
+    _check_geometry(wheels, front_axle, source)
+
+    rig_table = _table(data, "rig", "", source,
+                       {"sample_rate", "stroke", "max_velocity", "max_acceleration", "actuator",
+                        "lateral_bars"})
+    actuator = None
+    if "actuator" in rig_table:
+        act = _table(rig_table, "actuator", "rig.", source,
+                     {"natural_frequency", "damping_ratio", "delay"})
+        actuator = Actuator(
+            _number(act, "natural_frequency", "rig.actuator.", source, positive=True),
+            _number(act, "damping_ratio", "rig.actuator.", source, positive=True),
+            _number(act, "delay", "rig.actuator.", source, non_negative=True, default=0.0),
+        )
+    bars = _lateral_bars(rig_table.get("lateral_bars", []), source)
+    rig = Rig(
+        _number(rig_table, "sample_rate", "rig.", source, positive=True),
+        _number(rig_table, "stroke", "rig.", source, positive=True),
+        _number(rig_table, "max_velocity", "rig.", source, positive=True),
+        _number(rig_table, "max_acceleration", "rig.", source, positive=True),
+        actuator,
+        bars,
+    )
+    if actuator is not None and actuator.natural_frequency >= rig.sample_rate / 2:
+        raise ModelFileError(
+            f"{source}: 'rig.actuator.natural_frequency' ({actuator.natural_frequency:g} Hz) must "
+            f"be below half of 'rig.sample_rate' ({rig.sample_rate:g} Hz)"
+        )
+
+    sim_table = _table(data, "simulation", "", source,
+                       {f.name for f in dataclasses.fields(Simulation)}, required=False)
+    simulation = _simulation(sim_table, source)
+    return RigModel(name.strip(), chassis, front_axle, wheels, rig, simulation, source)
+
+
+def _check_geometry(wheels: Mapping[str, Wheel], axle: FrontAxle, source: str) -> None:
+    for left, right in (("FL", "FR"), ("RL", "RR")):
+        if not wheels[left].position[1] > wheels[right].position[1]:
+            raise ModelFileError(
+                f"{source}: 'wheels.{left}.position' must lie left of (greater y than) "
+                f"'wheels.{right}.position' (y points left)"
+            )
+    front_x = min(wheels["FL"].position[0], wheels["FR"].position[0])
+    rear_x = max(wheels["RL"].position[0], wheels["RR"].position[0])
+    if not front_x > 0 > rear_x:
+        raise ModelFileError(
+            f"{source}: front wheels must be ahead of the centre of gravity (x > 0) and rear "
+            f"wheels behind it (x < 0); got front x {front_x:g}, rear x {rear_x:g}"
+        )
+    if not wheels["FR"].position[1] < axle.pivot[1] < wheels["FL"].position[1]:
+        raise ModelFileError(
+            f"{source}: 'front_axle.pivot' must lie between the front wheels in y"
+        )
+
+
+def _lateral_bars(value: Any, source: str) -> tuple[LateralBar, ...]:
+    if not isinstance(value, list):
+        raise ModelFileError(f"{source}: 'rig.lateral_bars' must be an array of tables")
+    bars = []
+    for i, table in enumerate(value):
+        where = f"rig.lateral_bars[{i}]."
+        if not isinstance(table, dict):
+            raise ModelFileError(f"{source}: '{where[:-1]}' must be a table")
+        _reject_unknown(table, where, source, {"wheel", "stiffness", "damping"})
+        wheel = table.get("wheel")
+        if wheel not in WHEELS:
+            raise ModelFileError(
+                f"{source}: '{where}wheel' must name a wheel ({', '.join(WHEELS)}), got {wheel!r}"
+            )
+        if any(b.wheel == wheel for b in bars):
+            raise ModelFileError(f"{source}: '{where}wheel': wheel {wheel} has two lateral bars")
+        bars.append(LateralBar(
+            str(wheel),
+            _number(table, "stiffness", where, source, positive=True),
+            _number(table, "damping", where, source, non_negative=True, default=0.0),
+        ))
+    return tuple(bars)
+
+
+def _simulation(table: Mapping[str, Any], source: str) -> Simulation:
+    defaults = Simulation()
+    where = "simulation."
+    lift_off = table.get("lift_off", defaults.lift_off)
+    if not isinstance(lift_off, bool):
+        raise ModelFileError(f"{source}: '{where}lift_off' must be true or false")
+    progression = _number(table, "tyre_progression", where, source, non_negative=True,
+                          default=defaults.tyre_progression)
+    if progression >= 1:
+        raise ModelFileError(
+            f"{source}: '{where}tyre_progression' must be in [0, 1), got {progression:g}"
+        )
+    integers = {}
+    for key, low in (("seed", 0), ("substeps", 1)):
+        value = table.get(key, getattr(defaults, key))
+        if isinstance(value, bool) or not isinstance(value, int) or value < low:
+            raise ModelFileError(f"{source}: '{where}{key}' must be an integer >= {low}")
+        integers[key] = value
+    return Simulation(
+        tyre_progression=progression,
+        lift_off=lift_off,
+        axle_stop_stiffness=_number(table, "axle_stop_stiffness", where, source, positive=True,
+                                    default=defaults.axle_stop_stiffness),
+        sensor_noise=_number(table, "sensor_noise", where, source, non_negative=True,
+                             default=defaults.sensor_noise),
+        seed=integers["seed"],
+        substeps=integers["substeps"],
+    )
+
+
+def load_model(path: str | os.PathLike[str]) -> RigModel:
+    """Read and validate a model file (``rig_models/*.toml``).
+
+    A bare name such as ``mid_size_tractor`` finds a model shipped in ``rig_models/``.
+
+    Raises
+    ------
+    ModelFileError
+        If the file is missing, is not TOML, or breaks the schema; the message names it.
+    """
+    path = Path(path)
+    if not path.exists() and path.parent == Path("."):
+        shipped = Path(__file__).parent / path.with_suffix(".toml").name
+        if shipped.exists():
+            path = shipped
+    try:
+        with open(path, "rb") as handle:
+            data = tomllib.load(handle)
+    except FileNotFoundError:
+        raise ModelFileError(
+            f"{path}: no such model file; shipped models: {', '.join(shipped_models())}"
+        ) from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ModelFileError(f"{path}: not valid TOML ({exc})") from exc
+    return model_from_dict(data, str(path))
+
+
+def shipped_models() -> list[str]:
+    """Names of the model files shipped in ``rig_models/``."""
+    return sorted(p.stem for p in Path(__file__).parent.glob("*.toml"))
+
+
+def model_to_dict(model: RigModel) -> dict[str, Any]:
+    """Return the model as a TOML-shaped dict that :func:`model_from_dict` reads back."""
+    data: dict[str, Any] = {
+        "name": model.name,
+        "chassis": {"mass": model.chassis.mass, "inertia": list(model.chassis.inertia)},
+        "front_axle": {**dataclasses.asdict(model.front_axle),
+                       "pivot": list(model.front_axle.pivot)},
+        "wheels": {n: {**dataclasses.asdict(w), "position": list(w.position)}
+                   for n, w in model.wheels.items()},
+        "rig": {
+            "sample_rate": model.rig.sample_rate,
+            "stroke": model.rig.stroke,
+            "max_velocity": model.rig.max_velocity,
+            "max_acceleration": model.rig.max_acceleration,
+            "lateral_bars": [dataclasses.asdict(b) for b in model.rig.lateral_bars],
+        },
+        "simulation": dataclasses.asdict(model.simulation),
+    }
+    if model.rig.actuator is not None:
+        data["rig"]["actuator"] = dataclasses.asdict(model.rig.actuator)
+    return data
+
+
+def scale_parameters(model: RigModel, *, mass: float = 1.0, inertia: float = 1.0,
+                     tyre_stiffness: float = 1.0, tyre_damping: float = 1.0,
+                     actuator_frequency: float = 1.0, actuator_damping: float = 1.0,
+                     actuator_delay: float = 1.0, name: str | None = None) -> RigModel:
+    """Return a copy of ``model`` with physical parameters multiplied by factors.
+
+    Used to simulate a rig that the inverting model gets wrong, and by calibration.
+    """
+    axle = model.front_axle
+    wheels = {
+        n: dataclasses.replace(w, stiffness=w.stiffness * tyre_stiffness,
+                               damping=w.damping * tyre_damping)
+        for n, w in model.wheels.items()
+    }
+    actuator = model.rig.actuator
+    if actuator is not None:
+        actuator = Actuator(actuator.natural_frequency * actuator_frequency,
+                            actuator.damping_ratio * actuator_damping,
+                            actuator.delay * actuator_delay)
+    return dataclasses.replace(
+        model,
+        name=name or model.name,
+        chassis=Chassis(model.chassis.mass * mass,
+                        (model.chassis.inertia[0] * inertia, model.chassis.inertia[1] * inertia,
+                         model.chassis.inertia[2] * inertia)),
+        front_axle=dataclasses.replace(axle, mass=axle.mass * mass,
+                                       roll_inertia=axle.roll_inertia * inertia),
+        wheels=wheels,
+        rig=dataclasses.replace(model.rig, actuator=actuator),
+    )

@@ -1,0 +1,5 @@
+"""``python -m rigdrive``."""
+
+from rigdrive.cli import main
+
+main()

@@ -1,0 +1,72 @@
+"""The ``rigdrive`` command line.
+
+Subcommands live in their own modules and are imported only when run, so that
+``rigdrive --help`` answers instantly.
+"""
+
+from __future__ import annotations
+
+import importlib
+import logging
+import sys
+from typing import Any
+
+import click
+
+from rigdrive.errors import USER_ERRORS
+
+# name -> (module, attribute, one-line help); imported only when the command runs.
+COMMANDS: dict[str, tuple[str, str, str]] = {
+    "model": ("rigdrive.cli._model", "model", "Inspect model files."),
+    "invert": ("rigdrive.cli._invert", "invert", "Invert target accelerations into a drive."),
+    "session": ("rigdrive.cli._session", "session", "Drive iteration sessions."),
+    "demo": ("rigdrive.cli._demo", "demo", "Run the embedded merry-go-round demo end to end."),
+    "info": ("rigdrive.cli._files", "info", "Show a file's header and channel statistics."),
+    "convert": ("rigdrive.cli._files", "convert", "Convert a time history between formats."),
+    "stream": ("rigdrive.cli._can", "stream", "Stream a drive to a rig over CAN."),
+    "simrig": ("rigdrive.cli._can", "simrig", "Run the simulated rig as a CAN node."),
+    "view": ("rigdrive.cli._view", "view", "Open the viewer on a session."),
+    "report": ("rigdrive.cli._view", "report", "Write a self-contained HTML report of a session."),
+}
+
+
+class LazyGroup(click.Group):
+    """A click group whose subcommands are imported on first use."""
+
+    def list_commands(self, ctx: click.Context) -> list[str]:
+        return sorted(COMMANDS)
+
+    def get_command(self, ctx: click.Context, cmd_name: str) -> click.Command | None:
+        if cmd_name not in COMMANDS:
+            return None
+        module_name, attribute, _ = COMMANDS[cmd_name]
+        command: click.Command = getattr(importlib.import_module(module_name), attribute)
+        return command
+
+    def format_commands(self, ctx: click.Context, formatter: click.HelpFormatter) -> None:
+        rows = [(name, COMMANDS[name][2]) for name in self.list_commands(ctx)]
+        with formatter.section("Commands"):
+            formatter.write_dl(rows)
+
+
+@click.group(cls=LazyGroup)
+@click.option("-v", "--verbose", count=True, help="More log output (-v info, -vv debug).")
+def cli(verbose: int) -> None:
+    """rigdrive: field accelerations in, four-poster drive files out."""
+    level = logging.WARNING - 10 * min(verbose, 2)
+    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
+
+
+def main(argv: list[str] | None = None) -> Any:
+    """Run the CLI; bad input prints one line on stderr and exits with code 2."""
+    try:
+        return cli.main(args=argv, prog_name="rigdrive", standalone_mode=False)
+    except click.exceptions.Abort:
+        click.echo("Aborted.", err=True)
+        sys.exit(130)
+    except click.ClickException as exc:
+        exc.show()
+        sys.exit(2)
+    except USER_ERRORS as exc:
+        click.echo(f"rigdrive: error: {exc}", err=True)
+        sys.exit(2)
