@@ -39,6 +39,9 @@ _NYQUIST_FRACTION = 0.95
 #: Default Welch segment length, seconds.
 _PSD_SEGMENT_SECONDS = 4.0
 
+#: A band-limited target channel with an RMS below this fraction of its raw RMS is empty.
+_SILENT_FRACTION = 1e-9
+
 #: Length of the odd-extension padding of the zero-phase filter, in periods of the low band edge.
 _PAD_PERIODS = 3.0
 
@@ -86,6 +89,10 @@ def band_limit(values: npt.ArrayLike, fs: float, band: tuple[float, float] = DEF
                axis: int = -1) -> FloatArray:
     """Zero-phase band-pass filter: Butterworth, order 4, second-order sections.
 
+    The linear trend is removed first and the ends are padded by mirroring three periods of the
+    low band edge, which keeps edge transients small on signals that do not start and end at
+    rest.
+
     Parameters
     ----------
     values
@@ -121,12 +128,16 @@ def band_limit(values: npt.ArrayLike, fs: float, band: tuple[float, float] = DEF
     if not np.isfinite(samples).all():
         raise InputError("band_limit needs finite samples; the signal has NaN or inf")
     sos = signal.butter(BAND_FILTER_ORDER, [low, high], btype="bandpass", fs=fs, output="sos")
-    # scipy's default padding (27 samples here) is far shorter than the filter's response at the
-    # low edge: an offset or drift then leaves an edge transient of a few per cent of the RMS.
-    # Padding by a few periods of the low edge removes it, at the cost of a few seconds of extra
-    # samples on signals of minutes.
+    # Edge handling, measured on 60-s segments cut from a long in-band random signal: scipy's
+    # default odd extension of 27 samples shifts the padding by twice the end value, a step whose
+    # low-edge transient changed the segment by 5-14 % RMS. A mirror (even) extension over a few
+    # periods of the low edge changes it by 0.5-0.8 %. A mirror turns a ramp into a kink, so the
+    # linear trend (below the band anyway) is removed first; both steps are linear in the signal.
     padlen = min(n_samples - 1, math.ceil(_PAD_PERIODS * fs / low))
-    return np.asarray(signal.sosfiltfilt(sos, samples, axis=axis, padlen=padlen))
+    detrended = signal.detrend(samples, axis=axis, type="linear")
+    return np.asarray(
+        signal.sosfiltfilt(sos, detrended, axis=axis, padtype="even", padlen=padlen)
+    )
 
 
 def _rms(values: FloatArray, axis: int) -> FloatArray:
@@ -203,7 +214,8 @@ def pseudo_damage(values: npt.ArrayLike, slope: float = 5.0) -> FloatArray:
     """Pseudo-damage ``sum(count * range**k)`` over rainflow cycles, per channel.
 
     Cycles are counted by ASTM E1049 rainflow (pyLife's four-point detector): closed cycles
-    weigh 1, the ranges of the residue (the unclosed half cycles) weigh 0.5.
+    weigh 1, the ranges of the residue (the unclosed half cycles) weigh 0.5. The first and the
+    last sample count as turning points, so a lone ramp is half a cycle.
 
     Parameters
     ----------
@@ -222,6 +234,12 @@ def pseudo_damage(values: npt.ArrayLike, slope: float = 5.0) -> FloatArray:
     ------
     InputError
         If the values are not 1-D or 2-D, are empty or not finite, or the slope is not positive.
+
+    Notes
+    -----
+    pyLife finds turning points from the sign of the product of successive differences, so
+    sample-to-sample changes below about 1e-160 (signal units) underflow and confuse the count.
+    Physical signals in SI units are many orders of magnitude away from that.
     """
     slope = _checked_slope(slope)
     samples = np.asarray(values, dtype=np.float64)
@@ -359,9 +377,13 @@ def compare(target: TimeHistory, response: TimeHistory, channels: Sequence[str] 
     limited = band_limit(np.concatenate((target_values, response_values)), target.fs, band)
     target_limited, response_limited = limited[: len(names)], limited[len(names):]
     target_damage = pseudo_damage(target_limited, slope)
-    # Named here: relative_rms_error and damage_ratio only know row numbers.
-    silent = [name for name, row, damage in zip(names, target_limited, target_damage, strict=True)
-              if not row.any() or damage == 0.0]
+    # Named here: relative_rms_error and damage_ratio only know row numbers. A constant target
+    # does not filter to exact zeros but to round-off, hence the threshold relative to the raw RMS.
+    limited_rms = _rms(target_limited, axis=-1)
+    raw_rms = _rms(target_values, axis=-1)
+    silent = [name for name, rms, raw, damage
+              in zip(names, limited_rms, raw_rms, target_damage, strict=True)
+              if rms <= _SILENT_FRACTION * raw or damage == 0.0]
     if silent:
         raise InputError(
             f"target channel(s) {', '.join(silent)} have no content in the band {band} Hz: "
