@@ -8,14 +8,25 @@ from pathlib import Path
 from typing import Any
 
 from drivefiles._csv import read_csv, write_csv
+from drivefiles._dac import read_dac, write_dac
 from drivefiles._errors import UnsupportedFormatError
+from drivefiles._optional import read_mdf, read_tdms
+from drivefiles._rpc3 import read_rpc3, write_rpc3
 from drivefiles._timehistory import TimeHistory
 
 Reader = Callable[..., TimeHistory]
 Writer = Callable[..., Path]
 
-READERS: dict[str, Reader] = {".csv": read_csv}
-WRITERS: dict[str, Writer] = {".csv": write_csv}
+#: RPC III extensions: responses, drives, time histories, generic.
+RPC3_EXTENSIONS = (".rsp", ".drv", ".tim", ".rpc")
+
+READERS: dict[str, Reader] = {
+    ".csv": read_csv, ".dac": read_dac, ".mf4": read_mdf, ".tdms": read_tdms,
+    **dict.fromkeys(RPC3_EXTENSIONS, read_rpc3),
+}
+WRITERS: dict[str, Writer] = {
+    ".csv": write_csv, ".dac": write_dac, **dict.fromkeys(RPC3_EXTENSIONS, write_rpc3),
+}
 
 
 def _extension(path: Path) -> str:

@@ -1,0 +1,486 @@
+"""RPC III time histories (MTS): ``.rsp``, ``.drv``, ``.tim``, ``.rpc``.
+
+Layout (MTS "RPC III file format", confirmed on nCode- and MTS-written files): a header of
+128-byte records (32-byte key, 96-byte value, NUL padded) in 512-byte blocks, the first three
+records being ``FORMAT``, ``NUM_HEADER_BLOCKS`` and ``NUM_PARAMS``; then the data, from byte
+``512 * NUM_HEADER_BLOCKS``, group by group and inside a group channel by channel, each channel
+holding ``PTS_PER_GROUP`` points; the last group is padded.
+
+The header is hand-parsed rather than read with the ``rpc3-file`` package because every
+malformed key must raise a named error (that package raises ``OSError`` and warns on
+partial groups), and because it only reads little-endian files.
+"""
+
+from __future__ import annotations
+
+import datetime
+import math
+import os
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from drivefiles._atomic import atomic_path
+from drivefiles._errors import DriveFileError, FileFormatError, UnsupportedFormatError
+from drivefiles._timehistory import TimeHistory
+
+RECORD_BYTES = 128
+KEY_BYTES = 32
+VALUE_BYTES = RECORD_BYTES - KEY_BYTES
+BLOCK_BYTES = 512
+RECORDS_PER_BLOCK = BLOCK_BYTES // RECORD_BYTES
+
+#: Default of the optional ``INT_FULL_SCALE`` key (MTS); nCode omits the key.
+DEFAULT_INT_FULL_SCALE = 32752
+
+#: Rates an MTS controller plays at a 1024 Hz system rate, in Hz.
+MTS_SAMPLE_RATES = (1024.0, 512.0, 409.6, 256.0, 204.8, 128.0, 102.4)
+
+#: What ``write_rpc3`` uses: frames of 1024 points, two frames per group.
+WRITE_PTS_PER_FRAME = 1024
+WRITE_PTS_PER_GROUP = 2048
+
+_BYTE_ORDERS = {"BINARY": "<", "BINARY_IEEE_LITTLE_END": "<", "BINARY_IEEE_BIG_END": ">"}
+_DATA_TYPES = {"SHORT_INTEGER": "i2", "FLOATING_POINT": "f4"}
+_TIME_TYPES = ("DRIVE", "RESPONSE", "MULT_DRIVE", "MULT_RESP", "CONFIG_DRIVE", "CONFIG_RESP")
+_NICE_MANTISSAS = (1.0, 1.2, 1.5, 2.0, 2.5, 3.0, 4.0, 5.0, 6.0, 8.0, 10.0)
+
+
+class HeaderError(FileFormatError):
+    """A header key is missing, cannot be parsed, or disagrees with the file size."""
+
+
+class TruncatedFileError(FileFormatError):
+    """The file ends before the data its header announces."""
+
+
+class SampleRateError(DriveFileError):
+    """The sample rate is not one a rig controller can play."""
+
+
+class FullScaleError(DriveFileError):
+    """A value lies beyond the full scale it is to be written with."""
+
+
+def read_rpc3_header(path: str | os.PathLike[str]) -> dict[str, str]:
+    """Return the header of an RPC III file as key -> value text, in file order.
+
+    Raises
+    ------
+    TruncatedFileError
+        If the file is shorter than its header.
+    HeaderError
+        If the first three keys are not ``FORMAT``, ``NUM_HEADER_BLOCKS``, ``NUM_PARAMS``,
+        a count cannot be parsed, or a key is repeated.
+    """
+    path = Path(path)
+    with open(path, "rb") as stream:
+        first_block = stream.read(BLOCK_BYTES)
+        if len(first_block) < BLOCK_BYTES:
+            raise TruncatedFileError(
+                f"{path}: {len(first_block)} bytes, shorter than one {BLOCK_BYTES}-byte header "
+                f"block"
+            )
+        records = [_record(first_block, i) for i in range(3)]
+        for number, ((key, _), expected) in enumerate(
+            zip(records, ("FORMAT", "NUM_HEADER_BLOCKS", "NUM_PARAMS"), strict=True), 1
+        ):
+            if key != expected:
+                raise HeaderError(
+                    f"{path}: header record {number} must be {expected}, got {key!r} "
+                    f"(not an RPC III file?)"
+                )
+        blocks = _parse_int(path, "NUM_HEADER_BLOCKS", records[1][1], minimum=1)
+        n_params = _parse_int(path, "NUM_PARAMS", records[2][1], minimum=3)
+        if n_params > blocks * RECORDS_PER_BLOCK:
+            raise HeaderError(
+                f"{path}: NUM_PARAMS = {n_params} does not fit in NUM_HEADER_BLOCKS = {blocks} "
+                f"({blocks * RECORDS_PER_BLOCK} records)"
+            )
+        rest = stream.read(n_params * RECORD_BYTES - BLOCK_BYTES) if n_params > 4 else b""
+    raw = first_block + rest
+    if len(raw) < n_params * RECORD_BYTES:
+        raise TruncatedFileError(
+            f"{path}: the file ends inside the header ({len(raw)} bytes; NUM_PARAMS = "
+            f"{n_params} needs {n_params * RECORD_BYTES})"
+        )
+    header: dict[str, str] = {}
+    for index in range(n_params):
+        key, value = _record(raw, index)
+        if not key:
+            raise HeaderError(f"{path}: header record {index + 1} of NUM_PARAMS = {n_params} is "
+                              f"empty")
+        if key in header:
+            raise HeaderError(f"{path}: header key {key} appears twice")
+        header[key] = value
+    return header
+
+
+def read_rpc3(path: str | os.PathLike[str]) -> TimeHistory:
+    """Read an RPC III time history.
+
+    Reads ``FORMAT`` ``BINARY`` (little-endian), ``BINARY_IEEE_LITTLE_END`` and
+    ``BINARY_IEEE_BIG_END``; ``DATA_TYPE`` ``SHORT_INTEGER`` (value = int16 * ``SCALE.CHAN_n``)
+    and ``FLOATING_POINT`` (float32 in engineering units; ``SCALE`` is not applied). The number
+    of points is ``FRAMES * PTS_PER_FRAME`` (plus half a frame per ``HALF_FRAMES``), or
+    ``SAMPLES`` when the writer recorded the true length.
+
+    Returns
+    -------
+    TimeHistory
+        Names from ``DESC.CHAN_n`` (``channel_n`` if absent), units from ``UNITS.CHAN_n`` as
+        written, ``meta`` with ``source``, ``format``, ``header`` (every key as text),
+        ``time_type`` and, for integer data, ``full_scale`` per channel
+        (``INT_FULL_SCALE * SCALE``).
+
+    Raises
+    ------
+    HeaderError
+        If a required key is missing or unparsable, or the counts disagree with the file size.
+    TruncatedFileError
+        If the file ends before its data.
+    UnsupportedFormatError
+        If the file is ASCII or not a time history.
+    DriveFileError
+        If the data hold non-finite samples (naming channel, sample and time).
+    """
+    path = Path(path)
+    header = read_rpc3_header(path)
+    layout = _Layout.from_header(path, header)
+    size = path.stat().st_size
+    expected = layout.data_offset + layout.data_bytes
+    if size < expected:
+        raise TruncatedFileError(
+            f"{path}: {size} bytes, but the header needs {expected} ({layout.describe()}); the "
+            f"file is truncated or a count in the header is wrong"
+        )
+    if size > expected:
+        raise HeaderError(
+            f"{path}: {size} bytes, {size - expected} more than the header announces "
+            f"({layout.describe()} = {expected} bytes)"
+        )
+    raw = np.fromfile(
+        path, dtype=layout.dtype, count=layout.data_bytes // layout.dtype.itemsize,
+        offset=layout.data_offset,
+    )
+    stored = raw.reshape(layout.groups, layout.channels, layout.pts_per_group)
+    values = stored.transpose(1, 0, 2).reshape(layout.channels, -1)[:, : layout.points]
+    values = values.astype(np.float64)
+    if layout.scales is not None:
+        values *= layout.scales[:, np.newaxis]
+    meta: dict[str, Any] = {
+        "source": str(path), "format": "RPC III", "header": dict(header),
+        "time_type": header.get("TIME_TYPE", ""),
+    }
+    if layout.scales is not None:
+        meta["full_scale"] = dict(
+            zip(layout.names, (float(s) * layout.int_full_scale for s in layout.scales),
+                strict=True)
+        )
+    try:
+        return TimeHistory(values, layout.fs, layout.names, layout.units, meta)
+    except DriveFileError as exc:
+        raise type(exc)(f"{path}: {exc}") from exc
+
+
+def write_rpc3(history: TimeHistory, path: str | os.PathLike[str], *,
+               full_scale: float | Sequence[float] | None = None,
+               time_type: str = "RESPONSE", floating_point: bool = False,
+               allow_any_rate: bool = False) -> Path:
+    """Write an RPC III file an MTS controller accepts, atomically.
+
+    ``BINARY_IEEE_LITTLE_END``, frames of 1024 points, groups of 2048; the last group is
+    padded with each channel's last value, and the true length is kept in ``SAMPLES`` (which
+    :func:`read_rpc3` and the ``rpc3-file`` package honour; MTS plays whole frames).
+
+    Parameters
+    ----------
+    history
+        The channels; names go to ``DESC.CHAN_n``, units to ``UNITS.CHAN_n``.
+    path
+        The file.
+    full_scale
+        Full scale per channel (or one for all), written as ``UPPER_LIMIT``/``LOWER_LIMIT``
+        = +-full scale and, for integer data, ``SCALE.CHAN_n`` = full scale / 32752. Pass the
+        rig stroke for drives. ``None``: each channel's peak rounded up to a nice number.
+    time_type
+        ``"DRIVE"`` or ``"RESPONSE"`` (also ``MULT_DRIVE``, ``MULT_RESP``, ``CONFIG_DRIVE``,
+        ``CONFIG_RESP``).
+    floating_point
+        Write float32 instead of 16-bit integers.
+    allow_any_rate
+        Write rates other than those in :data:`MTS_SAMPLE_RATES`.
+
+    Returns
+    -------
+    Path
+        The written file.
+
+    Raises
+    ------
+    SampleRateError
+        If the rate is not an MTS rate and ``allow_any_rate`` is false; the message lists them.
+    FullScaleError
+        If a value lies beyond its full scale (naming channel, time and value), or a full
+        scale is not positive.
+    FileFormatError
+        If a name or unit does not fit its 96-byte header field or is not Latin-1, or
+        ``time_type`` is unknown.
+    """
+    path = Path(path)
+    fs = history.fs
+    if not allow_any_rate and not any(math.isclose(fs, r, rel_tol=1e-9) for r in MTS_SAMPLE_RATES):
+        raise SampleRateError(
+            f"{path}: {fs:g} Hz is not a rate an MTS controller plays; use one of "
+            f"{', '.join(f'{r:g}' for r in MTS_SAMPLE_RATES)} Hz (resample first) or "
+            f"allow_any_rate=True"
+        )
+    time_type = time_type.upper()
+    if time_type not in _TIME_TYPES:
+        raise FileFormatError(f"{path}: TIME_TYPE must be one of {', '.join(_TIME_TYPES)}, "
+                              f"got {time_type!r}")
+    scales = _full_scales(history, full_scale, path)
+    peaks = np.max(np.abs(history.values), axis=1)
+    for row in np.flatnonzero(peaks > scales):
+        sample = int(np.argmax(np.abs(history.values[row]) > scales[row]))
+        raise FullScaleError(
+            f"{path}: channel {history.names[row]!r} is {history.values[row, sample]:.6g} "
+            f"{history.units[row]} at t = {sample / fs:.6g} s, beyond its full scale "
+            f"+-{scales[row]:.6g}"
+        )
+    n = history.n_samples
+    frames = -(-n // WRITE_PTS_PER_FRAME)
+    groups = -(-n // WRITE_PTS_PER_GROUP)
+    padded = np.empty((history.n_channels, groups * WRITE_PTS_PER_GROUP))
+    padded[:, :n] = history.values
+    padded[:, n:] = history.values[:, -1:]
+    if floating_point:
+        step = np.ones(history.n_channels)
+        stored = padded.astype("<f4")
+    else:
+        step = scales / DEFAULT_INT_FULL_SCALE
+        # |value| <= full scale, so the rounded counts stay within +-INT_FULL_SCALE.
+        stored = np.rint(padded / step[:, np.newaxis]).astype("<i2")
+    params: dict[str, str] = {
+        "FILE_TYPE": "TIME_HISTORY",
+        "TIME_TYPE": time_type,
+        "DELTA_T": repr(1.0 / fs),
+        "CHANNELS": str(history.n_channels),
+        "DATE": datetime.datetime.now(tz=datetime.UTC).strftime("%H:%M:%S %d-%b-%y").upper(),
+        "OPERATION": "rigdrive drivefiles",
+        "PTS_PER_FRAME": str(WRITE_PTS_PER_FRAME),
+        "PTS_PER_GROUP": str(WRITE_PTS_PER_GROUP),
+        "FRAMES": str(frames),
+        "HALF_FRAMES": "0",
+        "SAMPLES": str(n),
+        "DATA_TYPE": "FLOATING_POINT" if floating_point else "SHORT_INTEGER",
+        "INT_FULL_SCALE": str(DEFAULT_INT_FULL_SCALE),
+        "BYPASS_FILTER": "0",
+        "REPEATS": "1",
+        "PARTITIONS": "1",
+        "PART.CHAN_1": "1",
+        "PART.NCHAN_1": str(history.n_channels),
+    }
+    for number, (name, unit) in enumerate(zip(history.names, history.units, strict=True), 1):
+        params[f"DESC.CHAN_{number}"] = name
+        params[f"UNITS.CHAN_{number}"] = unit
+        params[f"SCALE.CHAN_{number}"] = repr(float(step[number - 1]))
+        params[f"UPPER_LIMIT.CHAN_{number}"] = repr(float(scales[number - 1]))
+        params[f"LOWER_LIMIT.CHAN_{number}"] = repr(-float(scales[number - 1]))
+        params[f"MAP.CHAN_{number}"] = str(number)
+    header = _encode_header(params, path)
+    data = stored.reshape(history.n_channels, groups, WRITE_PTS_PER_GROUP).transpose(1, 0, 2)
+    with atomic_path(path) as temporary, open(temporary, "wb") as stream:
+        stream.write(header)
+        stream.write(np.ascontiguousarray(data).tobytes())
+    return path
+
+
+def nice_full_scale(peak: float) -> float:
+    """Return the smallest of 1, 1.2, 1.5, 2, 2.5, 3, 4, 5, 6, 8 times a power of ten >= peak.
+
+    A zero peak gives 1.
+    """
+    if not peak > 0:
+        return 1.0
+    decade = 10.0 ** math.floor(math.log10(peak))
+    # The last mantissa is 10, so a candidate always exists.
+    return next(m * decade for m in _NICE_MANTISSAS if m * decade >= peak)
+
+
+class _Layout:
+    """What the header says about the data, checked."""
+
+    def __init__(self, *, dtype: np.dtype[Any], channels: int, pts_per_group: int, points: int,
+                 stored_points: int, data_offset: int, fs: float, names: tuple[str, ...],
+                 units: tuple[str, ...], scales: npt.NDArray[np.float64] | None,
+                 int_full_scale: int) -> None:
+        self.dtype = dtype
+        self.channels = channels
+        self.pts_per_group = pts_per_group
+        self.points = points
+        self.groups = -(-stored_points // pts_per_group)
+        self.data_offset = data_offset
+        self.data_bytes = self.groups * pts_per_group * channels * dtype.itemsize
+        self.fs = fs
+        self.names = names
+        self.units = units
+        self.scales = scales
+        self.int_full_scale = int_full_scale
+
+    def describe(self) -> str:
+        return (f"{self.data_offset} header bytes + {self.groups} groups x {self.channels} "
+                f"channels x {self.pts_per_group} points x {self.dtype.itemsize} bytes")
+
+    @classmethod
+    def from_header(cls, path: Path, header: Mapping[str, str]) -> _Layout:
+        fmt = header["FORMAT"].upper()
+        if fmt == "ASCII":
+            raise UnsupportedFormatError(f"{path}: ASCII RPC III files are not supported")
+        if fmt not in _BYTE_ORDERS:
+            raise HeaderError(f"{path}: FORMAT must be one of {', '.join(_BYTE_ORDERS)}, got "
+                              f"{header['FORMAT']!r}")
+        file_type = header.get("FILE_TYPE", "TIME_HISTORY").upper()
+        if file_type != "TIME_HISTORY":
+            raise UnsupportedFormatError(
+                f"{path}: FILE_TYPE {file_type} is not supported (only TIME_HISTORY)"
+            )
+        data_type = header.get("DATA_TYPE", "SHORT_INTEGER").upper()
+        if data_type not in _DATA_TYPES:
+            raise HeaderError(f"{path}: DATA_TYPE must be SHORT_INTEGER or FLOATING_POINT, got "
+                              f"{data_type!r}")
+        dtype = np.dtype(_BYTE_ORDERS[fmt] + _DATA_TYPES[data_type])
+        channels = _required_int(path, header, "CHANNELS", minimum=1)
+        pts_per_frame = _required_int(path, header, "PTS_PER_FRAME", minimum=1)
+        pts_per_group = _required_int(path, header, "PTS_PER_GROUP", minimum=1)
+        if pts_per_group % pts_per_frame:
+            raise HeaderError(f"{path}: PTS_PER_GROUP = {pts_per_group} is not a multiple of "
+                              f"PTS_PER_FRAME = {pts_per_frame}")
+        frames = _required_int(path, header, "FRAMES", minimum=0)
+        half_frames = _parse_int(path, "HALF_FRAMES", header.get("HALF_FRAMES", "0"), minimum=0)
+        stored_points = frames * pts_per_frame + half_frames * (pts_per_frame // 2)
+        if stored_points < 1:
+            raise HeaderError(f"{path}: FRAMES = {frames} and HALF_FRAMES = {half_frames} hold "
+                              f"no samples")
+        points = stored_points
+        if "SAMPLES" in header:
+            points = _parse_int(path, "SAMPLES", header["SAMPLES"], minimum=1)
+            if points > stored_points:
+                raise HeaderError(
+                    f"{path}: SAMPLES = {points} exceeds the {stored_points} points of FRAMES = "
+                    f"{frames} x PTS_PER_FRAME = {pts_per_frame}"
+                )
+        delta_t = _parse_float(path, "DELTA_T", _required(path, header, "DELTA_T"))
+        if delta_t <= 0:
+            raise HeaderError(f"{path}: DELTA_T must be positive, got {header['DELTA_T']!r}")
+        int_full_scale = _parse_int(
+            path, "INT_FULL_SCALE", header.get("INT_FULL_SCALE", str(DEFAULT_INT_FULL_SCALE)),
+            minimum=1,
+        )
+        names = tuple(header.get(f"DESC.CHAN_{c}", f"channel_{c}") for c in range(1, channels + 1))
+        units = tuple(header.get(f"UNITS.CHAN_{c}", "") for c in range(1, channels + 1))
+        scales = None
+        if data_type == "SHORT_INTEGER":
+            scales = np.array([
+                _parse_float(path, f"SCALE.CHAN_{c}", _required(path, header, f"SCALE.CHAN_{c}"))
+                for c in range(1, channels + 1)
+            ])
+        blocks = _parse_int(path, "NUM_HEADER_BLOCKS", header["NUM_HEADER_BLOCKS"], minimum=1)
+        return cls(
+            dtype=dtype, channels=channels, pts_per_group=pts_per_group, points=points,
+            stored_points=stored_points, data_offset=blocks * BLOCK_BYTES, fs=1.0 / delta_t,
+            names=names, units=units, scales=scales, int_full_scale=int_full_scale,
+        )
+
+
+def _record(raw: bytes, index: int) -> tuple[str, str]:
+    record = raw[index * RECORD_BYTES:(index + 1) * RECORD_BYTES]
+    key = record[:KEY_BYTES].split(b"\0", 1)[0].decode("latin-1").strip()
+    value = record[KEY_BYTES:].split(b"\0", 1)[0].decode("latin-1").strip()
+    return key, value
+
+
+def _required(path: Path, header: Mapping[str, str], key: str) -> str:
+    try:
+        return header[key]
+    except KeyError:
+        raise HeaderError(f"{path}: the header has no {key} key") from None
+
+
+def _required_int(path: Path, header: Mapping[str, str], key: str, minimum: int) -> int:
+    return _parse_int(path, key, _required(path, header, key), minimum=minimum)
+
+
+def _parse_int(path: Path, key: str, text: str, minimum: int) -> int:
+    try:
+        number = int(text)
+    except ValueError:
+        try:
+            real = float(text)
+        except ValueError:
+            raise HeaderError(f"{path}: {key} = {text!r} is not an integer") from None
+        if not real.is_integer():
+            raise HeaderError(f"{path}: {key} = {text!r} is not an integer") from None
+        number = int(real)
+    if number < minimum:
+        raise HeaderError(f"{path}: {key} = {text!r} must be at least {minimum}")
+    return number
+
+
+def _parse_float(path: Path, key: str, text: str) -> float:
+    try:
+        number = float(text)  # any exponent width: 3.906250E-003
+    except ValueError:
+        raise HeaderError(f"{path}: {key} = {text!r} is not a number") from None
+    if not math.isfinite(number):
+        raise HeaderError(f"{path}: {key} = {text!r} is not finite")
+    return number
+
+
+def _full_scales(history: TimeHistory, full_scale: float | Sequence[float] | None,
+                 path: Path) -> npt.NDArray[np.float64]:
+    if full_scale is None:
+        peaks = np.max(np.abs(history.values), axis=1)
+        return np.array([nice_full_scale(float(p)) for p in peaks])
+    scales = np.broadcast_to(np.asarray(full_scale, dtype=np.float64), (history.n_channels,)) \
+        if np.ndim(full_scale) == 0 else np.asarray(full_scale, dtype=np.float64)
+    if scales.shape != (history.n_channels,):
+        raise FullScaleError(
+            f"{path}: {scales.size} full scales for {history.n_channels} channels"
+        )
+    bad = ~(np.isfinite(scales) & (scales > 0))
+    if bad.any():
+        row = int(np.argmax(bad))
+        raise FullScaleError(
+            f"{path}: full scale of channel {history.names[row]!r} must be positive and finite, "
+            f"got {scales[row]!r}"
+        )
+    return np.array(scales)
+
+
+def _encode_header(params: Mapping[str, str], path: Path) -> bytes:
+    """Return the header blocks: FORMAT, NUM_HEADER_BLOCKS, NUM_PARAMS first, then ``params``."""
+    n_params = len(params) + 3
+    blocks = -(-n_params // RECORDS_PER_BLOCK)
+    records = [
+        ("FORMAT", "BINARY_IEEE_LITTLE_END"), ("NUM_HEADER_BLOCKS", str(blocks)),
+        ("NUM_PARAMS", str(n_params)), *params.items(),
+    ]
+    encoded = bytearray()
+    for key, value in records:
+        try:
+            key_bytes, value_bytes = key.encode("latin-1"), value.encode("latin-1")
+        except UnicodeEncodeError:
+            raise FileFormatError(
+                f"{path}: header {key} = {value!r} is not Latin-1 text"
+            ) from None
+        if len(key_bytes) > KEY_BYTES or len(value_bytes) > VALUE_BYTES or b"\0" in value_bytes:
+            raise FileFormatError(
+                f"{path}: header {key} = {value!r} does not fit a {VALUE_BYTES}-byte value "
+                f"field without NUL characters"
+            )
+        encoded += key_bytes.ljust(KEY_BYTES, b"\0") + value_bytes.ljust(VALUE_BYTES, b"\0")
+    return bytes(encoded.ljust(blocks * BLOCK_BYTES, b"\0"))
