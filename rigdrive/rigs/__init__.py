@@ -1,0 +1,19 @@
+"""Rig backends: what plays a drive and returns the response.
+
+:class:`RigBackend` is the interface; :class:`SimulatedRig` the nonlinear simulated four-poster
+(its numba kernel compiles when the first rig is built, not on import).
+"""
+
+from rigdrive.rigs._base import RigBackend
+from rigdrive.rigs._simulated import (
+    DRIVE_CHANNELS,
+    RESPONSE_CHANNELS,
+    RESPONSE_UNITS,
+    RigStep,
+    SimulatedRig,
+)
+
+__all__ = [
+    "DRIVE_CHANNELS", "RESPONSE_CHANNELS", "RESPONSE_UNITS", "RigBackend", "RigStep",
+    "SimulatedRig",
+]

@@ -1,0 +1,528 @@
+"""The nonlinear simulated four-poster: the tractor of a model file on four servo actuators.
+
+The body is the reduced linear model of :func:`rig_models.linear_rig` (six coordinates
+``q = [Z, Y, phi, theta, psi, alpha]`` about the static equilibrium, bars and pan lateral
+stiffness), driven by what the linear model leaves out:
+
+- unilateral progressive tyres: ``F = k0 delta + k2 delta^2 + c delta'`` in contact, clipped at
+  zero (a tyre never pulls), with ``k0``, ``k2`` chosen so that the slope at the static
+  deflection is the model's stiffness ``k``; a tyre off its pan carries no lateral force either;
+- end stops on the front axle's roll ``alpha``;
+- a second-order position loop per actuator with a pure delay, velocity and stroke saturation;
+- Gaussian sensor noise on the accelerations.
+
+At small amplitude it reproduces :func:`rig_models.drive_frequency_response`, so the linear
+inverse that makes drives and this rig describe the same tractor.
+
+Integration: classic fourth-order Runge-Kutta at ``simulation.substeps`` fixed steps per
+controller sample, in a numba kernel compiled on the first :class:`SimulatedRig`. The setpoint
+is **linearly interpolated** between controller samples (a controller ramps from one setpoint to
+the next; a zero-order hold would add half a sample of lag), and the delay line reads that same
+piecewise-linear command at ``t - delay``, which is the delay line's linear interpolation at a
+fractional delay. Output sample ``j`` is the state at ``t_j = j / fs`` after the command ramped
+from setpoint ``j - 1`` to setpoint ``j``.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from drivefiles import TimeHistory
+from rig_models import WHEELS, RigModel, linear_rig, static_wheel_loads
+from rig_models._linear import gravity_load
+from rigdrive.errors import InputError
+from rigdrive.rigs._base import RigBackend
+
+FloatArray = npt.NDArray[np.float64]
+BoolArray = npt.NDArray[np.bool_]
+
+RESPONSE_CHANNELS: tuple[str, ...] = (
+    "acc_z_FL", "acc_z_FR", "acc_z_RL", "acc_z_RR",
+    "acc_y_FL", "acc_y_FR", "acc_y_RL", "acc_y_RR",
+    "pan_FL", "pan_FR", "pan_RL", "pan_RR",
+)
+RESPONSE_UNITS: tuple[str, ...] = ("m/s^2",) * 8 + ("m",) * 4
+DRIVE_CHANNELS: tuple[str, ...] = ("drive_FL", "drive_FR", "drive_RL", "drive_RR")
+
+_N_COORDINATES = 6
+_N_WHEELS = 4
+_N_ACCELERATIONS = 8
+# Kernel state vector: q (6), q' (6), pan position w (4), pan velocity w' (4).
+_PAN = 2 * _N_COORDINATES
+_PAN_VELOCITY = _PAN + _N_WHEELS
+_N_STATE = _PAN_VELOCITY + _N_WHEELS
+
+
+@dataclass(frozen=True, eq=False)
+class RigStep:
+    """What one :meth:`SimulatedRig.advance_detailed` call recorded, per controller sample.
+
+    Attributes
+    ----------
+    response
+        ``(12, n)`` in :data:`RESPONSE_CHANNELS` order: hub accelerations (m/s^2, with sensor
+        noise) and pan positions (m).
+    tyre_force
+        ``(4, n)`` vertical tyre force per wheel (N, compression positive, the static load
+        included); exactly 0 while a tyre is off its pan.
+    airborne
+        ``(4, n)``: the tyre carries no compressive force (``tyre_force <= 0``).
+    stroke_saturated
+        ``(n,)``: some actuator sat on its stroke limit during the sample.
+    velocity_saturated
+        ``(n,)``: some actuator ran at its velocity limit during the sample.
+    axle_stop
+        ``(n,)``: the front axle rested on an end stop at the sample instant.
+    """
+
+    response: FloatArray
+    tyre_force: FloatArray
+    airborne: BoolArray
+    stroke_saturated: BoolArray
+    velocity_saturated: BoolArray
+    axle_stop: BoolArray
+
+
+def _simulate_samples(
+    commands: FloatArray, history_length: int, stage_shift: npt.NDArray[np.int64],
+    stage_fraction: FloatArray, state: FloatArray, step: float,
+    inverse_mass: FloatArray, body_stiffness: FloatArray, body_damping: FloatArray,
+    hub_z: FloatArray, hub_y: FloatArray, static_deflection: FloatArray,
+    linear_coefficient: FloatArray, quadratic_coefficient: FloatArray,
+    tyre_damping: FloatArray, static_load: FloatArray, lateral_stiffness: FloatArray,
+    static_lateral: FloatArray, lift_off: bool, has_actuator: bool,
+    natural_frequency: float, damping_ratio: float, stroke: float, max_velocity: float,
+    stop_angle: float, stop_stiffness: float,
+    response: FloatArray, tyre_force: FloatArray, airborne: BoolArray,
+    stroke_saturated: BoolArray, velocity_saturated: BoolArray, axle_stop: BoolArray,
+) -> None:  # pragma: no cover - runs compiled by numba; covered through SimulatedRig
+    """Integrate the rig over ``commands[:, history_length:]``; the kernel numba compiles.
+
+    ``commands`` holds ``history_length`` past setpoints and then the new ones. The command at
+    RK4 stage ``c`` (0: start, 1: middle, 2: end) of substep ``m`` of output sample ``j`` is
+    ``(1 - f) commands[i - 1] + f commands[i]`` with ``i = history_length + j - 1 +
+    stage_shift[m, c]`` and ``f = stage_fraction[m, c]``: the piecewise-linear command, delayed.
+    Integer shift and fraction are precomputed once, so block boundaries do not change a bit.
+    ``state`` is updated in place; the outputs are written in place.
+    """
+    n_substeps = stage_shift.shape[0]
+    n_samples = commands.shape[1] - history_length
+    omega2 = natural_frequency * natural_frequency
+    two_zeta_omega = 2.0 * damping_ratio * natural_frequency
+    stage_command = np.empty((3, _N_WHEELS))
+    start = np.empty(_N_STATE)
+    stage_state = np.empty(_N_STATE)
+    k1 = np.empty(_N_STATE)
+    k2 = np.empty(_N_STATE)
+    k3 = np.empty(_N_STATE)
+    k4 = np.empty(_N_STATE)
+    out = np.empty(_N_STATE)
+    force = np.empty(_N_WHEELS)
+    generalised = np.empty(_N_COORDINATES)
+
+    def pan_velocity(x: FloatArray, w: int) -> float:
+        # The valve limits the flow inside a step too, not only at its end; otherwise the
+        # RK4 stages carry the pan past the velocity limit by a few per cent.
+        return float(min(max(x[_PAN_VELOCITY + w], -max_velocity), max_velocity))
+
+    def derivative(x: FloatArray, command: FloatArray, dx: FloatArray,
+                   force: FloatArray) -> None:
+        # Tyres: vertical force from the deflection, lateral force gated by contact.
+        for c in range(_N_COORDINATES):
+            generalised[c] = 0.0
+        for w in range(_N_WHEELS):
+            z_hub = 0.0
+            z_hub_velocity = 0.0
+            y_hub = 0.0
+            for c in range(_N_COORDINATES):
+                z_hub += hub_z[w, c] * x[c]
+                z_hub_velocity += hub_z[w, c] * x[_N_COORDINATES + c]
+                y_hub += hub_y[w, c] * x[c]
+            deflection = static_deflection[w] + x[_PAN + w] - z_hub
+            deflection_rate = pan_velocity(x, w) - z_hub_velocity
+            if deflection > 0.0:
+                f = (linear_coefficient[w] + quadratic_coefficient[w] * deflection) * deflection
+                f += tyre_damping[w] * deflection_rate
+            elif lift_off:
+                f = 0.0
+            else:
+                f = linear_coefficient[w] * deflection + tyre_damping[w] * deflection_rate
+            if lift_off and f < 0.0:
+                f = 0.0
+            force[w] = f
+            # Lateral tyre force about the static equilibrium: the spring on the pan acts only
+            # in contact, and the static lateral load (zero on a symmetric tractor) leaves with it.
+            lateral = lateral_stiffness[w] * static_lateral[w]
+            if f > 0.0 or not lift_off:
+                lateral -= lateral_stiffness[w] * (y_hub + static_lateral[w])
+            vertical = f - static_load[w]
+            for c in range(_N_COORDINATES):
+                generalised[c] += hub_z[w, c] * vertical + hub_y[w, c] * lateral
+        for r in range(_N_COORDINATES):
+            g = generalised[r]
+            for c in range(_N_COORDINATES):
+                g -= body_stiffness[r, c] * x[c] + body_damping[r, c] * x[_N_COORDINATES + c]
+            generalised[r] = g
+        # Front axle end stops: a moment between axle and chassis, i.e. on the alpha row.
+        alpha = x[_N_COORDINATES - 1]
+        if alpha > stop_angle:
+            generalised[_N_COORDINATES - 1] -= stop_stiffness * (alpha - stop_angle)
+        elif alpha < -stop_angle:
+            generalised[_N_COORDINATES - 1] -= stop_stiffness * (alpha + stop_angle)
+        for r in range(_N_COORDINATES):
+            dx[r] = x[_N_COORDINATES + r]
+            a = 0.0
+            for c in range(_N_COORDINATES):
+                a += inverse_mass[r, c] * generalised[c]
+            dx[_N_COORDINATES + r] = a
+        for w in range(_N_WHEELS):
+            dx[_PAN + w] = pan_velocity(x, w)
+            if has_actuator:
+                dx[_PAN_VELOCITY + w] = (omega2 * (command[w] - x[_PAN + w])
+                                         - two_zeta_omega * x[_PAN_VELOCITY + w])
+            else:
+                dx[_PAN_VELOCITY + w] = 0.0
+
+    for j in range(n_samples):
+        any_stroke = False
+        any_velocity = False
+        for m in range(n_substeps):
+            for s in range(3):
+                i = history_length + j - 1 + stage_shift[m, s]
+                fraction = stage_fraction[m, s]
+                for w in range(_N_WHEELS):
+                    stage_command[s, w] = ((1.0 - fraction) * commands[w, i - 1]
+                                           + fraction * commands[w, i])
+            if not has_actuator:
+                # The pan follows the command directly: a ramp to the end-of-step command,
+                # clipped to the stroke and the velocity limit, held through the step.
+                for w in range(_N_WHEELS):
+                    target = stage_command[2, w]
+                    if target > stroke:
+                        target = stroke
+                        any_stroke = True
+                    elif target < -stroke:
+                        target = -stroke
+                        any_stroke = True
+                    velocity = (target - state[_PAN + w]) / step
+                    if velocity > max_velocity:
+                        velocity = max_velocity
+                        any_velocity = True
+                    elif velocity < -max_velocity:
+                        velocity = -max_velocity
+                        any_velocity = True
+                    state[_PAN_VELOCITY + w] = velocity
+            for e in range(_N_STATE):
+                start[e] = state[e]
+            derivative(start, stage_command[0], k1, force)
+            for e in range(_N_STATE):
+                stage_state[e] = start[e] + 0.5 * step * k1[e]
+            derivative(stage_state, stage_command[1], k2, force)
+            for e in range(_N_STATE):
+                stage_state[e] = start[e] + 0.5 * step * k2[e]
+            derivative(stage_state, stage_command[1], k3, force)
+            for e in range(_N_STATE):
+                stage_state[e] = start[e] + step * k3[e]
+            derivative(stage_state, stage_command[2], k4, force)
+            for e in range(_N_STATE):
+                state[e] = start[e] + step / 6.0 * (k1[e] + 2.0 * k2[e] + 2.0 * k3[e] + k4[e])
+            if has_actuator:
+                for w in range(_N_WHEELS):
+                    velocity = state[_PAN_VELOCITY + w]
+                    if velocity > max_velocity:
+                        state[_PAN_VELOCITY + w] = max_velocity
+                        any_velocity = True
+                    elif velocity < -max_velocity:
+                        state[_PAN_VELOCITY + w] = -max_velocity
+                        any_velocity = True
+            for w in range(_N_WHEELS):
+                # Into the stop the pan halts; away from it, it may leave at once.
+                if state[_PAN + w] >= stroke:
+                    state[_PAN + w] = stroke
+                    if state[_PAN_VELOCITY + w] > 0.0:
+                        state[_PAN_VELOCITY + w] = 0.0
+                    any_stroke = True
+                elif state[_PAN + w] <= -stroke:
+                    state[_PAN + w] = -stroke
+                    if state[_PAN_VELOCITY + w] < 0.0:
+                        state[_PAN_VELOCITY + w] = 0.0
+                    any_stroke = True
+        # Outputs at t_j from the equations of motion at that instant, not by differencing.
+        derivative(state, stage_command[2], out, force)
+        for w in range(_N_WHEELS):
+            z_acceleration = 0.0
+            y_acceleration = 0.0
+            for c in range(_N_COORDINATES):
+                z_acceleration += hub_z[w, c] * out[_N_COORDINATES + c]
+                y_acceleration += hub_y[w, c] * out[_N_COORDINATES + c]
+            response[w, j] = z_acceleration
+            response[_N_WHEELS + w, j] = y_acceleration
+            response[_N_ACCELERATIONS + w, j] = state[_PAN + w]
+            tyre_force[w, j] = force[w]
+            airborne[w, j] = not force[w] > 0.0
+        stroke_saturated[j] = any_stroke
+        velocity_saturated[j] = any_velocity
+        axle_stop[j] = abs(state[_N_COORDINATES - 1]) > stop_angle
+
+
+@functools.cache
+def _compiled_kernel() -> Callable[..., None]:
+    """Compile :func:`_simulate_samples` once per process (numba's disk cache across them)."""
+    import numba
+
+    kernel: Callable[..., None] = numba.njit(cache=True)(_simulate_samples)
+    return kernel
+
+
+@dataclass(frozen=True, eq=False)
+class _Plant:
+    """Everything the kernel needs from a model, computed once per rig."""
+
+    inverse_mass: FloatArray
+    body_stiffness: FloatArray
+    body_damping: FloatArray
+    hub_z: FloatArray
+    hub_y: FloatArray
+    static_deflection: FloatArray
+    linear_coefficient: FloatArray
+    quadratic_coefficient: FloatArray
+    tyre_damping: FloatArray
+    static_load: FloatArray
+    lateral_stiffness: FloatArray
+    static_lateral: FloatArray
+
+    @classmethod
+    def from_model(cls, model: RigModel) -> _Plant:
+        rig = linear_rig(model)
+        progression = model.simulation.tyre_progression
+        stiffness = rig.tyre_stiffness
+        loads = static_wheel_loads(model)
+        static_load = np.array([loads[w] for w in WHEELS])
+        # F(d) = k0 d + k2 d^2 with F(d_s) = W and F'(d_s) = k.
+        static_deflection = static_load / (stiffness * (1.0 - progression / 2.0))
+        lateral_stiffness = np.array([model.wheels[w].lateral_stiffness for w in WHEELS])
+        # The pans' lateral springs move into the kernel (gated by contact); the rest of K stays.
+        body_stiffness = rig.stiffness - np.einsum(
+            "w,wi,wj->ij", lateral_stiffness, rig.hub_y, rig.hub_y)
+        q_static = np.linalg.lstsq(rig.stiffness + rig.tyre_stiffness_matrix,
+                                   gravity_load(model), rcond=None)[0]
+        return cls(
+            inverse_mass=np.asarray(np.linalg.inv(rig.mass), dtype=np.float64),
+            body_stiffness=body_stiffness,
+            body_damping=rig.damping.copy(),
+            hub_z=rig.hub_z.copy(),
+            hub_y=rig.hub_y.copy(),
+            static_deflection=static_deflection,
+            linear_coefficient=stiffness * (1.0 - progression),
+            quadratic_coefficient=progression * stiffness / (2.0 * static_deflection),
+            tyre_damping=rig.tyre_damping.copy(),
+            static_load=static_load,
+            lateral_stiffness=lateral_stiffness,
+            static_lateral=rig.hub_y @ q_static,
+        )
+
+
+class SimulatedRig(RigBackend):
+    """The tractor of a model file on a simulated four-poster, far faster than real time.
+
+    Parameters
+    ----------
+    model
+        Physical parameters (body, tyres, bars, actuators, limits) and, from
+        ``model.simulation``, the nonlinear settings: tyre progression, lift-off, axle stop
+        stiffness, sensor noise, substeps and seed.
+    seed
+        Seed of the sensor noise; overrides ``model.simulation.seed``.
+
+    Notes
+    -----
+    With ``simulation.lift_off = false`` the tyre is bilateral: below zero deflection it
+    continues linearly with the slope ``k0`` it has there, damping always acts and the force may
+    pull. ``tyre_force <= 0`` then still counts as airborne in the statistics.
+
+    The pan's lateral spring of an airborne tyre is released and acts again, anchored where it
+    was at the static equilibrium, when the tyre lands.
+    """
+
+    name = "sim"
+
+    def __init__(self, model: RigModel, *, seed: int | None = None) -> None:
+        self._model = model
+        self._seed = model.simulation.seed if seed is None else int(seed)
+        self._plant = _Plant.from_model(model)
+        self._kernel = _compiled_kernel()
+        substeps = model.simulation.substeps
+        actuator = model.rig.actuator
+        delay_samples = actuator.delay * self.fs if actuator is not None else 0.0
+        # Stage c of substep m sits (m + c/2)/substeps samples after the interval's start, minus
+        # the delay; split once into an integer shift and a fraction in (0, 1].
+        offsets = (np.arange(substeps)[:, None] + np.array([0.0, 0.5, 1.0])) / substeps
+        offsets = offsets - delay_samples
+        shift = np.ceil(offsets)
+        self._stage_shift = shift.astype(np.int64)
+        self._stage_fraction = offsets - shift + 1.0
+        self._history_length = 2 + math.floor(delay_samples)
+        self._step = 1.0 / (self.fs * substeps)
+        self.reset()
+
+    @property
+    def model(self) -> RigModel:
+        """The model the rig simulates."""
+        return self._model
+
+    @property
+    def fs(self) -> float:
+        """Controller sample rate in Hz, ``model.rig.sample_rate``."""
+        return self._model.rig.sample_rate
+
+    @property
+    def seed(self) -> int:
+        """Seed of the sensor noise generator."""
+        return self._seed
+
+    @property
+    def pan_position(self) -> FloatArray:
+        """Current pan positions (4,), m relative to neutral."""
+        return self._state[_PAN:_PAN_VELOCITY].copy()
+
+    def reset(self) -> None:
+        """Return to the static equilibrium: body at rest, pans at neutral, actuators at rest.
+
+        The delay line is emptied (neutral commands) and the noise generator re-seeded.
+        """
+        self._state = np.zeros(_N_STATE)
+        self._history = np.zeros((_N_WHEELS, self._history_length))
+        self._rng = np.random.Generator(np.random.PCG64(self._seed))
+
+    def advance(self, setpoints: npt.ArrayLike) -> FloatArray:
+        """Play setpoints from the current state and return the response.
+
+        Parameters
+        ----------
+        setpoints
+            ``(4, n)`` drive commands in m relative to neutral, one column per controller
+            sample, in :data:`DRIVE_CHANNELS` order.
+
+        Returns
+        -------
+        numpy.ndarray
+            ``(12, n)`` in :data:`RESPONSE_CHANNELS` order. ``advance(a)`` then ``advance(b)``
+            equals ``advance(concat(a, b))`` exactly, noise included.
+
+        Raises
+        ------
+        InputError
+            If ``setpoints`` is not a finite ``(4, n)`` array.
+        """
+        return self.advance_detailed(setpoints).response
+
+    def advance_detailed(self, setpoints: npt.ArrayLike) -> RigStep:
+        """Like :meth:`advance`, and also return tyre forces and saturation flags.
+
+        Parameters
+        ----------
+        setpoints
+            ``(4, n)`` drive commands in m relative to neutral.
+
+        Returns
+        -------
+        RigStep
+            Response, tyre forces, airborne and saturation flags per sample.
+
+        Raises
+        ------
+        InputError
+            If ``setpoints`` is not a finite ``(4, n)`` array.
+        """
+        commands = np.asarray(setpoints, dtype=np.float64)
+        if commands.ndim != 2 or commands.shape[0] != _N_WHEELS:
+            raise InputError(
+                f"setpoints must have shape (4, n_samples) in the order {DRIVE_CHANNELS}, "
+                f"got shape {commands.shape}"
+            )
+        if not np.all(np.isfinite(commands)):
+            raise InputError("setpoints contain non-finite values")
+        n = commands.shape[1]
+        extended = np.concatenate([self._history, commands], axis=1)
+        response = np.empty((len(RESPONSE_CHANNELS), n))
+        tyre_force = np.empty((_N_WHEELS, n))
+        airborne = np.empty((_N_WHEELS, n), dtype=np.bool_)
+        stroke_saturated = np.empty(n, dtype=np.bool_)
+        velocity_saturated = np.empty(n, dtype=np.bool_)
+        axle_stop = np.empty(n, dtype=np.bool_)
+        plant = self._plant
+        actuator = self._model.rig.actuator
+        simulation = self._model.simulation
+        self._kernel(
+            extended, self._history_length, self._stage_shift, self._stage_fraction,
+            self._state, self._step,
+            plant.inverse_mass, plant.body_stiffness, plant.body_damping, plant.hub_z,
+            plant.hub_y, plant.static_deflection, plant.linear_coefficient,
+            plant.quadratic_coefficient, plant.tyre_damping, plant.static_load,
+            plant.lateral_stiffness, plant.static_lateral, simulation.lift_off,
+            actuator is not None,
+            2.0 * np.pi * actuator.natural_frequency if actuator is not None else 0.0,
+            actuator.damping_ratio if actuator is not None else 0.0,
+            self._model.rig.stroke, self._model.rig.max_velocity,
+            np.deg2rad(self._model.front_axle.roll_stop_deg), simulation.axle_stop_stiffness,
+            response, tyre_force, airborne, stroke_saturated, velocity_saturated, axle_stop,
+        )
+        self._history = extended[:, -self._history_length:].copy()
+        # Drawn as (n, 12) so that consecutive blocks take consecutive rows of one stream.
+        noise = self._rng.standard_normal((n, len(RESPONSE_CHANNELS))).T
+        response[:_N_ACCELERATIONS] += simulation.sensor_noise * noise[:_N_ACCELERATIONS]
+        return RigStep(response, tyre_force, airborne, stroke_saturated, velocity_saturated,
+                       axle_stop)
+
+    def play(self, drive: TimeHistory) -> TimeHistory:
+        """Reset the rig, play a whole drive and return the response.
+
+        Parameters
+        ----------
+        drive
+            Channels :data:`DRIVE_CHANNELS` (m; others are ignored) at ``fs``.
+
+        Returns
+        -------
+        TimeHistory
+            :data:`RESPONSE_CHANNELS` on the drive's time base. ``meta``: ``rig``, ``seed``,
+            ``lift_off_fraction`` (per wheel, fraction of samples airborne),
+            ``stroke_saturated_samples``, ``velocity_saturated_samples``, ``axle_stop_samples``.
+
+        Raises
+        ------
+        InputError
+            If drive channels are missing (all are named) or the rate is not ``fs``.
+        """
+        missing = [name for name in DRIVE_CHANNELS if name not in drive.names]
+        if missing:
+            raise InputError(
+                f"drive lacks channels {missing}; the simulated rig needs "
+                f"{', '.join(DRIVE_CHANNELS)} (has {', '.join(drive.names)})"
+            )
+        if not math.isclose(drive.fs, self.fs, rel_tol=1e-9):
+            raise InputError(
+                f"drive sample rate {drive.fs:g} Hz differs from the rig's controller rate "
+                f"{self.fs:g} Hz (rig.sample_rate of {self._model.source}); resample the drive"
+            )
+        self.reset()
+        step = self.advance_detailed(drive.select(DRIVE_CHANNELS).values)
+        meta: dict[str, Any] = {
+            "rig": self.name,
+            "seed": self._seed,
+            "lift_off_fraction": {
+                wheel: float(fraction)
+                for wheel, fraction in zip(WHEELS, step.airborne.mean(axis=1), strict=True)
+            },
+            "stroke_saturated_samples": int(step.stroke_saturated.sum()),
+            "velocity_saturated_samples": int(step.velocity_saturated.sum()),
+            "axle_stop_samples": int(step.axle_stop.sum()),
+        }
+        return TimeHistory(step.response, drive.fs, RESPONSE_CHANNELS, RESPONSE_UNITS, meta)
