@@ -134,10 +134,25 @@ def band_limit(values: npt.ArrayLike, fs: float, band: tuple[float, float] = DEF
     # periods of the low edge changes it by 0.5-0.8 %. A mirror turns a ramp into a kink, so the
     # linear trend (below the band anyway) is removed first; both steps are linear in the signal.
     padlen = min(n_samples - 1, math.ceil(_PAD_PERIODS * fs / low))
-    detrended = signal.detrend(samples, axis=axis, type="linear")
+    detrended = _remove_linear_trend(samples, axis)
     return np.asarray(
         signal.sosfiltfilt(sos, detrended, axis=axis, padtype="even", padlen=padlen)
     )
+
+
+def _remove_linear_trend(values: FloatArray, axis: int) -> FloatArray:
+    """Subtract the least-squares straight line along ``axis``.
+
+    Same result as ``scipy.signal.detrend(type="linear")``, which solves a least-squares problem
+    on a transposed copy and took 1.3 s on 16 x 600k samples; the closed form takes a fraction.
+    """
+    moved = np.moveaxis(values, axis, -1)
+    n_samples = moved.shape[-1]
+    centred_time = np.arange(n_samples, dtype=np.float64) - (n_samples - 1) / 2.0
+    mean = moved.mean(axis=-1, keepdims=True)
+    spread = float(centred_time @ centred_time) or 1.0   # 0 for one sample: no slope to fit
+    slope = (moved @ centred_time)[..., np.newaxis] / spread
+    return np.moveaxis(moved - mean - slope * centred_time, -1, axis)
 
 
 def _rms(values: FloatArray, axis: int) -> FloatArray:

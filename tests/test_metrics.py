@@ -221,6 +221,22 @@ def test_band_limit_rejects_bad_band(band: tuple[float, float]) -> None:
         band_limit(np.zeros(1000), 64.0, band)
 
 
+@pytest.mark.parametrize("shape_and_axis", [((3, 500), -1), ((500,), 0), ((2, 400, 3), 1),
+                                            ((2, 1), -1), ((1, 2), -1), ((4, 3), -1)])
+def test_linear_trend_removal_matches_scipy_detrend(
+        shape_and_axis: tuple[tuple[int, ...], int]) -> None:
+    from scipy import signal
+
+    from rigdrive.metrics import _remove_linear_trend
+
+    shape, axis = shape_and_axis
+    values = np.random.default_rng(8).standard_normal(shape) + 5.0
+    values += 0.1 * np.arange(shape[axis]).reshape([-1 if i == axis % len(shape) else 1
+                                                    for i in range(len(shape))])
+    np.testing.assert_allclose(_remove_linear_trend(values, axis),
+                               signal.detrend(values, axis=axis, type="linear"), atol=1e-10)
+
+
 def test_band_limit_rejects_too_short_and_non_finite() -> None:
     with pytest.raises(InputError, match="at least 2 samples"):
         band_limit(np.zeros(1), FS)
