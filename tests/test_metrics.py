@@ -179,6 +179,8 @@ def test_relative_rms_error_rejects_silent_target_and_shape_mismatch() -> None:
         relative_rms_error(target, target + 1.0)
     with pytest.raises(InputError, match="same shape"):
         relative_rms_error(target, target[:1])
+    with pytest.raises(InputError, match="axis 2"):
+        relative_rms_error(target, target, axis=2)
 
 
 # --- band limit -------------------------------------------------------------------------------
@@ -242,6 +244,10 @@ def test_band_limit_rejects_too_short_and_non_finite() -> None:
         band_limit(np.zeros(1), FS)
     with pytest.raises(InputError, match="finite"):
         band_limit(np.array([0.0, np.inf, 1.0]), FS)
+    with pytest.raises(InputError, match="axis 2"):
+        band_limit(np.zeros((2, 100)), FS, axis=2)
+    with pytest.raises(InputError, match="axis"):
+        band_limit(np.float64(1.0), FS)
 
 
 # --- compare ----------------------------------------------------------------------------------
