@@ -1,7 +1,9 @@
 """Rig backends: what plays a drive and returns the response.
 
 :class:`RigBackend` is the interface; :class:`SimulatedRig` the nonlinear simulated four-poster
-(its numba kernel compiles when the first rig is built, not on import).
+(numba is imported when the first rig is built and compiles its kernel on the first
+``advance``, from an on-disk cache after the first process; importing this package compiles
+nothing).
 """
 
 from rigdrive.rigs._base import RigBackend

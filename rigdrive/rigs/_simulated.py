@@ -15,12 +15,13 @@ At small amplitude it reproduces :func:`rig_models.drive_frequency_response`, so
 inverse that makes drives and this rig describe the same tractor.
 
 Integration: classic fourth-order Runge-Kutta at ``simulation.substeps`` fixed steps per
-controller sample, in a numba kernel compiled on the first :class:`SimulatedRig`. The setpoint
-is **linearly interpolated** between controller samples (a controller ramps from one setpoint to
-the next; a zero-order hold would add half a sample of lag), and the delay line reads that same
-piecewise-linear command at ``t - delay``, which is the delay line's linear interpolation at a
-fractional delay. Output sample ``j`` is the state at ``t_j = j / fs`` after the command ramped
-from setpoint ``j - 1`` to setpoint ``j``.
+controller sample, in a numba kernel (imported with the first :class:`SimulatedRig`, compiled on
+its first ``advance`` and cached on disk). The setpoint is **linearly interpolated** between
+controller samples (a controller ramps from one setpoint to the next; a zero-order hold would
+add half a sample of lag), and the delay line reads that same piecewise-linear command at
+``t - delay``, which is the delay line's linear interpolation at a fractional delay. Output
+sample ``j`` is the state at ``t_j = j / fs`` after the command ramped from setpoint ``j - 1``
+to setpoint ``j``.
 """
 
 from __future__ import annotations
@@ -35,8 +36,7 @@ import numpy as np
 import numpy.typing as npt
 
 from drivefiles import TimeHistory
-from rig_models import WHEELS, RigModel, linear_rig, static_wheel_loads
-from rig_models._linear import gravity_load
+from rig_models import WHEELS, RigModel, gravity_load, linear_rig, static_wheel_loads
 from rigdrive.errors import InputError
 from rigdrive.rigs._base import RigBackend
 
@@ -58,6 +58,7 @@ _N_ACCELERATIONS = 8
 _PAN = 2 * _N_COORDINATES
 _PAN_VELOCITY = _PAN + _N_WHEELS
 _N_STATE = _PAN_VELOCITY + _N_WHEELS
+_NOISE_CHUNK = 2**16  # controller samples of noise drawn at once
 
 
 @dataclass(frozen=True, eq=False)
@@ -349,6 +350,12 @@ class SimulatedRig(RigBackend):
 
     The pan's lateral spring of an airborne tyre is released and acts again, anchored where it
     was at the static equilibrium, when the tyre lands.
+
+    Without ``[rig.actuator]`` the pan follows the command's ramps exactly (within stroke and
+    velocity), so the tyre damper sees a pan velocity that is constant over each controller
+    sample: against the band-limited linear prediction that costs about 5 % RMS at 0.5-40 Hz
+    (half a sample of lag on the damper force), where a rig with a position loop agrees
+    to under 1 %.
     """
 
     name = "sim"
@@ -475,9 +482,13 @@ class SimulatedRig(RigBackend):
             response, tyre_force, airborne, stroke_saturated, velocity_saturated, axle_stop,
         )
         self._history = extended[:, -self._history_length:].copy()
-        # Drawn as (n, 12) so that consecutive blocks take consecutive rows of one stream.
-        noise = self._rng.standard_normal((n, len(RESPONSE_CHANNELS))).T
-        response[:_N_ACCELERATIONS] += simulation.sensor_noise * noise[:_N_ACCELERATIONS]
+        # Drawn as rows of (n, 12), so consecutive blocks take consecutive rows of one stream;
+        # in chunks, which draw the same numbers as one call, to keep long plays lean.
+        for first in range(0, n, _NOISE_CHUNK):
+            rows = min(_NOISE_CHUNK, n - first)
+            noise = self._rng.standard_normal((rows, len(RESPONSE_CHANNELS)))
+            response[:_N_ACCELERATIONS, first:first + rows] += (
+                simulation.sensor_noise * noise[:, :_N_ACCELERATIONS].T)
         return RigStep(response, tyre_force, airborne, stroke_saturated, velocity_saturated,
                        axle_stop)
 

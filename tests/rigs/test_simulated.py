@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -175,6 +177,17 @@ def test_same_seed_same_response_and_other_seed_other_noise(small_drive: np.ndar
     np.testing.assert_array_equal(first.values[8:], other.values[8:])
 
 
+def test_noise_is_the_seeded_stream_on_the_accelerations_only() -> None:
+    """Noise = ``standard_normal((n, 12)).T`` of PCG64(seed), longer than one noise chunk."""
+    drive = 1e-3 * np.sin(2 * np.pi * 3.0 * np.arange(70_000) / FS) * np.ones((4, 1))
+    noisy = SimulatedRig(MODEL, seed=3).advance(drive)
+    quiet = SimulatedRig(_with_simulation(MODEL, sensor_noise=0.0), seed=3).advance(drive)
+    stream = np.random.Generator(np.random.PCG64(3)).standard_normal((drive.shape[1], 12)).T
+    expected = MODEL.simulation.sensor_noise * stream[:8]
+    np.testing.assert_allclose(noisy[:8] - quiet[:8], expected, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(noisy[8:], quiet[8:])
+
+
 def test_play_twice_resets_the_rig(small_drive: np.ndarray) -> None:
     rig = SimulatedRig(MODEL)
     drive = _drive_history(small_drive[:, :4096])
@@ -253,6 +266,11 @@ def test_bad_setpoints_are_refused(setpoints: np.ndarray) -> None:
 
 
 # the rest of the contract ----------------------------------------------------------------------
+
+def test_importing_the_package_does_not_load_numba() -> None:
+    code = "import sys, rigdrive.rigs; assert 'numba' not in sys.modules, 'numba imported'"
+    subprocess.run([sys.executable, "-c", code], check=True)
+
 
 def test_play_returns_the_response_channels_on_the_drive_time_base() -> None:
     rig = SimulatedRig(QUIET)
