@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import importlib
 import os
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from types import ModuleType
 from typing import Any
@@ -105,7 +105,8 @@ def read_tdms(path: str | os.PathLike[str]) -> TimeHistory:
                 continue
             data = channel[:]
             if "wf_increment" in channel.properties:
-                time = channel.time_track()
+                time = _waveform_time(path, f"{group.name}/{channel.name}", channel.properties,
+                                      len(data))
             elif time_channels:
                 time = np.asarray(time_channels[0][:], dtype=np.float64)
             else:
@@ -117,6 +118,20 @@ def read_tdms(path: str | os.PathLike[str]) -> TimeHistory:
                             str(channel.properties.get("unit_string", "")), data, time))
             groups[group.name].append(channel.name)
     return _on_one_raster(path, "TDMS", signals, {"groups": groups})
+
+
+def _waveform_time(path: Path, where: str, properties: Mapping[str, Any],
+                   n: int) -> npt.NDArray[np.float64]:
+    # Computed here rather than by TdmsChannel.time_track, which raises KeyError when the
+    # optional wf_start_offset is absent.
+    try:
+        step = float(properties["wf_increment"])
+        start = float(properties.get("wf_start_offset", 0.0))
+    except (TypeError, ValueError):
+        raise FileFormatError(
+            f"{path}: channel {where}: wf_increment / wf_start_offset are not numbers"
+        ) from None
+    return start + np.arange(n, dtype=np.float64) * step
 
 
 def _optional(module: str, extra: str, what: str) -> ModuleType:
