@@ -239,7 +239,7 @@ def pseudo_damage(values: npt.ArrayLike, slope: float = 5.0) -> FloatArray:
     values
         One signal (1-D) or one channel per row (2-D, ``(n_channels, n_samples)``).
     slope
-        Basquin exponent ``k`` of the S-N curve (5 is usual for welded steel, 3 for notches).
+        Basquin exponent ``k`` of the S-N curve (3 is usual for welds, 5 for notched parts).
 
     Returns
     -------
