@@ -134,7 +134,7 @@ def _simulate_samples(
         return float(min(max(x[_PAN_VELOCITY + w], -max_velocity), max_velocity))
 
     def derivative(x: FloatArray, command: FloatArray, dx: FloatArray,
-                   force: FloatArray) -> None:
+                   wheel_force: FloatArray) -> None:
         # Tyres: vertical force from the deflection, lateral force gated by contact.
         for c in range(_N_COORDINATES):
             generalised[c] = 0.0
@@ -157,7 +157,7 @@ def _simulate_samples(
                 f = linear_coefficient[w] * deflection + tyre_damping[w] * deflection_rate
             if lift_off and f < 0.0:
                 f = 0.0
-            force[w] = f
+            wheel_force[w] = f
             # Lateral tyre force about the static equilibrium: the spring on the pan acts only
             # in contact, and the static lateral load (zero on a symmetric tractor) leaves with it.
             lateral = lateral_stiffness[w] * static_lateral[w]
