@@ -1,0 +1,233 @@
+"""Running host and rig together, and the ``CanRig`` backend of the iteration."""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import math
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import can
+import numpy as np
+
+from drivefiles import TimeHistory
+
+from rigdrive.can._node import RigNode
+from rigdrive.can._protocol import CLASSIC, FD, MAX_POSITION, RESPONSE_NAMES, RESPONSE_UNITS
+from rigdrive.can._streamer import (
+    StreamResult,
+    Streamer,
+    StreamSettings,
+    abort_on_signals,
+    run_wall_clock,
+)
+from rigdrive.errors import InputError, RigError
+from rigdrive.rigs._base import RigBackend
+
+if TYPE_CHECKING:
+    from rig_models import RigModel
+
+logger = logging.getLogger(__name__)
+
+DRIVE_NAMES = ("drive_FL", "drive_FR", "drive_RL", "drive_RR")
+
+
+def open_bus(interface: str | None, channel: str | None, *, bitrate: int | None = None,
+             fd: bool = False) -> can.BusABC:
+    """Open a python-can bus; omitted settings come from python-can's config files and env.
+
+    ``virtual`` buses keep the senders' timestamps, so lock-step runs log sample-clock times.
+    """
+    kwargs: dict[str, Any] = {}
+    if interface is not None:
+        kwargs["interface"] = interface
+    if channel is not None:
+        kwargs["channel"] = channel
+    if bitrate is not None:
+        kwargs["bitrate"] = bitrate
+    if fd:
+        kwargs["fd"] = True
+    if interface == "virtual":
+        kwargs["preserve_timestamps"] = True
+    try:
+        return can.Bus(**kwargs)
+    except (can.CanError, ValueError, OSError) as error:
+        raise RigError(f"cannot open CAN bus {kwargs}: {error}") from error
+
+
+def run_lockstep(streamer: Streamer, node: RigNode, *, block: int | None = None,
+                 host_runs: Callable[[int], bool] | None = None,
+                 max_samples: int | None = None) -> StreamResult:
+    """Run host and simulated rig in one process, alternately, clocked by the node's samples.
+
+    Parameters
+    ----------
+    streamer
+        Its clock must read the node's sample clock (``node.tick / node.fs``).
+    node
+        The rig node, on the same virtual channel.
+    block
+        Node samples per round (default: the status period).
+    host_runs
+        Called with the node's sample count before each round; False stalls the host for
+        that round (how tests simulate a frozen sender).
+    max_samples
+        Safety bound on the node's samples; exceeding it raises.
+
+    Returns
+    -------
+    StreamResult
+        The streamer's result.
+
+    Raises
+    ------
+    RigError
+        If the stream does not finish within ``max_samples``.
+    """
+    block = block or node.profile.status_divider
+    if max_samples is None:
+        max_samples = 4 * streamer.drive.shape[1] + int(60 * node.fs)
+    with abort_on_signals(streamer):
+        while not streamer.done:
+            if host_runs is None or host_runs(node.tick):
+                streamer.step()
+            node.step(block)
+            if node.tick > max_samples:
+                raise RigError(f"stream did not finish within {max_samples} rig samples")
+    return streamer.result
+
+
+@contextlib.contextmanager
+def simulated_node(model: RigModel, channel: str, *, fd: bool = False, seed: int | None = None,
+                   **node_options: Any) -> Iterator[RigNode]:
+    """A :class:`RigNode` around a fresh ``SimulatedRig`` on virtual ``channel``; shut down after."""
+    from rigdrive.rigs import SimulatedRig
+
+    bus = open_bus("virtual", channel, fd=fd)
+    try:
+        yield RigNode(bus, SimulatedRig(model, seed=seed), model, profile=FD if fd else CLASSIC,
+                      **node_options)
+    finally:
+        bus.shutdown()
+
+
+class CanRig(RigBackend):
+    """A rig reached over CAN: streams the drive, records the feedback.
+
+    Parameters
+    ----------
+    model
+        The rig model (sample rate, limits).
+    interface, channel, bitrate
+        python-can bus settings. ``interface="virtual"`` starts a simulated rig node on the same
+        channel in-process, run in lock-step with the host (deterministic, faster than real
+        time); a fresh ``SimulatedRig(model, seed=seed)`` per :meth:`play`, so each play equals
+        ``SimulatedRig(model, seed=seed).play(drive)`` up to the feedback quantisation.
+    log
+        Log every frame to this file (python-can picks BLF, ASC, CSV, ... by extension).
+    fd
+        Use the CAN FD frames (no feedback backlog) instead of classic CAN.
+    seed
+        Seed of the in-process simulated rig (``interface="virtual"`` only).
+    settings
+        Streaming settings; their ``profile`` follows ``fd``.
+    progress
+        Called with the number of samples played.
+
+    Raises
+    ------
+    InputError
+        If the model's stroke does not fit the setpoint frames.
+    """
+
+    name = "can"
+
+    def __init__(self, model: RigModel, *, interface: str | None, channel: str | None,
+                 bitrate: int | None = None, log: Path | None = None, fd: bool = False,
+                 seed: int | None = None, settings: StreamSettings | None = None,
+                 progress: Callable[[int], None] | None = None) -> None:
+        if model.rig.stroke > MAX_POSITION:
+            raise InputError(
+                f"the stroke +-{model.rig.stroke:g} m of {model.source} exceeds the setpoint "
+                f"frames' range +-{MAX_POSITION:g} m"
+            )
+        self.model = model
+        self.interface = interface
+        self.channel = channel
+        self.bitrate = bitrate
+        self.log = Path(log) if log is not None else None
+        self.fd = fd
+        self.seed = seed
+        base = settings or StreamSettings()
+        self.settings = StreamSettings(**{**vars(base), "profile": FD if fd else CLASSIC})
+        self.progress = progress
+        self.last_result: StreamResult | None = None
+
+    def play(self, drive: TimeHistory) -> TimeHistory:
+        """Stream ``drive`` and return the recorded response on its time base.
+
+        Parameters
+        ----------
+        drive
+            Channels ``drive_FL`` ... ``drive_RR`` in m at the model's sample rate.
+
+        Returns
+        -------
+        TimeHistory
+            ``acc_z_*``, ``acc_y_*`` (m/s^2), ``pan_*`` (m); same fs and length as ``drive``.
+            ``meta["stream"]`` holds the stream's figures.
+
+        Raises
+        ------
+        DriveLimitError
+            If the drive leaves the rig's limits (nothing is sent).
+        InputError
+            If the drive's rate is not the rig's.
+        RigError
+            If the stream aborted or feedback is missing.
+        """
+        fs = float(self.model.rig.sample_rate)
+        if not math.isclose(drive.fs, fs, rel_tol=1e-9):
+            raise InputError(
+                f"drive sample rate {drive.fs:g} Hz differs from the rig's {fs:g} Hz "
+                f"(rig.sample_rate of {self.model.source})"
+            )
+        values = drive.select(DRIVE_NAMES).values
+        with contextlib.ExitStack() as stack:
+            listener = None
+            if self.log is not None:
+                listener = can.Logger(self.log)
+                stack.callback(listener.stop)
+            bus = open_bus(self.interface, self.channel, bitrate=self.bitrate, fd=self.fd)
+            stack.callback(bus.shutdown)
+            if self.interface == "virtual":
+                node = stack.enter_context(simulated_node(
+                    self.model, str(self.channel), fd=self.fd, seed=self.seed))
+                streamer = Streamer(bus, self.model, values, settings=self.settings,
+                                    clock=lambda: node.tick / node.fs, log=listener,
+                                    progress=self.progress)
+                result = run_lockstep(streamer, node)
+            else:
+                streamer = Streamer(bus, self.model, values, settings=self.settings,
+                                    clock=time.time, log=listener, progress=self.progress)
+                result = run_wall_clock(streamer)
+        self.last_result = result
+        if result.aborted:
+            raise RigError(f"CAN stream on {self.interface}:{self.channel} aborted: "
+                           f"{result.abort_reason}")
+        response = result.response
+        assert response is not None
+        missing = np.isnan(response).any(axis=0)
+        if missing.any():
+            raise RigError(f"feedback missing for {int(missing.sum())} of {missing.size} samples "
+                           f"(first at t = {np.argmax(missing) / fs:.4f} s)")
+        meta = {"rig": self.name, "interface": self.interface, "channel": self.channel,
+                "fd": self.fd, "stream": {
+                    "frames_sent": result.frames_sent, "underruns": result.underruns,
+                    "retries": result.retries, "worst_lateness": result.worst_lateness,
+                    "ramp_in_samples": result.ramp_in_samples,
+                    "ramp_out_samples": result.ramp_out_samples}}
+        return TimeHistory(response, drive.fs, RESPONSE_NAMES, RESPONSE_UNITS, meta)
