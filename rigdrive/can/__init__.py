@@ -27,8 +27,8 @@ from rigdrive.can._protocol import (
 )
 from rigdrive.can._rig import CanRig, open_bus, run_lockstep, simulated_node
 from rigdrive.can._streamer import (
-    StreamResult,
     Streamer,
+    StreamResult,
     StreamSettings,
     abort_on_signals,
     check_drive_limits,

@@ -9,8 +9,8 @@ from typing import TYPE_CHECKING, Protocol
 import can
 import numpy as np
 import numpy.typing as npt
-from rig_models import WHEELS
 
+from rig_models import WHEELS
 from rigdrive.can._protocol import (
     CLASSIC,
     RESPONSE_SIGNALS,
@@ -39,7 +39,9 @@ _PLAYING = (RigState.RAMP_IN, RigState.RUN, RigState.RAMP_OUT)
 class Plant(Protocol):
     """What the node needs of a rig simulation (``SimulatedRig`` provides it)."""
 
-    fs: float
+    @property
+    def fs(self) -> float:
+        """Controller sample rate, Hz."""
 
     def advance(self, setpoints: FloatArray) -> FloatArray:
         """(4, n) drive in m -> (12, n) response; state carried between calls."""

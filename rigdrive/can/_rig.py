@@ -14,12 +14,12 @@ import can
 import numpy as np
 
 from drivefiles import TimeHistory
-
 from rigdrive.can._node import RigNode
 from rigdrive.can._protocol import CLASSIC, FD, MAX_POSITION, RESPONSE_NAMES, RESPONSE_UNITS
 from rigdrive.can._streamer import (
-    StreamResult,
+    DRIVE_NAMES,
     Streamer,
+    StreamResult,
     StreamSettings,
     abort_on_signals,
     run_wall_clock,
@@ -32,7 +32,6 @@ if TYPE_CHECKING:
 
 logger = logging.getLogger(__name__)
 
-DRIVE_NAMES = ("drive_FL", "drive_FR", "drive_RL", "drive_RR")
 
 
 def open_bus(interface: str | None, channel: str | None, *, bitrate: int | None = None,
@@ -103,7 +102,7 @@ def run_lockstep(streamer: Streamer, node: RigNode, *, block: int | None = None,
 @contextlib.contextmanager
 def simulated_node(model: RigModel, channel: str, *, fd: bool = False, seed: int | None = None,
                    **node_options: Any) -> Iterator[RigNode]:
-    """A :class:`RigNode` around a fresh ``SimulatedRig`` on virtual ``channel``; shut down after."""
+    """A :class:`RigNode` on a fresh ``SimulatedRig``, on virtual ``channel``; shut down after."""
     from rigdrive.rigs import SimulatedRig
 
     bus = open_bus("virtual", channel, fd=fd)

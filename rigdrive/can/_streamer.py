@@ -45,8 +45,11 @@ FloatArray = npt.NDArray[np.float64]
 ABORT_FAULTS = Fault.UNDERRUN | Fault.HEARTBEAT_LOST | Fault.EXTERNAL | Fault.SETPOINT_LIMIT
 
 
+DRIVE_NAMES: tuple[str, ...] = tuple(f"drive_{wheel}" for wheel in WHEELS)
+
+
 def check_drive_limits(values: FloatArray, fs: float, model: RigModel,
-                       names: tuple[str, ...] = tuple(f"drive_{w}" for w in WHEELS)) -> None:
+                       names: tuple[str, ...] = DRIVE_NAMES) -> None:
     """Refuse a drive outside the rig's stroke or velocity.
 
     Parameters
@@ -356,8 +359,9 @@ class Streamer:
             self._refill()
         elif self._phase == _Phase.DRAINING:
             if status["State"] == RigState.IDLE and self._last_played >= self._plan_length - 1:
-                self._enter(_Phase.COLLECTING if self.settings.record else _Phase.DONE, now)
-                if self._phase == _Phase.DONE:
+                if self.settings.record:
+                    self._enter(_Phase.COLLECTING, now)
+                else:
                     self._finish()
             elif now - self._phase_since > self._play_out_wait():
                 self._abort("the rig did not play out its buffer")

@@ -1,0 +1,102 @@
+"""``rigdrive stream`` and ``rigdrive simrig``: the CAN rig from the command line."""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import click
+
+logger = logging.getLogger(__name__)
+
+_interface = click.option("--interface", default=None,
+                          help="python-can interface (socketcan, pcan, vector, virtual, ...); "
+                               "omitted: python-can's config file / environment.")
+_channel = click.option("--channel", default=None, help="python-can channel.")
+_bitrate = click.option("--bitrate", type=int, default=None, help="Nominal bit rate, bit/s.")
+_model = click.option("--model", "model_path", required=True,
+                      help="Model file or shipped model name.")
+_fd = click.option("--fd", is_flag=True, help="Use the CAN FD frames.")
+
+
+@click.command()
+@click.argument("drive_path", metavar="DRIVE", type=click.Path(path_type=Path, dir_okay=False))
+@_model
+@_interface
+@_channel
+@_bitrate
+@click.option("--log", "log_path", type=click.Path(path_type=Path, dir_okay=False),
+              default=None, help="Log all frames (format by extension: .blf, .asc, .csv, ...).")
+@click.option("--record", "record_path", type=click.Path(path_type=Path, dir_okay=False),
+              default=None, help="Write the recorded response here.")
+@_fd
+@click.option("--seed", type=int, default=None,
+              help="Seed of the in-process simulated rig (--interface virtual).")
+def stream(drive_path: Path, model_path: str, interface: str | None, channel: str | None,
+           bitrate: int | None, log_path: Path | None, record_path: Path | None, fd: bool,
+           seed: int | None) -> None:
+    """Stream DRIVE to a rig over CAN (with --interface virtual, to a simulated rig here)."""
+    import sys
+
+    from tqdm import tqdm
+
+    import drivefiles
+    from rig_models import load_model
+    from rigdrive.can import CanRig
+
+    model = load_model(model_path)
+    drive = drivefiles.read(drive_path)
+    with tqdm(total=drive.n_samples, unit="sample", file=sys.stderr,
+              desc="streaming") as bar:
+
+        def progress(played: int) -> None:
+            bar.update(max(0, played - bar.n))
+
+        rig = CanRig(model, interface=interface, channel=channel, bitrate=bitrate,
+                     log=log_path, fd=fd, seed=seed, progress=progress)
+        response = rig.play(drive)
+    result = rig.last_result
+    assert result is not None
+    click.echo(f"streamed {result.samples_sent} samples in {result.frames_sent} frames; "
+               f"underruns {result.underruns}, retries {result.retries}, "
+               f"worst lateness {1e3 * result.worst_lateness:.1f} ms", err=True)
+    if record_path is not None:
+        drivefiles.write(response, record_path)
+
+
+@click.command()
+@_model
+@_interface
+@_channel
+@_bitrate
+@_fd
+@click.option("--seed", type=int, default=None, help="Seed of the simulated rig.")
+def simrig(model_path: str, interface: str | None, channel: str | None, bitrate: int | None,
+           fd: bool, seed: int | None) -> None:
+    """Run the simulated rig as a CAN node on a wall clock at the rig's rate, until Ctrl-C."""
+    import time
+
+    from rig_models import load_model
+    from rigdrive.can import CLASSIC, FD, RigNode, open_bus
+    from rigdrive.rigs import SimulatedRig
+
+    model = load_model(model_path)
+    plant = SimulatedRig(model, seed=seed)
+    bus = open_bus(interface, channel, bitrate=bitrate, fd=fd)
+    node = RigNode(bus, plant, model, profile=FD if fd else CLASSIC)
+    click.echo(f"simulated rig on {bus.channel_info} at {node.fs:g} Hz; Ctrl-C stops", err=True)
+    started = time.perf_counter()
+    try:
+        while True:
+            due = int((time.perf_counter() - started) * node.fs) - node.tick
+            if due > 0:
+                if due > 4 * node.profile.status_divider:
+                    logger.warning("simulated rig %d samples behind the wall clock", due)
+                node.step(due)
+            else:
+                time.sleep(0.5 / node.fs)
+    except KeyboardInterrupt:
+        click.echo(f"stopped after {node.samples_played} samples played, "
+                   f"{node.underruns} underruns, {node.rejected_frames} frames rejected", err=True)
+    finally:
+        bus.shutdown()
