@@ -241,7 +241,7 @@ class RigNode:
         entry = self._pending.setdefault(sequence, {})
         for name in self._wheel_positions:
             if name in fields:
-                entry[name] = float(codec.physical(name, fields[name]))
+                entry[name] = fields[name] * codec.signals[name].scale
         if len(entry) < 4:
             return
         # A complete sample: samples skipped before it lost a frame; hold what is missing.
@@ -357,16 +357,16 @@ class RigNode:
         raw = {"State": int(state), "Faults": int(faults),
                "LastSequence": last_seq % (1 << SEQUENCE_BITS),
                "BufferFill": min(fill, 4095), "RejectedFrames": self.rejected_frames % 256}
-        rows = self._status.protect(self._status.encode_raw(raw, 1), self._status_counter)
+        data = self._status.encode_one(raw, self._status_counter)
         self._status_counter = (self._status_counter + 1) % 16
         stamp = self.tick / self.fs
-        self._send(can.Message(arbitration_id=self._status.frame_id, data=rows[0].tobytes(),
+        self._send(can.Message(arbitration_id=self._status.frame_id, data=data,
                                is_extended_id=False, timestamp=stamp))
-        position = {f"Pan_{w}": self._position.to_raw(f"Pan_{w}", p, saturate=True)
+        position = {f"Pan_{w}": int(self._position.to_raw(f"Pan_{w}", p, saturate=True))
                     for w, p in zip(WHEELS, pan, strict=True)}
-        rows = self._position.encode_raw(position, 1)
-        self._send(can.Message(arbitration_id=self._position.frame_id, data=rows[0].tobytes(),
-                               is_extended_id=False, timestamp=stamp))
+        self._send(can.Message(arbitration_id=self._position.frame_id,
+                               data=self._position.encode_one(position), is_extended_id=False,
+                               timestamp=stamp))
 
     def _send(self, message: can.Message) -> None:
         try:

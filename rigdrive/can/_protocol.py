@@ -219,6 +219,21 @@ class FrameCodec:
                     np.uint8)
         return rows
 
+    def encode_one(self, raw: Mapping[str, int], counter: int | None = None) -> bytes:
+        """Pack one frame from raw ints (plain Python: cheaper than numpy for single frames).
+
+        Protected messages get ``counter`` (modulo 16) and their CRC.
+        """
+        word = 0
+        for name, value in raw.items():
+            layout = self.signals[name]
+            word |= (int(value) & ((1 << layout.length) - 1)) << layout.start
+        if self.protected:
+            word = (word & ~0xF00) | ((0 if counter is None else counter % 16) << 8)
+            body = word.to_bytes(self.length, "little")
+            return bytes([crc8(_data_id(self.frame_id) + body[1:])]) + body[1:]
+        return word.to_bytes(self.length, "little")
+
     def protect(self, rows: ByteRows, first_counter: int) -> ByteRows:
         """Write alive counters (from ``first_counter``, modulo 16) and CRCs into ``rows``."""
         counters = (first_counter + np.arange(rows.shape[0])) % 16

@@ -163,6 +163,9 @@ class CanRig(RigBackend):
         base = settings or StreamSettings()
         self.settings = StreamSettings(**{**vars(base), "profile": FD if fd else CLASSIC})
         self.progress = progress
+        # Node samples per lock-step round: larger rounds amortise the per-call cost of the
+        # simulated rig; 32 samples (31 ms) stays well inside the buffer's low mark.
+        self.lockstep_block = 32
         self.last_result: StreamResult | None = None
 
     def play(self, drive: TimeHistory) -> TimeHistory:
@@ -208,7 +211,7 @@ class CanRig(RigBackend):
                 streamer = Streamer(bus, self.model, values, settings=self.settings,
                                     clock=lambda: node.tick / node.fs, log=listener,
                                     progress=self.progress)
-                result = run_lockstep(streamer, node)
+                result = run_lockstep(streamer, node, block=self.lockstep_block)
             else:
                 streamer = Streamer(bus, self.model, values, settings=self.settings,
                                     clock=time.time, log=listener, progress=self.progress)

@@ -302,8 +302,8 @@ class Streamer:
                     logger.warning("status frame with a bad CRC ignored")
             elif frame_id == self._position.frame_id:
                 raw = self._position.decode(data)
-                self._rig_position = np.array(
-                    [self._position.physical(f"Pan_{w}", raw[f"Pan_{w}"]) for w in WHEELS])
+                self._rig_position = np.array([raw[f"Pan_{w}"] for w in WHEELS]) * \
+                    self._position.signals["Pan_FL"].scale
             elif frame_id in self._feedback:
                 self._feedback[frame_id].append(data)
 
@@ -510,10 +510,10 @@ class Streamer:
     # -- sending --------------------------------------------------------------------------------
 
     def _send_control(self, enable: bool, mode: Mode) -> None:
-        rows = self._control.encode_raw({"Enable": int(enable), "Mode": int(mode)}, 1)
-        self._control.protect(rows, self._control_counter)
+        data = self._control.encode_one({"Enable": int(enable), "Mode": int(mode)},
+                                        self._control_counter)
         self._control_counter = (self._control_counter + 1) % 16
-        self._send(can.Message(arbitration_id=self._control.frame_id, data=rows[0].tobytes(),
+        self._send(can.Message(arbitration_id=self._control.frame_id, data=data,
                                is_extended_id=False, timestamp=self.clock()))
 
     def _heartbeat_if_due(self, now: float) -> None:

@@ -122,3 +122,14 @@ def test_cosine_ramp_respects_velocity_and_acceleration(model: RigModel) -> None
     assert np.abs(np.diff(velocity, axis=1)).max() * fs <= rig.max_acceleration * 1.01
     assert cosine_ramp(np.ones(4), np.ones(4), fs, duration=1.0, max_velocity=1.0,
                        max_acceleration=1.0).shape == (4, 0)
+
+
+@pytest.mark.parametrize("name", ["Control", "Status", "RigPosition", "SetpointAll"])
+def test_single_frame_encoder_matches_the_vectorised_one(name: str) -> None:
+    codec = FrameCodec(name)
+    raw = {s: (3 * i + 1) % (1 << (codec.signals[s].length - 1))
+           for i, s in enumerate(codec.signals) if s not in ("CRC", "AliveCounter")}
+    rows = codec.encode_raw(raw, 1)
+    if codec.protected:
+        codec.protect(rows, 5)
+    assert codec.encode_one(raw, 5) == bytes(rows[0])
