@@ -38,7 +38,8 @@ def test_names_come_from_the_header_title() -> None:
 
 
 @pytest.mark.parametrize("path", FILES, ids=["lhfz", "lhfx"])
-def test_rewriting_an_interop_file_reproduces_ncode_header_bytes(path: Path, tmp_path: Path) -> None:
+def test_rewriting_an_interop_file_reproduces_ncode_header_bytes(path: Path,
+                                                                 tmp_path: Path) -> None:
     written = write_dac(read_dac(path), tmp_path / "copy.dac").read_bytes()
     original = path.read_bytes()
     assert len(written) == len(original)
@@ -79,7 +80,7 @@ def test_blank_title_falls_back_to_the_file_stem(tmp_path: Path) -> None:
 
 def test_multi_channel_write_names_the_count_and_per_channel_files(tmp_path: Path) -> None:
     history = TimeHistory(np.ones((2, 10)), 100.0, ("a", "b"), ("N", "N"))
-    with pytest.raises(drivefiles.FileFormatError, match="holds one channel, got 2 .a, b."):
+    with pytest.raises(drivefiles.FileFormatError, match=r"holds one channel, got 2 \(a, b\)"):
         write_dac(history, tmp_path / "x.dac")
     paths = drivefiles.write_dac_channels(history, tmp_path / "x.dac")
     assert [p.name for p in paths] == ["x_a.dac", "x_b.dac"]

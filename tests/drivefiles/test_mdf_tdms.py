@@ -108,9 +108,9 @@ def test_missing_extra_says_what_to_install(tmp_path: Path,
 def test_damaged_file_is_a_format_error(tmp_path: Path) -> None:
     path = tmp_path / "junk.mf4"
     path.write_bytes(b"not an mdf file" * 10)
-    with pytest.raises(drivefiles.FileFormatError, match="junk.mf4: not a readable MDF file"):
+    with pytest.raises(drivefiles.FileFormatError, match=r"junk\.mf4: not a readable MDF file"):
         read_mdf(path)
     path = tmp_path / "junk.tdms"
     path.write_bytes(b"not a tdms file" * 10)
-    with pytest.raises(drivefiles.FileFormatError, match="junk.tdms: not a readable TDMS file"):
+    with pytest.raises(drivefiles.FileFormatError, match=r"junk\.tdms: not a readable TDMS file"):
         read_tdms(path)

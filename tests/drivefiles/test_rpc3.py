@@ -66,8 +66,9 @@ def test_every_channel_matches_ncode_statistics(path: Path) -> None:
     for number, name in enumerate(history.names, 1):
         values = history.channel(name)
         step = float(header[f"SCALE.CHAN_{number}"])
-        maximum, minimum, mean, std, rms = map(float, header[f"NCODE_STAT1_CHAN_{number}"].split(","))
-        index_max, index_min, index_abs = map(int, header[f"NCODE_STAT2_CHAN_{number}"].split(","))
+        stat1, stat2 = header[f"NCODE_STAT1_CHAN_{number}"], header[f"NCODE_STAT2_CHAN_{number}"]
+        maximum, minimum, mean, std, rms = map(float, stat1.split(","))
+        index_max, index_min, index_abs = map(int, stat2.split(","))
         # nCode computed its statistics before quantising: its peak sits at 32768 counts,
         # stored clipped to 32767, one step below; SCALE is printed with 7 digits (+1 %).
         tolerance = 1.01 * step
@@ -180,8 +181,8 @@ def test_counts_that_disagree_with_the_size_are_named(tmp_path: Path) -> None:
 def test_unparsable_keys_are_named(tmp_path: Path, key: str, value: str, message: str) -> None:
     raw = bytearray(TEST1.read_bytes())
     if key in ("DATA_TYPE", "SAMPLES"):  # not in the file: rename the OPERATION record
-        offset = [i for i in range(0, 59 * 128, 128)
-                  if raw[i:i + 32].rstrip(b"\0") == b"OPERATION"][0]
+        offset = next(i for i in range(0, 59 * 128, 128)
+                      if raw[i:i + 32].rstrip(b"\0") == b"OPERATION")
         raw[offset:offset + 32] = key.encode().ljust(32, b"\0")
     path = tmp_path / "bad.rsp"
     path.write_bytes(bytes(set_record(raw, key, value)))

@@ -1,0 +1,184 @@
+"""Property tests: every writable format round-trips; damaged interop files raise named errors."""
+
+from __future__ import annotations
+
+import struct
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
+
+import drivefiles
+from drivefiles import (
+    MTS_SAMPLE_RATES,
+    DriveFileError,
+    TimeHistory,
+    read_csv,
+    read_dac,
+    read_rpc3,
+    write_csv,
+    write_dac,
+    write_rpc3,
+)
+
+INTEROP = Path(__file__).resolve().parents[2] / ".." / "shared" / "interop"
+RPC_FILES = [INTEROP / "galuszkm_pyRPC3_test1.rsp",
+             INTEROP / "kevin0jung_acc_Belgium_road_half_20Kph_Pass02_DATA7.rsp"]
+DAC_FILES = [INTEROP / "fedem_kerb_lhfz.dac", INTEROP / "fedem_kerb_lhfx.dac"]
+
+SETTINGS = settings(max_examples=40, deadline=None)
+names = st.text(alphabet="abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789_@.-",
+                min_size=1, max_size=20).filter(lambda n: not n[0].isdigit() and n != "time")
+units = st.sampled_from(["", "m", "m/s^2", "g", "N", "kN", "mm"])
+float32_values = st.floats(-(2.0**100), 2.0**100, allow_nan=False, width=32)
+
+
+@st.composite
+def histories(draw: st.DrawFn, max_channels: int = 5, fs: st.SearchStrategy[float] | None = None,
+              elements: st.SearchStrategy[float] = float32_values) -> TimeHistory:
+    n_channels = draw(st.integers(1, max_channels))
+    n_samples = draw(st.integers(1, 5000))
+    channel_names = draw(st.lists(names, min_size=n_channels, max_size=n_channels, unique=True))
+    values = draw(hnp.arrays(np.float64, (n_channels, n_samples), elements=elements))
+    rate = draw(fs if fs is not None else st.sampled_from(MTS_SAMPLE_RATES))
+    channel_units = draw(st.lists(units, min_size=n_channels, max_size=n_channels))
+    return TimeHistory(values, rate, tuple(channel_names), tuple(channel_units))
+
+
+@pytest.fixture(scope="module")
+def folder(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """One folder per module: examples overwrite their file instead of piling up folders."""
+    return tmp_path_factory.mktemp("properties")
+
+
+@SETTINGS
+@given(histories())
+def test_rpc3_floating_point_round_trip_is_exact(folder: Path, history: TimeHistory) -> None:
+    back = read_rpc3(write_rpc3(history, folder / "x.rsp", floating_point=True))
+    np.testing.assert_array_equal(back.values, history.values)
+    assert (back.names, back.units, back.fs) == (history.names, history.units, history.fs)
+
+
+@SETTINGS
+@given(histories(elements=st.floats(-1e6, 1e6, allow_nan=False)))
+def test_rpc3_short_integer_round_trip_within_half_a_step(folder: Path,
+                                                          history: TimeHistory) -> None:
+    back = read_rpc3(write_rpc3(history, folder / "x.rsp"))
+    step = np.array([float(back.meta["header"][f"SCALE.CHAN_{c}"])
+                     for c in range(1, history.n_channels + 1)])
+    error = np.abs(back.values - history.values)
+    assert np.all(error <= 0.5 * step[:, np.newaxis] * (1 + 1e-9) + 1e-300)
+    assert (back.names, back.units, back.fs) == (history.names, history.units, history.fs)
+
+
+@SETTINGS
+@given(histories(max_channels=4, elements=st.floats(-1e3, 1e3, allow_nan=False)),
+       st.booleans())
+def test_independent_reader_reads_what_write_rpc3_writes(folder: Path, history: TimeHistory,
+                                                         floating_point: bool) -> None:
+    import rpc3
+
+    rpc3.rpc3.progressbar = False
+    path = write_rpc3(history, folder / "x.rsp", floating_point=floating_point)
+    ours = read_rpc3(path)
+    with warnings.catch_warnings():
+        # rpc3-file warns on a partly filled last group, which the format allows.
+        warnings.filterwarnings("ignore", "Partially filled last group", UserWarning)
+        channels, _ = rpc3.read(str(path))
+    assert [c.name for c in channels] == list(history.names)
+    assert [c.unit for c in channels] == list(history.units)
+    for channel, values in zip(channels, ours.values, strict=True):
+        assert 1.0 / channel.dt == pytest.approx(history.fs, rel=1e-12)
+        assert channel.data.size == history.n_samples
+        np.testing.assert_array_equal(channel.data, values.astype(np.float32))
+
+
+@SETTINGS
+@given(histories(max_channels=1, fs=st.sampled_from([100.0, 409.6, 800.0, 1024.0, 2000.0])),
+       st.sampled_from(["<", ">"]))
+def test_dac_round_trip_is_exact_in_both_byte_orders(folder: Path, history: TimeHistory,
+                                                     order: str) -> None:
+    history = history.renamed({history.names[0]: history.names[0][:24]})
+    path = write_dac(history, folder / "x.dac")
+    if order == "<":  # the writer is big-endian; swap words (not text) to test the other order
+        raw = path.read_bytes()
+        swapped = np.frombuffer(raw, dtype=">u4").astype("<u4").tobytes()
+        path.write_bytes(swapped[:356] + raw[356:512] + swapped[512:])
+    back = read_dac(path)
+    np.testing.assert_array_equal(back.values, history.values)
+    assert (back.names, back.units, back.fs) == (history.names, history.units, history.fs)
+
+
+@SETTINGS
+@given(histories(fs=st.floats(0.01, 1e5),
+                 elements=st.floats(allow_nan=False, allow_infinity=False)),
+       st.sampled_from([(",", "."), (";", ","), ("\t", ".")]))
+def test_csv_round_trip_is_exact(folder: Path, history: TimeHistory,
+                                 separators: tuple[str, str]) -> None:
+    assume(history.n_samples >= 2)  # a CSV needs two rows to give a rate
+    delimiter, decimal = separators
+    path = write_csv(history, folder / "x.csv", delimiter=delimiter, decimal=decimal)
+    back = read_csv(path, delimiter=delimiter, decimal=decimal)
+    np.testing.assert_array_equal(back.values, history.values)
+    assert (back.names, back.units) == (history.names, history.units)
+    assert back.fs == pytest.approx(history.fs, rel=1e-12)
+
+
+# --- fuzzing the readers with damaged interop files ---------------------------------------------
+
+ALLOWED = (DriveFileError,)
+
+
+def read_or_named_error(path: Path) -> None:
+    try:
+        drivefiles.read(path)
+    except ALLOWED:
+        pass
+    except (IndexError, KeyError, struct.error, ZeroDivisionError, OverflowError,
+            MemoryError, TypeError) as exc:
+        raise AssertionError(f"{type(exc).__name__} instead of a DriveFileError: {exc}") from exc
+    except ValueError as exc:  # DriveFileError is a ValueError; anything else is not allowed
+        raise AssertionError(f"bare ValueError: {exc}") from exc
+
+
+header_values = st.one_of(
+    st.sampled_from(["", "0", "-1", "1", "2", "3", "1e400", "nan", "inf", "-inf", "1.5",
+                     "99999999999999999999", "1024", "2048", "7", "abc", "3.906250E-003",
+                     "BINARY_IEEE_BIG_END", "FLOATING_POINT", "SHORT_INTEGER", "ASCII", "0.0"]),
+    st.text(alphabet=st.characters(min_codepoint=1, max_codepoint=255), max_size=96),
+)
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.sampled_from(RPC_FILES), st.data())
+def test_mutated_rpc3_headers_raise_named_errors(folder: Path, source: Path,
+                                                 data: st.DataObject) -> None:
+    raw = bytearray(source.read_bytes())
+    n_params = int(raw[2 * 128 + 32:3 * 128].rstrip(b"\0"))
+    for _ in range(data.draw(st.integers(1, 3))):
+        record = data.draw(st.integers(0, n_params - 1)) * 128
+        value = data.draw(header_values).encode("latin-1")[:96]
+        raw[record + 32:record + 128] = value.ljust(96, b"\0")
+    path = folder / "mutated.rsp"
+    path.write_bytes(bytes(raw))
+    read_or_named_error(path)
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.sampled_from(RPC_FILES + DAC_FILES), st.data())
+def test_truncated_and_bit_flipped_files_raise_named_errors(folder: Path, source: Path,
+                                                            data: st.DataObject) -> None:
+    raw = bytearray(source.read_bytes())
+    cut = data.draw(st.integers(0, len(raw)))
+    raw = raw[:cut] if data.draw(st.booleans()) else raw
+    for _ in range(data.draw(st.integers(0, 4))):
+        if raw:
+            position = data.draw(st.integers(0, min(len(raw), 1024) - 1))
+            raw[position] = data.draw(st.integers(0, 255))
+    path = folder / f"damaged{source.suffix}"
+    path.write_bytes(bytes(raw))
+    read_or_named_error(path)
