@@ -100,7 +100,9 @@ def parse_channel_map(text_or_path: str | os.PathLike[str] | Mapping[str, str]) 
     elif isinstance(text_or_path, os.PathLike) or "=" not in str(text_or_path):
         path = Path(text_or_path)
         if not path.is_file():
-            raise FileNotFoundError(f"{path}: no such channel map file")
+            raise FileNotFoundError(
+                f"{path}: no such channel map file (an inline map reads NAME=NAME,NAME=NAME)"
+            )
         try:
             document = tomllib.loads(path.read_text(encoding="utf-8"))
         except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
