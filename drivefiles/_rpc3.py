@@ -263,7 +263,8 @@ def write_rpc3(history: TimeHistory, path: str | os.PathLike[str], *,
     else:
         step = scales / DEFAULT_INT_FULL_SCALE
         # |value| <= full scale, so the rounded counts stay within +-INT_FULL_SCALE.
-        stored = np.rint(padded / step[:, np.newaxis]).astype("<i2")
+        np.divide(padded, step[:, np.newaxis], out=padded)
+        stored = np.rint(padded, out=padded).astype("<i2")
     params: dict[str, str] = {
         "FILE_TYPE": "TIME_HISTORY",
         "TIME_TYPE": time_type,
@@ -295,7 +296,7 @@ def write_rpc3(history: TimeHistory, path: str | os.PathLike[str], *,
     data = stored.reshape(history.n_channels, groups, WRITE_PTS_PER_GROUP).transpose(1, 0, 2)
     with atomic_path(path) as temporary, open(temporary, "wb") as stream:
         stream.write(header)
-        stream.write(np.ascontiguousarray(data).tobytes())
+        np.ascontiguousarray(data).tofile(stream)
     return path
 
 
