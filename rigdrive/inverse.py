@@ -27,7 +27,7 @@ import numpy.typing as npt
 from scipy import signal
 
 from drivefiles import TimeHistory
-from rig_models import WHEELS, RigModel, linear_rig
+from rig_models import WHEELS, RigModel, linear_rig, static_wheel_loads
 from rigdrive.errors import DriveLimitError, InputError
 
 FloatArray = npt.NDArray[np.float64]
@@ -91,8 +91,9 @@ class LimitViolation:
     def __str__(self) -> str:
         unit = {"stroke": "m", "velocity": "m/s", "acceleration": "m/s^2"}[self.quantity]
         return (
-            f"{self.channel}: {self.quantity} {self.value:+.4g} {unit} at t = {self.time:.3f} s "
-            f"exceeds the limit {self.limit:.4g} {unit} ({self.samples} samples over)"
+            f"{self.channel}: |{self.quantity}| {abs(self.value):.4g} {unit} at t = "
+            f"{self.time:.3f} s exceeds the limit {self.limit:.4g} {unit} "
+            f"({self.samples} samples over)"
         )
 
 
@@ -124,27 +125,88 @@ class InversionResult:
         return self.drive
 
 
-def check_limits(drive: TimeHistory, model: RigModel) -> tuple[LimitViolation, ...]:
-    """Check a drive against ``[rig]`` stroke, velocity and acceleration.
+def predicted_pan(drive: TimeHistory, model: RigModel) -> FloatArray:
+    """Pan motion (4, n) the model's position loop makes of a drive (delay left out: it only
+    shifts the motion in time)."""
+    actuator = model.rig.actuator
+    if actuator is None:
+        return drive.values
+    wn = 2 * np.pi * actuator.natural_frequency
+    poles = np.roots([1.0, 2 * actuator.damping_ratio * wn, wn**2])
+    sos = _bilinear_sos([], poles, wn**2, drive.fs)
+    return np.asarray(signal.sosfilt(sos, drive.values, axis=-1), dtype=np.float64)
 
-    Velocity and acceleration are central differences of the drive.
+
+def limit_usage(drive: TimeHistory, model: RigModel) -> dict[str, FloatArray]:
+    """Per sample and channel, ``|x| / limit`` for stroke, velocity and acceleration.
+
+    Stroke is taken on the command itself; velocity and acceleration on the pan motion the
+    position loop makes of it (:func:`predicted_pan`, central differences), as those limits
+    are the actuator's.
     """
-    values = drive.values
-    velocity = np.gradient(values, 1.0 / drive.fs, axis=-1)
+    pan = predicted_pan(drive, model)
+    velocity = np.gradient(pan, 1.0 / drive.fs, axis=-1)
     acceleration = np.gradient(velocity, 1.0 / drive.fs, axis=-1)
     rig = model.rig
+    return {
+        "stroke": np.abs(drive.values) / rig.stroke,
+        "velocity": np.abs(velocity) / rig.max_velocity,
+        "acceleration": np.abs(acceleration) / rig.max_acceleration,
+    }
+
+
+def check_limits(drive: TimeHistory, model: RigModel) -> tuple[LimitViolation, ...]:
+    """Check a drive against ``[rig]`` stroke, velocity and acceleration (see
+    :func:`limit_usage`); one violation per channel and quantity, at its worst sample."""
+    limits = {"stroke": model.rig.stroke, "velocity": model.rig.max_velocity,
+              "acceleration": model.rig.max_acceleration}
     violations = []
-    for quantity, data, limit in (("stroke", values, rig.stroke),
-                                  ("velocity", velocity, rig.max_velocity),
-                                  ("acceleration", acceleration, rig.max_acceleration)):
-        over = np.abs(data) > limit
+    for quantity, usage in limit_usage(drive, model).items():
+        over = usage > 1.0
         for row in np.nonzero(over.any(axis=-1))[0]:
-            worst = int(np.argmax(np.abs(data[row])))
+            worst = int(np.argmax(usage[row]))
             violations.append(LimitViolation(
-                drive.names[row], quantity, worst / drive.fs, float(data[row, worst]), limit,
+                drive.names[row], quantity, worst / drive.fs,
+                float(usage[row, worst] * limits[quantity]), limits[quantity],
                 int(over[row].sum()),
             ))
     return tuple(violations)
+
+
+@dataclass(frozen=True)
+class LimitedStep:
+    """A drive stepped towards a proposal as far as the rig's limits allow."""
+
+    drive: TimeHistory
+    reduced_fraction: float  # share of samples where the step was cut back
+    violations: tuple[LimitViolation, ...]  # what is left (empty when the drive is safe)
+
+
+def step_within_limits(base: TimeHistory, step: FloatArray, model: RigModel, *,
+                       window: float = 0.5, passes: int = 12,
+                       margin: float = 0.97) -> LimitedStep:
+    """``base + alpha(t) step`` with ``alpha`` cut back smoothly where the step would take the
+    drive past ``margin`` of a rig limit, and left at one elsewhere.
+
+    ``base`` must be inside the limits (a zero drive, or a drive already checked). Each pass
+    halves ``alpha`` over a cosine bump of ``window`` seconds around every sample still
+    over; the last pass takes the step out there altogether, leaving ``base``. The window
+    is long because ``alpha`` itself must not add velocity: ``alpha' step`` is a velocity.
+    """
+    alpha = np.ones_like(step)
+    half = max(1, int(round(window * base.fs / 2)))
+    bump = np.hanning(2 * half + 1)
+    drive = base.with_values(base.values + step)
+    for attempt in range(passes):
+        over = np.zeros(step.shape, dtype=bool)
+        for usage in limit_usage(drive, model).values():
+            over |= usage > margin
+        if not over.any():
+            break
+        cut = np.clip(np.vstack([np.convolve(row, bump, mode="same") for row in over]), 0, 1)
+        alpha *= 1.0 - (1.0 if attempt == passes - 1 else 0.5) * cut
+        drive = base.with_values(base.values + alpha * step)
+    return LimitedStep(drive, float(np.mean(alpha < 0.999)), check_limits(drive, model))
 
 
 def cosine_taper(n_samples: int, fs: float, duration: float) -> FloatArray:
@@ -210,34 +272,32 @@ class Inverter:
         self._integrate_sos = tuple(
             _bilinear_sos([0.0] * order, poles, 1.0, fs_core) for order in (2, 3, 4)
         )
+        self._highpass_sos = self._integrate_sos[2]
         self._lowpass_sos = signal.butter(8, self.settings.lowpass_corner, fs=fs_core,
                                           output="sos")
-        self._backward_sos = np.vstack([self._integrate_sos[2], self._lowpass_sos])
         self._lateral = _LateralDynamics(rig.mass, rig.damping, rig.stiffness, fs_core)
         # Step 2 (eq. 2.10 with C = I): u = S^-1 B^T (x' - A x), B = [0; M^-1 Jz^T],
         # i.e. u = P (M q'' + D q' + K q) on the stacked [q; q'; q''].
         b_lower = np.linalg.solve(rig.mass, rig.hub_z.T)
         projection = np.linalg.solve(b_lower.T @ b_lower, b_lower.T) @ np.linalg.inv(rig.mass)
         self._force_map = projection @ np.hstack([rig.stiffness, rig.damping, rig.mass])
+        # A tyre cannot pull: the dynamic force is bounded below by minus the static load.
+        loads = np.array([static_wheel_loads(model)[w] for w in WHEELS])
+        self._force_floor = -loads[:, None]
         # Step 3: tyre deflection e = w - z from u = k e + c e' (eq. 2.12), per wheel.
         self._tyre_sos = [
             _bilinear_sos([], [-k / c], 1.0 / c, fs_core)
             for k, c in zip(rig.tyre_stiffness, rig.tyre_damping, strict=True)
         ]
-        # Step 4: command = w + a w' + b w'' (the position loop inverted), with w = z + e,
-        # w' = z' + (u - k e)/c, w'' = z'' + u'/c - (k/c)(u - k e)/c. Collected per term:
+        # Step 4: command = w + a w' + b w'' (the position loop inverted).
         actuator = model.rig.actuator
-        k, c = rig.tyre_stiffness, rig.tyre_damping
         if actuator is None:
             a_coef, b_coef, self._advance = 0.0, 0.0, 0.0
         else:
             wn = 2 * np.pi * actuator.natural_frequency
             a_coef, b_coef = 2 * actuator.damping_ratio / wn, 1 / wn**2
             self._advance = actuator.delay * self.fs
-        self._hub_map = np.hstack([rig.hub_z, a_coef * rig.hub_z, b_coef * rig.hub_z])
-        self._gain_deflection = (1 - a_coef * k / c + b_coef * k**2 / c**2)[:, None]
-        self._gain_force = (a_coef / c - b_coef * k / c**2)[:, None]
-        self._gain_force_rate = (b_coef / c)[:, None]
+        self._actuator_terms = (a_coef, b_coef)
         # Enough for every transient to decay below 1e-7 of its start (the slowest pole);
         # an undamped lateral mode (no bars, no damping) would ring forever: capped.
         slowest = min(self.settings.highpass_corner * 0.38, *self._lateral.decay_rates_hz)
@@ -245,9 +305,14 @@ class Inverter:
 
     # -- the LTI core ---------------------------------------------------------------------
 
-    def _command_from_block(self, accelerations: FloatArray) -> FloatArray:
-        """Steps 1-4 at the internal rate: (4, n) accelerations -> (4, n) command."""
-        vertical = signal.sosfilt(self._lowpass_sos, self._accel_to_vertical @ accelerations)
+    def _command_from_block(self, accelerations: FloatArray, unilateral: bool) -> FloatArray:
+        """Steps 1-4 at the internal rate: (4, n) accelerations -> (4, n) command.
+
+        ``accelerations`` have been through the backward pass of the band's high-pass already,
+        so the forward integration completes a zero-phase band limit and the forces are in
+        phase with the target where the unilateral tyre is applied.
+        """
+        vertical = self._accel_to_vertical @ accelerations
         n = vertical.shape[1]
         states = np.empty((18, n))  # [q; q'; q''], six coordinates each
         for order, sos in enumerate(self._integrate_sos):
@@ -255,17 +320,72 @@ class Inverter:
         q, qd, qdd = states[:6], states[6:12], states[12:]
         q[_LATERAL], qd[_LATERAL], qdd[_LATERAL] = self._lateral.respond(q, qd, qdd)
         force = self._force_map @ states
+        rig = self._rig
+        k, c = rig.tyre_stiffness[:, None], rig.tyre_damping[:, None]
         deflection = np.vstack([
             signal.sosfilt(sos, force[i]) for i, sos in enumerate(self._tyre_sos)
         ])
+        deflection_rate = (force - k * deflection) / c
         # The one derivative no filter output provides: u' by a fourth-order central
         # difference (error (w T)^4 / 30, under 1e-3 at the band's edge).
-        command = (self._hub_map @ states + self._gain_deflection * deflection
-                   + self._gain_force * force
-                   + self._gain_force_rate * _derivative(force, self._fs_core))
+        deflection_accel = (_derivative(force, self._fs_core) - k * deflection_rate) / c
+        pan = rig.hub_z @ q + deflection
+        pan_rate = rig.hub_z @ qd + deflection_rate
+        pan_accel = rig.hub_z @ qdd + deflection_accel
+        if unilateral:
+            airborne = self._flights(force)
+            if airborne.any():
+                self._pan_in_flight(pan, pan_rate, pan_accel, airborne)
+        a_coef, b_coef = self._actuator_terms
+        command: FloatArray = pan + a_coef * pan_rate + b_coef * pan_accel
         return command
 
-    def _band_limited_inverse(self, accelerations: FloatArray) -> FloatArray:
+    flight_threshold = 0.1
+    """A tyre whose total force falls below this fraction of its static load is in flight."""
+    flight_gap = 0.015
+    """Contact shorter than this (s) between two flights is one flight (no chattering)."""
+
+    def _flights(self, force: FloatArray) -> npt.NDArray[np.bool_]:
+        """Where each wheel is off its pan, (4, n) bool, from the dynamic tyre forces."""
+        flying = force < (1.0 - self.flight_threshold) * self._force_floor
+        gap = int(round(self.flight_gap * self._fs_core))
+        for row in np.nonzero(flying.any(axis=1))[0]:
+            starts, stops = _intervals(flying[row])
+            for stop, start in zip(stops[:-1], starts[1:], strict=True):
+                if start - stop <= gap:
+                    flying[row, stop:start] = True
+        return flying
+
+    def _pan_in_flight(self, pan: FloatArray, pan_rate: FloatArray, pan_accel: FloatArray,
+                       airborne: npt.NDArray[np.bool_]) -> None:
+        """Choose the pans' paths while their wheels are off (in place).
+
+        Where the target leaves a tyre unloaded, the linear inverse keeps the pan just under
+        it, chasing the flying wheel up and back, which costs stroke and velocity and gains
+        nothing: any pan below the tyre gives the same flight. The pan takes instead the
+        smooth cubic from take-off to landing (position and velocity matched at both), kept
+        below the linear path so it never pushes the tyre.
+        """
+        step = 1.0 / self._fs_core
+        n = pan.shape[1]
+        for row in np.nonzero(airborne.any(axis=1))[0]:
+            for start, stop in zip(*_intervals(airborne[row]), strict=True):
+                before, after = max(start - 1, 0), min(stop, n - 1)
+                duration = (after - before) * step
+                if duration <= 0:
+                    continue
+                t = (np.arange(before, after + 1) - before) * step / duration
+                p0, p1 = pan[row, before], pan[row, after]
+                m0, m1 = pan_rate[row, before] * duration, pan_rate[row, after] * duration
+                cubic = ((2 * t**3 - 3 * t**2 + 1) * p0 + (t**3 - 2 * t**2 + t) * m0
+                         + (-2 * t**3 + 3 * t**2) * p1 + (t**3 - t**2) * m1)
+                path = np.minimum(cubic, pan[row, before:after + 1])
+                pan[row, before:after + 1] = path
+                rate = np.gradient(path, step)
+                pan_rate[row, before:after + 1] = rate
+                pan_accel[row, before:after + 1] = np.gradient(rate, step)
+
+    def _band_limited_inverse(self, accelerations: FloatArray, unilateral: bool) -> FloatArray:
         """Steps 1-4 and the zero-phase band limit over a whole signal, block by block."""
         n = accelerations.shape[1]
         r = self.decimation
@@ -283,8 +403,9 @@ class Inverter:
             offset = pad - (start - lo)
             buffer[:, offset:offset + hi - lo] = accelerations[:, lo:hi]
             core = buffer if r == 1 else signal.resample_poly(buffer, 1, r, axis=-1)
-            command = self._command_from_block(core)
-            command = signal.sosfilt(self._backward_sos, command[:, ::-1])[:, ::-1]
+            core = signal.sosfilt(self._highpass_sos, core[:, ::-1])[:, ::-1]
+            command = self._command_from_block(core, unilateral)
+            command = signal.sosfiltfilt(self._lowpass_sos, command, padtype=None)
             if r > 1:
                 command = signal.resample_poly(command, r, 1, axis=-1)
             out[:, start:stop] = _advanced(command, self._advance)[:, pad:pad + stop - start]
@@ -292,10 +413,19 @@ class Inverter:
 
     # -- public ---------------------------------------------------------------------------
 
-    def inverse(self, accelerations: npt.ArrayLike) -> FloatArray:
-        """The linear inverse ``Inv``: (4, n) hub accelerations -> (4, n) drive.
+    def inverse(self, accelerations: npt.ArrayLike, unilateral: bool = True) -> FloatArray:
+        """The inverse ``Inv``: (4, n) hub accelerations -> (4, n) drive.
 
-        Band-limited, mean and drift removed, tapered. Used for targets and iteration errors.
+        Band-limited, mean and drift removed, tapered.
+
+        Parameters
+        ----------
+        accelerations
+            Target (or plan) accelerations of the four control channels, m/s^2.
+        unilateral
+            Treat tyres as unable to pull (the default, and what a target with lift-off
+            needs). ``False`` gives the paper's purely linear inverse, which is also the
+            linear operator of an iteration error.
         """
         values = np.asarray(accelerations, dtype=np.float64)
         if values.ndim != 2 or values.shape[0] != len(CONTROL_CHANNELS):
@@ -303,7 +433,7 @@ class Inverter:
                 f"expected accelerations of shape (4, n) for {CONTROL_CHANNELS}, got {values.shape}"
             )
         window = cosine_taper(values.shape[1], self.fs, self.settings.taper)
-        drive = self._band_limited_inverse(values * window)
+        drive = self._band_limited_inverse(values * window, unilateral)
         _remove_linear_trend(drive)
         drive *= window
         return drive
@@ -361,6 +491,12 @@ class Inverter:
                     f"channel {name!r} is in {unit!r}; the inversion needs {ACCELERATION_UNIT}"
                 )
         return history.select(control_channels).values
+
+
+def _intervals(mask: npt.NDArray[np.bool_]) -> tuple[npt.NDArray[np.intp], npt.NDArray[np.intp]]:
+    """Starts and stops (exclusive) of the runs of True in a 1-D mask."""
+    edges = np.diff(np.concatenate(([0], mask.astype(np.int8), [0])))
+    return np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0]
 
 
 def _remove_linear_trend(values: FloatArray) -> None:

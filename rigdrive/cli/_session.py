@@ -1,0 +1,173 @@
+"""``rigdrive session start|step|run|status|export``."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import click
+
+from rigdrive.cli._common import band_option, map_option
+
+
+@click.group()
+def session() -> None:
+    """Drive iteration sessions: a folder that keeps every drive and response."""
+
+
+@session.command()
+@click.argument("directory", type=click.Path(path_type=Path, file_okay=False))
+@click.option("--model", "model_file", required=True, metavar="MODEL", help="Model file.")
+@click.option("--target", type=click.Path(path_type=Path, dir_okay=False), required=True,
+              help="Target accelerations (.csv, .rsp, .dac, .mf4, .tdms, ...).")
+@map_option
+@click.option("--method", type=click.Choice(["calibrated", "model"]), default="calibrated",
+              show_default=True, help="Learning operator (see rigdrive.iteration).")
+@click.option("--gain", type=float, default=None, help="Gain (default: the method's).")
+@click.option("--max-iter", type=int, default=10, show_default=True, help="Rig runs at most.")
+@click.option("--rms-tolerance", type=float, default=0.05, show_default=True)
+@click.option("--damage-band", nargs=2, type=float, default=(0.8, 1.25), show_default=True)
+@click.option("--slope", type=float, default=5.0, show_default=True, help="Basquin exponent.")
+@band_option
+@click.option("--taper", type=float, default=1.0, show_default=True, help="Fades in s.")
+def start(directory: Path, model_file: str, target: Path, channel_map: str | None, method: str,
+          gain: float | None, max_iter: int, rms_tolerance: float,
+          damage_band: tuple[float, float], slope: float, band: tuple[float, float],
+          taper: float) -> None:
+    """Create a session and write the first drive DIR/iter_000/drive.csv."""
+    from rig_models import load_model
+
+    from rigdrive.cli._common import load_target
+    from rigdrive.iteration import IterationSettings
+    from rigdrive.session import Session
+
+    rig_model = load_model(model_file)
+    settings = IterationSettings(method=method, gain=gain, max_iterations=max_iter,
+                                 rms_tolerance=rms_tolerance, damage_band=tuple(damage_band),
+                                 basquin_slope=slope, band=tuple(band), taper=taper)
+    history, report = load_target(target, rig_model, channel_map)
+    created = Session.create(directory, rig_model, history, settings,
+                             target_source=str(target), target_report=report.as_dict(),
+                             model_file=rig_model.source)
+    click.echo(created.current.note)
+    click.echo(f"session {directory}: first drive {directory / created.current.drive}")
+
+
+@session.command()
+@click.argument("directory", type=click.Path(path_type=Path, file_okay=False))
+@click.option("--response", type=click.Path(path_type=Path, dir_okay=False), required=True,
+              help="The rig's response to the current drive.")
+@click.option("--iteration", type=int, default=None,
+              help="Iteration whose drive was played (checked against the current one).")
+@map_option
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON object instead of a table.")
+def step(directory: Path, response: Path, iteration: int | None, channel_map: str | None,
+         as_json: bool) -> None:
+    """Record RESPONSE for the current drive and write the next drive (unless done)."""
+    from rigdrive.cli._common import load_target, metrics_table
+    from rigdrive.session import Session
+
+    opened = Session.open(directory)
+    history, _ = load_target(response, opened.model, channel_map)
+    result, next_drive = opened.step(history, iteration, source=str(response))
+    entry = opened.entries[result.iteration]
+    if as_json:
+        click.echo(json.dumps(entry.step_json(directory, next_drive)))
+        return
+    click.echo(metrics_table([entry], list(entry.metrics or {})))
+    click.echo(result.verdict)
+    if next_drive:
+        click.echo(f"next drive: {directory / next_drive}")
+
+
+@session.command()
+@click.argument("directory", type=click.Path(path_type=Path, file_okay=False))
+@click.option("--rig", "rig_kind", type=click.Choice(["sim", "can"]), default="sim",
+              show_default=True)
+@click.option("--sim-model", metavar="MODEL", default=None,
+              help="Model file the simulated rig runs (default: the session's model).")
+@click.option("--seed", type=int, default=None, help="Seed of the simulated rig's noise.")
+@click.option("--max-iter", type=int, default=None, help="Change the iteration limit.")
+@click.option("--interface", default=None, help="python-can interface (--rig can).")
+@click.option("--channel", default=None, help="python-can channel (--rig can).")
+@click.option("--bitrate", type=int, default=None, help="CAN bitrate (--rig can).")
+@click.option("--view", is_flag=True, help="Show the session live in a window.")
+def run(directory: Path, rig_kind: str, sim_model: str | None, seed: int | None,
+        max_iter: int | None, interface: str | None, channel: str | None, bitrate: int | None,
+        view: bool) -> None:
+    """Run the whole loop against a rig, with progress and the per-iteration table."""
+    from tqdm import tqdm
+
+    from rigdrive.cli._common import metrics_table
+    from rigdrive.session import Session
+
+    opened = Session.open(directory)
+    if max_iter is not None:
+        opened.set_max_iterations(max_iter)
+    rig = _make_rig(opened, rig_kind, sim_model, seed, interface, channel, bitrate)
+    channels = [c for c in opened.target().names if c.startswith("acc_z")]
+    total = opened.settings.max_iterations
+    with tqdm(total=total, initial=opened.current.iteration, desc="iterations", unit="run",
+              leave=False) as bar:
+        def on_step(entry: Any, result: Any) -> None:
+            bar.update(1)
+            bar.write(f"iteration {entry.iteration}: max RMS error "
+                      f"{max(entry.metrics[c]['rms_error'] for c in channels):.2%}")
+
+        if view:
+            from rigdrive.gui import run_with_viewer
+            result = run_with_viewer(opened, rig, on_step)
+        else:
+            result = opened.run(rig, on_step)
+    click.echo(metrics_table(opened.entries, channels))
+    click.echo(result.verdict)
+
+
+def _make_rig(opened: Any, rig_kind: str, sim_model: str | None, seed: int | None,
+              interface: str | None, channel: str | None, bitrate: int | None) -> Any:
+    from rig_models import load_model
+
+    model = load_model(sim_model) if sim_model else opened.model
+    if rig_kind == "sim":
+        from rigdrive.rigs import SimulatedRig
+        return SimulatedRig(model, seed=seed)
+    if interface is None:
+        raise click.UsageError("--rig can needs --interface (and --channel)")
+    from rigdrive.can import CanRig
+    return CanRig(model, interface=interface, channel=channel or "", bitrate=bitrate,
+                  seed=seed)
+
+
+@session.command()
+@click.argument("directory", type=click.Path(path_type=Path, file_okay=False))
+@click.option("--json", "as_json", is_flag=True, help="Print a JSON list instead of a table.")
+def status(directory: Path, as_json: bool) -> None:
+    """Where a session stands, per iteration and channel."""
+    from rigdrive.cli._common import metrics_table
+    from rigdrive.session import Session
+
+    opened = Session.open(directory)
+    if as_json:
+        click.echo(json.dumps(opened.status()))
+        return
+    channels = [c for c in opened.target().names if c.startswith("acc_z")]
+    click.echo(metrics_table(opened.entries, channels))
+    state = opened.state.replace("_", " ")
+    click.echo(f"state: {state}" + (f": {opened.verdict}" if opened.verdict else
+                                    f" (drive {directory / opened.current.drive})"))
+    if opened.best_iteration is not None:
+        click.echo(f"best: iteration {opened.best_iteration}")
+
+
+@session.command()
+@click.argument("directory", type=click.Path(path_type=Path, file_okay=False))
+@click.option("-o", "--output", type=click.Path(path_type=Path, dir_okay=False), required=True,
+              help="Drive file (.csv, or RPC III: .drv .rsp .tim .rpc).")
+def export(directory: Path, output: Path) -> None:
+    """Write the session's best drive."""
+    from rigdrive.session import Session
+
+    opened = Session.open(directory)
+    written, iteration = opened.export(output)
+    click.echo(f"wrote {written}: the drive of iteration {iteration}")
