@@ -7,8 +7,9 @@ with a learning operator ``L``:
 - ``"calibrated"`` (rigdrive's default): the model's physical parameters are calibrated on
   every drive/response pair so far (:mod:`rigdrive.calibration`), the calibrated model is
   inverted, and the gain depends on frequency: full where the calibrated model explains the
-  rig, lower where it does not (``beta(f) = 1 / (1 + (delta(f) / 0.5)^2)``, ``delta`` the
-  relative output error left at ``f``);
+  rig, lower where it does not: ``beta(f) = 1 / (1 + delta(f)^2)``, ``delta`` the relative
+  output error the calibrated model leaves at ``f`` (the gain that minimises the expected
+  error when the model's relative error there is ``delta``);
 - ``"model"``: the paper's operator, the model file's inverse with one gain;
 - ``"frf"``: the classic method, the inverse of a frequency response measured on the rig with
   pink noise before the first run.
@@ -173,11 +174,12 @@ class CalibratedInverse(LearningOperator):
     settings
         Band and tapers.
     confidence_scale
-        Relative output error at which the gain falls to one half.
+        Relative output error at which the gain falls to one half (1: the minimum expected
+        error gain ``1 / (1 + delta^2)``).
     """
 
     def __init__(self, model: RigModel, settings: InversionSettings,
-                 confidence_scale: float = 0.5) -> None:
+                 confidence_scale: float = 1.0) -> None:
         self._model = model
         self._settings = settings
         self._confidence_scale = confidence_scale
@@ -485,13 +487,26 @@ class DriveIteration:
             raise InputError("no drive is awaiting a response")
         self.validate_response(response)
         current = self.records[-1]
-        metrics = compare(self.target, response, [n for n in self.target.names
-                                                  if n in response.names],
-                          band=self.settings.band, slope=self.settings.basquin_slope)
+        metrics = self.metrics(response)
         current = IterationRecord(current.iteration, current.drive, current.gain_scale,
                                   current.base, response, metrics)
         self.records[-1] = current
         return self._decide()
+
+    def metrics(self, response: TimeHistory) -> dict[str, ChannelMetrics]:
+        """RMS error and damage ratio of every target channel the response has.
+
+        Judged between the fades: the drive is brought to rest over ``taper`` seconds at
+        either end by design, so what the target does there cannot be asked of the rig.
+        """
+        span = slice(int(round(self.settings.taper * self.target.fs)),
+                     self.target.n_samples - int(round(self.settings.taper * self.target.fs)))
+        channels = [n for n in self.target.names if n in response.names]
+        inner_target = self.target.with_values(self.target.values[:, span])
+        inner_response = response.select(channels)
+        inner_response = inner_response.with_values(inner_response.values[:, span])
+        return compare(inner_target, inner_response, channels, band=self.settings.band,
+                       slope=self.settings.basquin_slope)
 
     def _accepted(self, record: IterationRecord) -> bool:
         low, high = self.settings.damage_band

@@ -1,0 +1,58 @@
+"""``rigdrive demo``: the embedded default, end to end."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+
+@click.command()
+@click.option("--out", type=click.Path(path_type=Path, file_okay=False), default=None,
+              help="Output folder (default: drivefiles/demo/ in the source tree).")
+@click.option("--duration", type=float, default=60.0, show_default=True,
+              help="Length of the merry-go-round target in s.")
+@click.option("--compare/--no-compare", default=True, show_default=True,
+              help="Also run the classic FRF method and the paper's loop on the same rig.")
+@click.option("--max-iter", type=int, default=10, show_default=True)
+def demo(out: Path | None, duration: float, compare: bool, max_iter: int) -> None:
+    """Make a merry-go-round target on a rig the model gets 10-20 % wrong, invert it with the
+    shipped model and iterate on that rig until it reproduces the target."""
+    from tqdm import tqdm
+
+    from rigdrive.cli._common import metrics_table, table
+    from rigdrive.demo import DEFAULT_OUT, RIG_ERRORS, run_demo
+
+    target_dir = out or DEFAULT_OUT
+    click.echo("rig the demo iterates on: the shipped model with "
+               + ", ".join(f"{k.replace('_', ' ')} x{v:g}" for k, v in RIG_ERRORS.items()))
+    bar = tqdm(desc="rig runs", unit="run", leave=False)
+
+    def on_step(method: str, iteration: int, error: float) -> None:
+        bar.update(1)
+        bar.write(f"{method:>12}  iteration {iteration}: max RMS error {error:.2%}")
+
+    result = run_demo(target_dir, duration=duration, compare=compare, max_iterations=max_iter,
+                      on_step=on_step)
+    bar.close()
+    session = result.session
+    channels = [c for c in session.target().names if c.startswith("acc_z")]
+    click.echo(f"\nlift-off in the target: "
+               + ", ".join(f"{w} {100 * f:.1f} %" for w, f in result.lift_off.items()))
+    click.echo("\nrigdrive, per iteration (RMS error % and damage ratio per control channel):")
+    click.echo(metrics_table(session.entries, channels))
+    click.echo(session.verdict or "")
+    if len(result.history) > 1:
+        names = {"rigdrive": "rigdrive", "frf": "classic FRF", "model": "paper's loop"}
+        longest = max(len(h) for h in result.history.values())
+        rows = [[k] + [f"{100 * h[k]:.2f}" if k < len(h) else "" for h in result.history.values()]
+                for k in range(longest)]
+        click.echo("\nmax control-channel RMS error %, same rig and seed:")
+        click.echo(table(["iter"] + [names[m] for m in result.history], rows))
+        for method in result.history:
+            reached = {level: result.first_below(method, level) for level in (0.05, 0.02)}
+            click.echo(f"{names[method]:>12}: <= 5 % at iteration {reached[0.05]}, "
+                       f"<= 2 % at iteration {reached[0.02]}")
+    click.echo(f"\nwrote {session.path} and")
+    for file in result.files:
+        click.echo(f"  {file}")
