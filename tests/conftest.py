@@ -1,0 +1,122 @@
+"""Shared fixtures: the rig "truth" the inverting model gets wrong, a field-like target made
+on it, and a session iterated on it to convergence.
+
+The expensive things are session-scoped: the truth model, a 20 s merry-go-round target with
+lift-off, and one converged session folder (tests that change a session copy it first).
+"""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from drivefiles import TimeHistory
+from rig_models import RigModel, load_model, scale_parameters
+from rigdrive.inverse import cosine_taper
+
+TARGET_SECONDS = 20.0
+TRUTH_FACTORS = {"mass": 1.15, "inertia": 1.12, "tyre_stiffness": 0.85, "tyre_damping": 1.2,
+                 "actuator_frequency": 0.85}
+TARGET_SEED = 1  # sensor noise of the run that made the target
+RIG_SEED = 3  # sensor noise of the rig the iteration runs on
+
+
+def acceleration_channels(history: TimeHistory) -> TimeHistory:
+    """The hub accelerations of a simulated rig's response (what a field file holds)."""
+    return history.select([n for n in history.names if n.startswith("acc_")])
+
+
+def make_target(truth: RigModel, duration: float = TARGET_SECONDS, *,
+                obstacle_height: float = 0.06) -> tuple[TimeHistory, TimeHistory]:
+    """A field-like target: a merry-go-round track played on the truth rig.
+
+    Returns the target (accelerations only) and the full response it came from (with the
+    pans and the run's meta, e.g. ``lift_off_fraction``).
+    """
+    from rigdrive.rigs import SimulatedRig
+    from rigdrive.tracks import track_drive
+
+    response = SimulatedRig(truth, seed=TARGET_SEED).play(
+        track_drive(truth, duration, obstacle_height=obstacle_height))
+    return acceleration_channels(response), response
+
+
+def random_drive(fs: float, duration: float, *, rms: float = 0.002,
+                 band: tuple[float, float] = (0.5, 50.0), seed: int = 0,
+                 taper: float = 2.0) -> np.ndarray:
+    """Four independent random drives (4, n): flat spectrum inside ``band``, tapered, of a
+    given rms (m)."""
+    rng = np.random.default_rng(seed)
+    n = int(round(duration * fs))
+    n_fft = 2 * n
+    f = np.fft.rfftfreq(n_fft, 1.0 / fs)
+    inside = (f >= band[0]) & (f <= band[1])
+    spectrum = (rng.standard_normal((4, f.size)) + 1j * rng.standard_normal((4, f.size))) * inside
+    drive = np.fft.irfft(spectrum, n_fft, axis=-1)[:, :n] * cosine_taper(n, fs, taper)
+    return drive * (rms / drive.std(axis=-1, keepdims=True))
+
+
+def play_linear(model: RigModel, drive: np.ndarray) -> np.ndarray:
+    """Hub vertical accelerations (4, n) of the linear rig model for a drive (4, n).
+
+    Frequency domain, zero-padded to at least twice the length so that the circular
+    convolution of the FFT does not wrap the response's tail onto its start.
+    """
+    from rig_models import drive_frequency_response
+
+    fs = model.rig.sample_rate
+    n = drive.shape[1]
+    n_fft = int(2 ** np.ceil(np.log2(2 * n)))
+    f = np.fft.rfftfreq(n_fft, 1.0 / fs)
+    response = drive_frequency_response(model, f)
+    spectrum = np.einsum("fij,jf->if", response, np.fft.rfft(drive, n_fft, axis=-1))
+    return np.fft.irfft(spectrum, n_fft, axis=-1)[:, :n]
+
+
+@pytest.fixture(scope="session")
+def nominal() -> RigModel:
+    """The model file's model: what inverts and iterates."""
+    return load_model("mid_size_tractor")
+
+
+@pytest.fixture(scope="session")
+def truth(nominal: RigModel) -> RigModel:
+    """The rig as it really is: 12-20 % away from the model file."""
+    return scale_parameters(nominal, name="rig truth", **TRUTH_FACTORS)
+
+
+@pytest.fixture(scope="session")
+def target_run(truth: RigModel) -> tuple[TimeHistory, TimeHistory]:
+    """``(target, full response)`` of a 20 s merry-go-round with 6 cm obstacles."""
+    return make_target(truth)
+
+
+@pytest.fixture(scope="session")
+def target(target_run: tuple[TimeHistory, TimeHistory]) -> TimeHistory:
+    """The 20 s target: hub accelerations acc_z_*, acc_y_* in m/s^2 at 1024 Hz."""
+    return target_run[0]
+
+
+@pytest.fixture(scope="session")
+def converged_session_folder(tmp_path_factory: pytest.TempPathFactory, nominal: RigModel,
+                             truth: RigModel, target: TimeHistory) -> Path:
+    """A session iterated on the truth rig until it stopped (read-only: copy to change it)."""
+    from rigdrive.iteration import IterationSettings
+    from rigdrive.rigs import SimulatedRig
+    from rigdrive.session import Session
+
+    folder = tmp_path_factory.mktemp("converged") / "session"
+    session = Session.create(folder, nominal, target, IterationSettings(max_iterations=8))
+    session.run(SimulatedRig(truth, seed=RIG_SEED))
+    return folder
+
+
+@pytest.fixture
+def converged_session_copy(converged_session_folder: Path, tmp_path: Path) -> Path:
+    """A private copy of the converged session folder."""
+    copy = tmp_path / "session"
+    shutil.copytree(converged_session_folder, copy)
+    return copy
