@@ -3,11 +3,14 @@ on it, and a session iterated on it to convergence.
 
 The expensive things are session-scoped: the truth model, a 20 s merry-go-round target with
 lift-off, and one converged session folder (tests that change a session copy it first).
+Helpers are handed out as fixtures too (``make_target``, ``random_drive``, ``play_linear``):
+test modules do not import this file (several folders have a ``conftest.py``).
 """
 
 from __future__ import annotations
 
 import shutil
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -24,12 +27,12 @@ TARGET_SEED = 1  # sensor noise of the run that made the target
 RIG_SEED = 3  # sensor noise of the rig the iteration runs on
 
 
-def acceleration_channels(history: TimeHistory) -> TimeHistory:
+def _acceleration_channels(history: TimeHistory) -> TimeHistory:
     """The hub accelerations of a simulated rig's response (what a field file holds)."""
     return history.select([n for n in history.names if n.startswith("acc_")])
 
 
-def make_target(truth: RigModel, duration: float = TARGET_SECONDS, *,
+def _make_target(truth: RigModel, duration: float = TARGET_SECONDS, *,
                 obstacle_height: float = 0.06) -> tuple[TimeHistory, TimeHistory]:
     """A field-like target: a merry-go-round track played on the truth rig.
 
@@ -41,10 +44,10 @@ def make_target(truth: RigModel, duration: float = TARGET_SECONDS, *,
 
     response = SimulatedRig(truth, seed=TARGET_SEED).play(
         track_drive(truth, duration, obstacle_height=obstacle_height))
-    return acceleration_channels(response), response
+    return _acceleration_channels(response), response
 
 
-def random_drive(fs: float, duration: float, *, rms: float = 0.002,
+def _random_drive(fs: float, duration: float, *, rms: float = 0.002,
                  band: tuple[float, float] = (0.5, 50.0), seed: int = 0,
                  taper: float = 2.0) -> np.ndarray:
     """Four independent random drives (4, n): flat spectrum inside ``band``, tapered, of a
@@ -59,7 +62,7 @@ def random_drive(fs: float, duration: float, *, rms: float = 0.002,
     return drive * (rms / drive.std(axis=-1, keepdims=True))
 
 
-def play_linear(model: RigModel, drive: np.ndarray) -> np.ndarray:
+def _play_linear(model: RigModel, drive: np.ndarray) -> np.ndarray:
     """Hub vertical accelerations (4, n) of the linear rig model for a drive (4, n).
 
     Frequency domain, zero-padded to at least twice the length so that the circular
@@ -77,6 +80,24 @@ def play_linear(model: RigModel, drive: np.ndarray) -> np.ndarray:
 
 
 @pytest.fixture(scope="session")
+def make_target() -> Callable[..., tuple[TimeHistory, TimeHistory]]:
+    """``make_target(truth, duration=20, *, obstacle_height=0.06) -> (target, response)``."""
+    return _make_target
+
+
+@pytest.fixture(scope="session")
+def random_drive() -> Callable[..., np.ndarray]:
+    """``random_drive(fs, duration, *, rms=0.002, band=(0.5, 50), seed=0, taper=2)``."""
+    return _random_drive
+
+
+@pytest.fixture(scope="session")
+def play_linear() -> Callable[[RigModel, np.ndarray], np.ndarray]:
+    """``play_linear(model, drive) -> hub vertical accelerations`` of the linear model."""
+    return _play_linear
+
+
+@pytest.fixture(scope="session")
 def nominal() -> RigModel:
     """The model file's model: what inverts and iterates."""
     return load_model("mid_size_tractor")
@@ -91,7 +112,7 @@ def truth(nominal: RigModel) -> RigModel:
 @pytest.fixture(scope="session")
 def target_run(truth: RigModel) -> tuple[TimeHistory, TimeHistory]:
     """``(target, full response)`` of a 20 s merry-go-round with 6 cm obstacles."""
-    return make_target(truth)
+    return _make_target(truth)
 
 
 @pytest.fixture(scope="session")
