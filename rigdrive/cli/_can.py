@@ -32,9 +32,11 @@ _fd = click.option("--fd", is_flag=True, help="Use the CAN FD frames.")
 @_fd
 @click.option("--seed", type=int, default=None,
               help="Seed of the in-process simulated rig (--interface virtual).")
+@click.option("--view", is_flag=True,
+              help="Show setpoints, feedback and the rig's buffer live in a window.")
 def stream(drive_path: Path, model_path: str, interface: str | None, channel: str | None,
            bitrate: int | None, log_path: Path | None, record_path: Path | None, fd: bool,
-           seed: int | None) -> None:
+           seed: int | None, view: bool) -> None:
     """Stream DRIVE to a rig over CAN (with --interface virtual, to a simulated rig here)."""
     import sys
 
@@ -54,7 +56,11 @@ def stream(drive_path: Path, model_path: str, interface: str | None, channel: st
 
         rig = CanRig(model, interface=interface, channel=channel, bitrate=bitrate,
                      log=log_path, fd=fd, seed=seed, progress=progress)
-        response = rig.play(drive)
+        if view:
+            from rigdrive.gui import stream_with_viewer
+            response = stream_with_viewer(rig, drive)
+        else:
+            response = rig.play(drive)
     result = rig.last_result
     assert result is not None
     click.echo(f"streamed {result.samples_sent} samples in {result.frames_sent} frames; "

@@ -179,16 +179,19 @@ class StreamWindow(QtWidgets.QMainWindow):
             {w: np.empty(0) for w in WHEELS}, {w: np.empty(0) for w in WHEELS},
             {w: np.empty(0) for w in WHEELS}, {w: np.empty(0) for w in WHEELS})
         self.status = QtWidgets.QLabel("waiting for the rig")
+        self.outcome = QtWidgets.QLabel()
+        self.outcome.setStyleSheet("QLabel { font-weight: bold; }")
         self.setpoint_curves: dict[str, pg.PlotDataItem] = {}
         self.feedback_curves: dict[str, pg.PlotDataItem] = {}
         central = QtWidgets.QWidget()
         layout = QtWidgets.QVBoxLayout(central)
         layout.addWidget(self.status)
+        layout.addWidget(self.outcome)
         stroke_pen = pg.mkPen((214, 39, 40), style=QtCore.Qt.PenStyle.DashLine)
         first: pg.PlotWidget | None = None
         for wheel in WHEELS:
             plot = pg.PlotWidget()
-            plot.setLabel("left", f"{wheel} (m)")
+            plot.setLabel("left", wheel, units="m")
             plot.showGrid(x=True, y=True, alpha=0.25)
             plot.getPlotItem().setDownsampling(auto=True, mode="peak")
             plot.getPlotItem().setClipToView(True)
@@ -245,8 +248,8 @@ class StreamWindow(QtWidgets.QMainWindow):
                 f"; drive {self.drive_samples} samples ({self.drive_samples / self.fs:g} s)")
 
     def show_outcome(self, text: str) -> None:
-        """Put the stream's outcome in the status line."""
-        self.status.setText(text)
+        """Show the stream's outcome below the live status line."""
+        self.outcome.setText(text)
 
     def closeEvent(self, event: QtGui.QCloseEvent) -> None:  # noqa: N802 (Qt's name)
         """Tell the caller that the user closed the window."""

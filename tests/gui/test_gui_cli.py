@@ -1,0 +1,51 @@
+"""``rigdrive view`` and ``rigdrive report`` from the command line."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from PySide6 import QtGui
+
+from rigdrive.cli import main
+
+
+def _run(args: list[str]) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "rigdrive", *args], capture_output=True,
+                          text=True, check=False)
+
+
+def test_view_screenshot_writes_a_png_of_the_size(run_session: Path, tmp_path: Path) -> None:
+    png = tmp_path / "shot.png"
+    done = _run(["view", str(run_session), "--screenshot", str(png), "--size", "1200", "800"])
+    assert done.returncode == 0, done.stderr
+    image = QtGui.QImage(str(png))
+    assert (image.width(), image.height()) == (1200, 800)
+
+
+def test_view_of_a_damaged_session_exits_2_with_one_line(session_copy: Path) -> None:
+    (session_copy / "iter_000" / "drive.csv").write_text("time,drive_FL\n0,0\n")
+    done = _run(["view", str(session_copy)])
+    assert done.returncode == 2
+    assert done.stderr.strip().splitlines() == [
+        f"rigdrive: error: {session_copy}: iter_000/drive.csv differs from its checksum "
+        "(changed or damaged since it was written)"]
+
+
+def test_report_writes_html(run_session: Path, tmp_path: Path,
+                            capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "report.html"
+    main(["report", str(run_session), "-o", str(out)])
+    assert capsys.readouterr().out.strip() == f"wrote {out}"
+    assert out.read_text().startswith("<!DOCTYPE html>")
+    assert not list(tmp_path.glob(".report.html.*"))
+
+
+def test_report_of_a_folder_being_written_exits_2(tmp_path: Path) -> None:
+    (tmp_path / "iter_000").mkdir()
+    with pytest.raises(SystemExit) as stopped:
+        main(["report", str(tmp_path), "-o", str(tmp_path / "r.html")])
+    assert stopped.value.code == 2
+    assert not (tmp_path / "r.html").exists()
