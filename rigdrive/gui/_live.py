@@ -66,7 +66,7 @@ class IterationWorker(QtCore.QThread):
 
 
 def run_with_viewer(session: Session, rig: RigBackend, on_step: StepCallback | None = None,
-                    *, exit_when_done: bool = False,
+                    *, exit_when_done: bool | None = None,
                     window: SessionWindow | None = None) -> StepResult:
     """Run ``session`` on ``rig`` with a window that refreshes after every iteration.
 
@@ -86,8 +86,9 @@ def run_with_viewer(session: Session, rig: RigBackend, on_step: StepCallback | N
         Called after each step with the iteration's entry and the loop's decision, in the
         worker thread (e.g. a progress bar).
     exit_when_done
-        Return as soon as the run ends, without waiting for the user (tests, scripts); the
-        window is closed.
+        Return as soon as the run ends, without waiting for the user (tests, scripts;
+        the window is closed). None: only where no user can see the window (Qt's
+        ``offscreen`` platform), so ``--view`` under ``QT_QPA_PLATFORM=offscreen`` returns.
     window
         Show the run in this window instead of a new one.
 
@@ -102,7 +103,9 @@ def run_with_viewer(session: Session, rig: RigBackend, on_step: StepCallback | N
         Whatever ended the run (e.g. :class:`~rigdrive.errors.DriveLimitError`), re-raised
         here once the worker has stopped.
     """
-    application()
+    app = application()
+    if exit_when_done is None:
+        exit_when_done = app.platformName() == "offscreen"
     view = window if window is not None else SessionWindow()
     view.show_session(session)
     if not view.isVisible():

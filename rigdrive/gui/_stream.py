@@ -301,7 +301,7 @@ class BusMonitor:
 
 
 def stream_with_viewer(rig: CanRig, drive: TimeHistory, *,
-                       exit_when_done: bool = False,
+                       exit_when_done: bool | None = None,
                        window: StreamWindow | None = None) -> TimeHistory:
     """Stream ``drive`` with ``rig`` and show setpoints, feedback and buffer level live.
 
@@ -316,8 +316,9 @@ def stream_with_viewer(rig: CanRig, drive: TimeHistory, *,
     drive
         The drive to stream.
     exit_when_done
-        Return as soon as the stream ends, without waiting for the user.
-    window
+        Return as soon as the stream ends, without waiting for the user (tests, scripts;
+        the window is closed). None: only where no user can see the window (Qt's
+        ``offscreen`` platform), so ``--view`` under ``QT_QPA_PLATFORM=offscreen`` returns.
         Show the stream in this window instead of a new one.
 
     Returns
@@ -331,7 +332,9 @@ def stream_with_viewer(rig: CanRig, drive: TimeHistory, *,
         As :meth:`rigdrive.can.CanRig.play`, re-raised once the worker has stopped; RigError
         also if the bus cannot be opened a second time for the monitor.
     """
-    application()
+    app = application()
+    if exit_when_done is None:
+        exit_when_done = app.platformName() == "offscreen"
     view = window if window is not None else StreamWindow(rig, drive)
     if not view.isVisible():
         view.resize(*DEFAULT_SIZE)
@@ -374,7 +377,7 @@ def stream_with_viewer(rig: CanRig, drive: TimeHistory, *,
         worker.wait()
         view.closed.disconnect(closed)
     # The monitor's last batch was posted just before the loop stopped: deliver it.
-    application().processEvents()
+    app.processEvents()
     if exit_when_done:
         view.close()
     if "error" in outcome:

@@ -9,7 +9,11 @@ from pathlib import Path
 import pytest
 from PySide6 import QtGui
 
+from drivefiles import TimeHistory, read_csv, write_csv
+from rig_models import RigModel
 from rigdrive.cli import main
+from rigdrive.session import Session
+from rigdrive.tracks import track_drive
 
 
 def _run(args: list[str]) -> subprocess.CompletedProcess[str]:
@@ -49,3 +53,25 @@ def test_report_of_a_folder_being_written_exits_2(tmp_path: Path) -> None:
         main(["report", str(tmp_path), "-o", str(tmp_path / "r.html")])
     assert stopped.value.code == 2
     assert not (tmp_path / "r.html").exists()
+
+
+def test_session_run_view_returns_offscreen(new_session: object) -> None:
+    assert callable(new_session)
+    session: Session = new_session(1)
+    done = _run(["session", "run", str(session.path), "--seed", "3", "--view"])
+    assert done.returncode == 0, done.stderr
+    reopened = Session.open(session.path)
+    assert reopened.state in ("converged", "stopped")
+    assert reopened.verdict is not None and reopened.verdict in done.stdout
+
+
+def test_stream_view_records_the_response(model: RigModel, tmp_path: Path) -> None:
+    drive: TimeHistory = track_drive(model, 2.0, obstacle_height=0.05)
+    write_csv(drive, tmp_path / "drive.csv")
+    record = tmp_path / "response.csv"
+    done = _run(["stream", str(tmp_path / "drive.csv"), "--model", "mid_size_tractor",
+                 "--interface", "virtual", "--channel", "rigdrive-gui-cli", "--seed", "1",
+                 "--view", "--record", str(record)])
+    assert done.returncode == 0, done.stderr
+    assert "underruns 0" in done.stderr
+    assert read_csv(record).n_samples == drive.n_samples

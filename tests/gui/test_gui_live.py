@@ -59,6 +59,15 @@ class _FailingRig(RigBackend):
         raise RigError("the rig's hydraulics are off")
 
 
+def test_offscreen_returns_without_the_user(
+        qtbot: QtBot, new_session: Callable[[int], Session], truth: RigModel) -> None:
+    """Nobody can close an offscreen window: by default the call returns when the run ends."""
+    window = SessionWindow()
+    qtbot.addWidget(window)
+    result = run_with_viewer(new_session(1), SimulatedRig(truth, seed=3), window=window)
+    assert result.stopped and window.isHidden()
+
+
 def test_an_error_in_the_run_is_raised_in_the_caller(
         qtbot: QtBot, new_session: Callable[[int], Session]) -> None:
     session = new_session(2)
@@ -76,6 +85,7 @@ def test_closing_the_window_returns_once_the_run_ends(
     qtbot.addWidget(window)
     # The user closes the window as soon as the first iteration shows: the run still ends.
     window.iteration_list.model().rowsInserted.connect(window.close)
-    result = run_with_viewer(session, SimulatedRig(truth, seed=3), window=window)
+    result = run_with_viewer(session, SimulatedRig(truth, seed=3), exit_when_done=False,
+                             window=window)
     assert result.stopped
     assert Session.open(session.path).state in ("converged", "stopped")
