@@ -258,16 +258,19 @@ def _metrics_tables(entries: Sequence[IterationEntry], series: Convergence,
     header = "".join(f"<th>{html.escape(c)}{' (control)' if c in CONTROL_CHANNELS else ''}</th>"
                      for c in series.channels)
     tables = []
-    for title, values, accepted, shown in (
-            ("Relative RMS error (%)", series.rms_error, lambda v: v <= tolerance,
-             lambda v: f"{100 * v:.2f}"),
-            ("Pseudo-damage ratio", series.damage_ratio, lambda v: band[0] <= v <= band[1],
-             lambda v: f"{v:.3f}")):
+    low, high = band
+    for title, shown, accepted in (
+            ("Relative RMS error (%)", [f"{100 * v:.2f}" for v in series.rms_error.ravel()],
+             series.rms_error <= tolerance),
+            ("Pseudo-damage ratio", [f"{v:.3f}" for v in series.damage_ratio.ravel()],
+             (series.damage_ratio >= low) & (series.damage_ratio <= high))):
+        texts = np.array(shown, dtype=object).reshape(accepted.shape)
         rows = []
         for column, iteration in enumerate(series.iterations):
             cells = "".join(
-                f"<td class=\"{_verdict_class(channel, accepted(v))}\">{shown(v)}</td>"
-                for channel, v in zip(series.channels, values[:, column], strict=True))
+                f"<td class=\"{_verdict_class(channel, bool(ok))}\">{text}</td>"
+                for channel, text, ok in zip(series.channels, texts[:, column],
+                                             accepted[:, column], strict=True))
             verdict = html.escape(by_iteration[int(iteration)].verdict or "")
             rows.append(f"<tr><th>{iteration}</th>{cells}<td class=\"text\">{verdict}</td></tr>")
         tables.append(f"<h3>{title}</h3>\n<table class=\"metrics\">\n<tr><th>iteration</th>"

@@ -44,10 +44,12 @@ class IterationWorker(QtCore.QThread):
         self.rig = rig
         self.on_step = on_step
 
-    def run(self) -> None:  # noqa: D102 (QThread's entry point)
+    def run(self) -> None:
+        """The thread's body (QThread's entry point)."""
         try:
             result = self.session.run(self.rig, on_step=self._step)
-        except BaseException as error:  # noqa: BLE001 -- handed to the GUI thread, re-raised there
+        # Anything that ends the run is handed to the GUI thread and re-raised there.
+        except BaseException as error:
             self.run_failed.emit(error)
             return
         self.run_finished.emit(result)

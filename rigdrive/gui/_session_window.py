@@ -294,8 +294,8 @@ class SessionWindow(QtWidgets.QMainWindow):
             f"best iteration: {best if best is not None else '-'}<br>"
             f"method: {settings.method}<br>"
             f"RMS tolerance: {100 * settings.rms_tolerance:g} %<br>"
-            f"damage band: {settings.damage_band[0]:g} – {settings.damage_band[1]:g}<br>"
-            f"control band: {settings.band[0]:g} – {settings.band[1]:g} Hz<br>"
+            f"damage band: {settings.damage_band[0]:g} to {settings.damage_band[1]:g}<br>"
+            f"control band: {settings.band[0]:g} to {settings.band[1]:g} Hz<br>"
             f"stroke: ± {1e3 * self.stroke:g} mm")
         self._update_convergence()
 
@@ -322,7 +322,7 @@ class SessionWindow(QtWidgets.QMainWindow):
         self.channel_list.blockSignals(True)
         self.channel_list.clear()
         self.channel_list.addItems(list(names))
-        row = list(names).index(previous) if previous in names else 0
+        row = list(names).index(previous) if previous is not None and previous in names else 0
         self.channel_list.setCurrentRow(row)
         self.channel_list.blockSignals(False)
 
@@ -393,8 +393,8 @@ class SessionWindow(QtWidgets.QMainWindow):
         """
         numbers = [e.iteration for e in self.entries]
         if iteration not in numbers:
-            raise InputError(f"no iteration {iteration} in the session; it has "
-                             f"{numbers[0] if numbers else '-'} to {numbers[-1] if numbers else '-'}")
+            held = f"{numbers[0]} to {numbers[-1]}" if numbers else "none"
+            raise InputError(f"no iteration {iteration} in the session; it has {held}")
         self.iteration_list.setCurrentRow(numbers.index(iteration))
 
     def default_iteration(self) -> int | None:
@@ -517,7 +517,7 @@ class SessionWindow(QtWidgets.QMainWindow):
 
     # -- Qt -------------------------------------------------------------------------------------
 
-    def closeEvent(self, event: QtGui.QCloseEvent) -> None:  # noqa: N802 (Qt's name)
+    def closeEvent(self, event: QtGui.QCloseEvent) -> None:
         """Tell listeners (a live run) that the user closed the window."""
         self.closed.emit()
         super().closeEvent(event)

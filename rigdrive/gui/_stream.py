@@ -242,16 +242,17 @@ class StreamWindow(QtWidgets.QMainWindow):
             trace.status_time = np.concatenate((trace.status_time, batch.status_time))
             trace.buffer_fill = np.concatenate((trace.buffer_fill, batch.buffer_fill))
             self.buffer_curve.setData(trace.status_time, trace.buffer_fill)
+            sent = max((int(a[-1]) + 1 for a in trace.setpoint_index.values() if a.size),
+                       default=0)
             self.status.setText(
-                f"buffer {int(trace.buffer_fill[-1])} samples; setpoints sent "
-                f"{int(max((a[-1] + 1 for a in trace.setpoint_index.values() if a.size), default=0))}"
-                f"; drive {self.drive_samples} samples ({self.drive_samples / self.fs:g} s)")
+                f"buffer {int(trace.buffer_fill[-1])} samples; setpoints sent {sent}; "
+                f"drive {self.drive_samples} samples ({self.drive_samples / self.fs:g} s)")
 
     def show_outcome(self, text: str) -> None:
         """Show the stream's outcome below the live status line."""
         self.outcome.setText(text)
 
-    def closeEvent(self, event: QtGui.QCloseEvent) -> None:  # noqa: N802 (Qt's name)
+    def closeEvent(self, event: QtGui.QCloseEvent) -> None:
         """Tell the caller that the user closed the window."""
         self.closed.emit()
         super().closeEvent(event)
@@ -267,9 +268,11 @@ class _StreamWorker(QtCore.QThread):
         self.drive = drive
 
     def run(self) -> None:
+        """The thread's body (QThread's entry point)."""
         try:
             response = self.rig.play(self.drive)
-        except BaseException as error:  # noqa: BLE001 -- handed to the GUI thread, re-raised there
+        # Anything that ends the run is handed to the GUI thread and re-raised there.
+        except BaseException as error:
             self.failed.emit(error)
             return
         self.played.emit(response)
