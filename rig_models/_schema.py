@@ -133,8 +133,14 @@ def _vector(table: Mapping[str, Any], key: str, where: str, source: str, *,
     value = table[key]
     if not isinstance(value, list) or len(value) != 3:
         raise ModelFileError(f"{source}: '{where}{key}' must be a list of three numbers, got {value!r}")
-    parts = {str(i): v for i, v in enumerate(value)}
-    numbers = [_number(parts, str(i), f"{where}{key}[", source, positive=positive) for i in range(3)]
+    numbers = []
+    for i, item in enumerate(value):
+        name = f"{where}{key}[{i}]"
+        if isinstance(item, bool) or not isinstance(item, int | float) or not math.isfinite(item):
+            raise ModelFileError(f"{source}: '{name}' must be a finite number, got {item!r}")
+        if positive and item <= 0:
+            raise ModelFileError(f"{source}: '{name}' must be positive, got {item:g}")
+        numbers.append(float(item))
     return (numbers[0], numbers[1], numbers[2])
 
 

@@ -82,24 +82,24 @@ class PairSpectra:
     response: FloatArray  # tr S_rr per frequency (n_f,)
 
     @classmethod
-    def from_pairs(cls, pairs: Sequence[tuple[FloatArray, FloatArray]], fs: float,
-                   band: tuple[float, float], resolution: float = 0.25) -> PairSpectra:
-        """Estimate from ``(drive, response)`` pairs of (4, n) arrays (control channels)."""
-        nperseg = min(int(2 ** np.ceil(np.log2(fs / resolution))),
-                      min(d.shape[1] for d, _ in pairs))
-        total_dd = total_rd = total_rr = None
-        for drive, response in pairs:
-            f, s_dd = signal.csd(drive[:, None, :], drive[None, :, :], fs=fs, nperseg=nperseg)
-            _, s_rd = signal.csd(drive[None, :, :], response[:, None, :], fs=fs, nperseg=nperseg)
-            _, s_rr = signal.welch(response, fs=fs, nperseg=nperseg)
-            total_dd = s_dd if total_dd is None else total_dd + s_dd
-            total_rd = s_rd if total_rd is None else total_rd + s_rd
-            total_rr = s_rr.sum(axis=0) if total_rr is None else total_rr + s_rr.sum(axis=0)
-        assert total_dd is not None and total_rd is not None and total_rr is not None
+    def from_pair(cls, drive: FloatArray, response: FloatArray, fs: float,
+                  band: tuple[float, float], resolution: float = 0.25) -> PairSpectra:
+        """Estimate from one ``(drive, response)`` pair of (4, n) arrays (control channels)."""
+        nperseg = min(int(2 ** np.ceil(np.log2(fs / resolution))), drive.shape[1])
+        f, s_dd = signal.csd(drive[:, None, :], drive[None, :, :], fs=fs, nperseg=nperseg)
+        _, s_rd = signal.csd(drive[None, :, :], response[:, None, :], fs=fs, nperseg=nperseg)
+        _, s_rr = signal.welch(response, fs=fs, nperseg=nperseg)
         inside = (f >= band[0]) & (f <= band[1])
         # csd(x, y) = E[conj(X) Y]: with x = drive[j], y = response[i] that is E[R_i D_j^*].
-        return cls(f[inside], np.moveaxis(total_dd, -1, 0)[inside].conj(),
-                   np.moveaxis(total_rd, -1, 0)[inside], total_rr[inside])
+        return cls(f[inside], np.moveaxis(s_dd, -1, 0)[inside].conj(),
+                   np.moveaxis(s_rd, -1, 0)[inside], s_rr.sum(axis=0)[inside])
+
+    def __add__(self, other: PairSpectra) -> PairSpectra:
+        """Pooled spectra of two sets of pairs (same frequencies)."""
+        if not np.array_equal(self.frequencies, other.frequencies):
+            raise ValueError("pair spectra on different frequency grids cannot be pooled")
+        return PairSpectra(self.frequencies, self.drive + other.drive,
+                           self.cross + other.cross, self.response + other.response)
 
     def residual_power(self, response_model: ComplexArray) -> FloatArray:
         """``tr E[(r - G d)(r - G d)^H]`` per frequency for ``G`` (n_f, 4, 4)."""
@@ -128,7 +128,8 @@ class CalibrationResult:
 
 
 def calibrate(model: RigModel, spectra: PairSpectra,
-              parameters: Sequence[str] = PARAMETERS) -> CalibrationResult:
+              parameters: Sequence[str] = PARAMETERS,
+              start: dict[str, float] | None = None) -> CalibrationResult:
     """Fit the model's physical parameters to measured pair spectra.
 
     Parameters
@@ -139,6 +140,9 @@ def calibrate(model: RigModel, spectra: PairSpectra,
         Pooled spectra of the iteration's drive/response pairs.
     parameters
         Which of :data:`PARAMETERS` to fit (actuator ones are skipped without an actuator).
+    start
+        Where the search starts (the previous calibration of the same iteration); the
+        prior stays centred on the model file.
 
     Returns
     -------
@@ -164,10 +168,10 @@ def calibrate(model: RigModel, spectra: PairSpectra,
         power = spectra.residual_power(drive_frequency_response(model_at(x), f))
         return np.concatenate([np.sqrt(power / total), prior_weight * x / sigma])
 
-    x0 = np.zeros(len(names))
-    before = float(np.sum(whitened(x0)[: f.size] ** 2))
+    before = float(np.sum(whitened(np.zeros(len(names)))[: f.size] ** 2))
+    x0 = np.clip([(start or {}).get(n, 0.0) for n in names], lower, upper)
     solution = optimize.least_squares(whitened, x0, bounds=(lower, upper), x_scale=sigma,
-                                      diff_step=1e-4, max_nfev=200)
+                                      diff_step=1e-4, ftol=1e-6, xtol=1e-6, max_nfev=100)
     after_power = spectra.residual_power(drive_frequency_response(model_at(solution.x), f))
     after = float(after_power.sum() / total)
     values = dict(zip(names, (float(v) for v in solution.x), strict=True))

@@ -185,10 +185,22 @@ class CalibratedInverse(LearningOperator):
         self._confidence_scale = confidence_scale
         self._inverter = Inverter(model, settings)
         self.calibration: CalibrationResult | None = None
+        self._spectra: list[tuple[float, PairSpectra]] = []  # (fingerprint, spectra) per pair
 
     def learn(self, pairs: Sequence[tuple[FloatArray, FloatArray]]) -> None:
-        spectra = PairSpectra.from_pairs(pairs, self._inverter.fs, self._settings.band)
-        self.calibration = calibrate(self._model, spectra)
+        """Calibrate on every pair so far (spectra of pairs seen before are kept)."""
+        fs, band = self._inverter.fs, self._settings.band
+        for i, (drive, response) in enumerate(pairs):
+            fingerprint = float(np.sum(np.abs(drive))) + float(np.sum(np.abs(response)))
+            if i < len(self._spectra) and self._spectra[i][0] == fingerprint:
+                continue
+            del self._spectra[i:]
+            self._spectra.append((fingerprint, PairSpectra.from_pair(drive, response, fs, band)))
+        pooled = self._spectra[0][1]
+        for _, spectra in self._spectra[1:]:
+            pooled = pooled + spectra
+        start = self.calibration.parameters if self.calibration is not None else None
+        self.calibration = calibrate(self._model, pooled, start=start)
         self._inverter = Inverter(self.calibration.model, self._settings)
 
     def gain_curve(self) -> tuple[FloatArray, FloatArray]:
@@ -331,7 +343,7 @@ def measure_frf(rig: RigBackend, model: RigModel, settings: IterationSettings, *
     drive = pink_noise_drive(int(duration * fs), fs, rms, settings.band, seed)
     history = TimeHistory(drive, fs, DRIVE_CHANNELS, ("m",) * 4, {"kind": "frf excitation"})
     response = rig.play(history).select(CONTROL_CHANNELS).values
-    spectra = PairSpectra.from_pairs([(drive, response)], fs, settings.band)
+    spectra = PairSpectra.from_pair(drive, response, fs, settings.band)
     h1 = spectra.cross @ np.linalg.inv(spectra.drive)
     return spectra.frequencies, h1
 
