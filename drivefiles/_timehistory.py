@@ -51,7 +51,8 @@ class TimeHistory:
         if values.ndim == 1:
             values = values[np.newaxis, :]
         if values.ndim != 2:
-            raise DriveFileError(f"values must be 2-D (channels, samples), got shape {values.shape}")
+            raise DriveFileError(
+                f"values must be 2-D (channels, samples), got shape {values.shape}")
         names = tuple(str(n) for n in self.names)
         if len(names) != values.shape[0]:
             raise DriveFileError(
@@ -110,7 +111,8 @@ class TimeHistory:
         DriveFileError
             If there is no channel of that name.
         """
-        return self.values[self.index(name)]
+        row: FloatArray = self.values[self.index(name)]
+        return row
 
     def index(self, name: str) -> int:
         """Return the row of channel ``name``.
@@ -229,7 +231,8 @@ def sample_rate_from_time(time: npt.ArrayLike, tolerance: float = 1e-3) -> float
     step = (t[-1] - t[0]) / (t.size - 1)
     if step <= 0 or np.any(steps <= 0):
         first = int(np.argmax(steps <= 0))
-        raise DriveFileError(f"time is not strictly increasing at sample {first + 1} (t = {t[first + 1]:g} s)")
+        raise DriveFileError(
+            f"time is not strictly increasing at sample {first + 1} (t = {t[first + 1]:g} s)")
     deviation = np.abs(steps - step) / step
     worst = int(np.argmax(deviation))
     if deviation[worst] > tolerance:

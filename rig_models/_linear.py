@@ -148,10 +148,10 @@ def static_wheel_loads(model: RigModel) -> dict[str, float]:
 def _first_order(rig: LinearRig, with_tyres: bool) -> tuple[FloatArray, FloatArray]:
     stiffness = rig.stiffness + (rig.tyre_stiffness_matrix if with_tyres else 0.0)
     damping = rig.damping + (rig.tyre_damping_matrix if with_tyres else 0.0)
-    inverse_mass = np.linalg.inv(rig.mass)
+    inverse_mass = np.asarray(np.linalg.inv(rig.mass), dtype=np.float64)
     n = len(COORDINATES)
-    a = np.block([[np.zeros((n, n)), np.eye(n)],
-                  [-inverse_mass @ stiffness, -inverse_mass @ damping]])
+    a: FloatArray = np.block([[np.zeros((n, n)), np.eye(n)],
+                              [-inverse_mass @ stiffness, -inverse_mass @ damping]])
     return a, inverse_mass
 
 
@@ -216,7 +216,8 @@ def actuator_response(model: RigModel, frequencies: npt.ArrayLike) -> ComplexArr
         return np.ones(f.shape, dtype=np.complex128)
     s = 2j * np.pi * f
     wn = 2 * np.pi * actuator.natural_frequency
-    return wn**2 / (s**2 + 2 * actuator.damping_ratio * wn * s + wn**2) * np.exp(-s * actuator.delay)
+    loop = wn**2 / (s**2 + 2 * actuator.damping_ratio * wn * s + wn**2)
+    return np.asarray(loop * np.exp(-s * actuator.delay), dtype=np.complex128)
 
 
 def drive_frequency_response(model: RigModel, frequencies: npt.ArrayLike,

@@ -132,7 +132,8 @@ def _vector(table: Mapping[str, Any], key: str, where: str, source: str, *,
         raise ModelFileError(f"{source}: missing required key '{where}{key}'")
     value = table[key]
     if not isinstance(value, list) or len(value) != 3:
-        raise ModelFileError(f"{source}: '{where}{key}' must be a list of three numbers, got {value!r}")
+        raise ModelFileError(
+            f"{source}: '{where}{key}' must be a list of three numbers, got {value!r}")
     numbers = []
     for i, item in enumerate(value):
         name = f"{where}{key}[{i}]"
@@ -161,7 +162,8 @@ def _reject_unknown(table: Mapping[str, Any], where: str, source: str, allowed: 
     unknown = sorted(set(table) - allowed)
     if unknown:
         raise ModelFileError(
-            f"{source}: unknown key '{where}{unknown[0]}'; allowed here: {', '.join(sorted(allowed))}"
+            f"{source}: unknown key '{where}{unknown[0]}'; "
+            f"allowed here: {', '.join(sorted(allowed))}"
         )
 
 
@@ -276,7 +278,7 @@ def _check_geometry(wheels: Mapping[str, Wheel], axle: FrontAxle, source: str) -
 def _lateral_bars(value: Any, source: str) -> tuple[LateralBar, ...]:
     if not isinstance(value, list):
         raise ModelFileError(f"{source}: 'rig.lateral_bars' must be an array of tables")
-    bars = []
+    bars: list[LateralBar] = []
     for i, table in enumerate(value):
         where = f"rig.lateral_bars[{i}]."
         if not isinstance(table, dict):

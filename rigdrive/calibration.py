@@ -106,7 +106,8 @@ class PairSpectra:
         g_sdd_gh = np.einsum("fij,fjk,fik->f", response_model, self.drive,
                              response_model.conj()).real
         g_sdr = np.einsum("fij,fji->f", response_model, self.cross.conj().transpose(0, 2, 1))
-        return np.maximum(self.response - 2 * g_sdr.real + g_sdd_gh, 0.0)
+        power: FloatArray = np.maximum(self.response - 2 * g_sdr.real + g_sdd_gh, 0.0)
+        return power
 
 
 @dataclass(frozen=True)

@@ -66,7 +66,8 @@ def demo_rig_model(model: RigModel) -> RigModel:
     return scale_parameters(model, name=f"{model.name} (the demo's real rig)", **RIG_ERRORS)
 
 
-def make_target(model: RigModel, duration: float, seed: int = 1) -> tuple[TimeHistory, dict[str, float]]:
+def make_target(model: RigModel, duration: float,
+                seed: int = 1) -> tuple[TimeHistory, dict[str, float]]:
     """The demo's field target: the merry-go-round played on the demo's real rig.
 
     Returns
@@ -199,12 +200,12 @@ def _plots(result: DemoResult, out: Path) -> list[Path]:
     plt.close(figure)
 
     figure, (left, right) = plt.subplots(1, 2, figsize=(13, 5))
-    entries = [e for e in session.entries if e.metrics]
+    measured = [(e.iteration, e.metrics) for e in session.entries if e.metrics]
     for name in CONTROL_CHANNELS:
-        left.semilogy([e.iteration for e in entries],
-                      [100 * e.metrics[name]["rms_error"] for e in entries], "o-", label=name)
-        right.plot([e.iteration for e in entries],
-                   [e.metrics[name]["damage_ratio"] for e in entries], "o-", label=name)
+        left.semilogy([k for k, _ in measured],
+                      [100 * m[name]["rms_error"] for _, m in measured], "o-", label=name)
+        right.plot([k for k, _ in measured],
+                   [m[name]["damage_ratio"] for _, m in measured], "o-", label=name)
     labels = {"rigdrive": "rigdrive (max channel)", "frf": "classic FRF (max channel)",
               "model": "paper's loop (max channel)"}
     styles = {"rigdrive": "k-", "frf": "r--", "model": "m:"}

@@ -132,7 +132,7 @@ def predicted_pan(drive: TimeHistory, model: RigModel) -> FloatArray:
     if actuator is None:
         return drive.values
     wn = 2 * np.pi * actuator.natural_frequency
-    poles = np.roots([1.0, 2 * actuator.damping_ratio * wn, wn**2])
+    poles = [complex(p) for p in np.roots([1.0, 2 * actuator.damping_ratio * wn, wn**2])]
     sos = _bilinear_sos([], poles, wn**2, drive.fs)
     return np.asarray(signal.sosfilt(sos, drive.values, axis=-1), dtype=np.float64)
 
@@ -194,7 +194,7 @@ def step_within_limits(base: TimeHistory, step: FloatArray, model: RigModel, *,
     is long because ``alpha`` itself must not add velocity: ``alpha' step`` is a velocity.
     """
     alpha = np.ones_like(step)
-    half = max(1, int(round(window * base.fs / 2)))
+    half = max(1, round(window * base.fs / 2))
     bump = np.hanning(2 * half + 1)
     drive = base.with_values(base.values + step)
     for attempt in range(passes):
@@ -212,7 +212,7 @@ def step_within_limits(base: TimeHistory, step: FloatArray, model: RigModel, *,
 def cosine_taper(n_samples: int, fs: float, duration: float) -> FloatArray:
     """A window that rises from 0 to 1 over ``duration`` seconds and falls back at the end."""
     window = np.ones(n_samples)
-    n_fade = min(int(round(duration * fs)), n_samples // 2)
+    n_fade = min(round(duration * fs), n_samples // 2)
     if n_fade > 0:
         ramp = 0.5 * (1.0 - np.cos(np.pi * np.arange(n_fade) / n_fade))
         window[:n_fade] = ramp
@@ -251,7 +251,7 @@ class Inverter:
         self.model = model
         self.settings = settings or InversionSettings()
         self.fs = float(model.rig.sample_rate)
-        low, high = self.settings.band
+        _low, high = self.settings.band
         if self.settings.lowpass_corner >= 0.45 * self.fs:
             raise InputError(
                 f"band upper edge {high:g} Hz leaves no room for a roll-off below the Nyquist "
@@ -348,7 +348,7 @@ class Inverter:
     def _flights(self, force: FloatArray) -> npt.NDArray[np.bool_]:
         """Where each wheel is off its pan, (4, n) bool, from the dynamic tyre forces."""
         flying = force < (1.0 - self.flight_threshold) * self._force_floor
-        gap = int(round(self.flight_gap * self._fs_core))
+        gap = round(self.flight_gap * self._fs_core)
         for row in np.nonzero(flying.any(axis=1))[0]:
             starts, stops = _intervals(flying[row])
             for stop, start in zip(stops[:-1], starts[1:], strict=True):

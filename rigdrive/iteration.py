@@ -29,7 +29,6 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from scipy import signal
 
 from drivefiles import TimeHistory
 from rig_models import RigModel
@@ -209,7 +208,7 @@ class CalibratedInverse(LearningOperator):
             raise InputError("no calibration yet: learn from a drive/response pair first")
         f = self.calibration.frequencies
         delta = self.calibration.relative_error
-        width = max(1, int(round(1.0 / max(f[1] - f[0], 1e-9))))
+        width = max(1, round(1.0 / max(f[1] - f[0], 1e-9)))
         smooth = np.convolve(delta, np.ones(width) / width, mode="same")
         return f, 1.0 / (1.0 + (smooth / self._confidence_scale) ** 2)
 
@@ -230,7 +229,7 @@ class CalibratedInverse(LearningOperator):
     def describe(self) -> dict[str, Any]:
         if self.calibration is None:
             return {}
-        f, gain = self.gain_curve()
+        _f, gain = self.gain_curve()
         return {
             "calibration_factors": self.calibration.factors(),
             "unexplained_before": self.calibration.unexplained_before,
@@ -284,7 +283,7 @@ class FrfInverse(LearningOperator):
         window = cosine_taper(n, self._fs, self._settings.taper)
         n_fft = int(2 ** np.ceil(np.log2(2 * n)))
         spectrum = np.fft.rfft(accelerations * window, n_fft, axis=-1)
-        f = np.fft.rfftfreq(n_fft, 1.0 / self._fs)
+        f = np.asarray(np.fft.rfftfreq(n_fft, 1.0 / self._fs), dtype=np.float64)
         inverse = np.stack([
             np.stack([_interpolate_complex(f, self.frequencies, self._inverse[:, i, j])
                       for j in range(4)]) for i in range(4)
@@ -326,7 +325,8 @@ def pink_noise_drive(n_samples: int, fs: float, rms: float, band: tuple[float, f
     spectrum = (rng.standard_normal((4, f.size)) + 1j * rng.standard_normal((4, f.size))) * shape
     noise = np.fft.irfft(spectrum, n_fft, axis=-1)[:, :n_samples]
     noise *= cosine_taper(n_samples, fs, 1.0)
-    return noise * (rms / noise.std(axis=-1, keepdims=True))
+    scaled: FloatArray = noise * (rms / noise.std(axis=-1, keepdims=True))
+    return scaled
 
 
 def measure_frf(rig: RigBackend, model: RigModel, settings: IterationSettings, *,
@@ -511,8 +511,8 @@ class DriveIteration:
         Judged between the fades: the drive is brought to rest over ``taper`` seconds at
         either end by design, so what the target does there cannot be asked of the rig.
         """
-        span = slice(int(round(self.settings.taper * self.target.fs)),
-                     self.target.n_samples - int(round(self.settings.taper * self.target.fs)))
+        span = slice(round(self.settings.taper * self.target.fs),
+                     self.target.n_samples - round(self.settings.taper * self.target.fs))
         channels = [n for n in self.target.names if n in response.names]
         inner_target = self.target.with_values(self.target.values[:, span])
         inner_response = response.select(channels)

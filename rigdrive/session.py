@@ -197,7 +197,8 @@ class Session:
     @property
     def manifest(self) -> dict[str, Any]:
         """A copy of the manifest."""
-        return json.loads(json.dumps(self._manifest))
+        copy: dict[str, Any] = json.loads(json.dumps(self._manifest))
+        return copy
 
     @property
     def model(self) -> RigModel:
@@ -218,7 +219,8 @@ class Session:
     @property
     def verdict(self) -> str | None:
         """The final verdict, once the session stopped."""
-        return self._manifest["verdict"]
+        verdict = self._manifest["verdict"]
+        return None if verdict is None else str(verdict)
 
     @property
     def entries(self) -> list[IterationEntry]:
@@ -246,7 +248,8 @@ class Session:
     @property
     def best_iteration(self) -> int | None:
         """The measured iteration with the smallest max control-channel RMS error."""
-        return self._manifest["best_iteration"]
+        best = self._manifest["best_iteration"]
+        return None if best is None else int(best)
 
     def status(self) -> list[dict[str, Any]]:
         """Per measured iteration, the object ``session step --json`` printed for it."""

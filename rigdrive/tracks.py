@@ -48,7 +48,7 @@ def merry_go_round_profile(length: float, *, obstacle_height: float = 0.08,
     """
     rng = np.random.default_rng(seed)
     n = int(length / spatial_step)
-    x = np.arange(n) * spatial_step
+    x: FloatArray = np.arange(n, dtype=np.float64) * spatial_step
     # Roughness: ISO 8608 displacement PSD Gd(n) = Gd(n0) (n / n0)^-2, drawn in frequency.
     wavenumber = np.fft.rfftfreq(n, spatial_step)
     density = np.zeros_like(wavenumber)
@@ -91,7 +91,7 @@ def track_drive(model: RigModel, duration: float, *, speed: float = 7.5 / 3.6,
     step = 0.01
     x, profiles = merry_go_round_profile(duration * speed + wheelbase + 1.0,
                                          spatial_step=step, seed=seed, **profile_options)
-    window = max(1, int(round(contact_length / step)))
+    window = max(1, round(contact_length / step))
     profiles = signal.convolve(profiles, np.ones((1, window)) / window, mode="same")
     t = np.arange(int(duration * fs)) / fs
     front_x = max(w.position[0] for w in model.wheels.values())

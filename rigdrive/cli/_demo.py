@@ -37,7 +37,7 @@ def demo(out: Path | None, duration: float, compare: bool, max_iter: int) -> Non
     bar.close()
     session = result.session
     channels = [c for c in session.target().names if c.startswith("acc_z")]
-    click.echo(f"\nlift-off in the target: "
+    click.echo("\nlift-off in the target: "
                + ", ".join(f"{w} {100 * f:.1f} %" for w, f in result.lift_off.items()))
     click.echo("\nrigdrive, per iteration (RMS error % and damage ratio per control channel):")
     click.echo(metrics_table(session.entries, channels))

@@ -26,13 +26,12 @@ def invert(target: Path, model_file: str, output: Path, band: tuple[float, float
     """
     import drivefiles
     from rig_models import load_model
-
     from rigdrive.cli._common import load_target
     from rigdrive.inverse import InversionSettings, Inverter
 
     rig_model = load_model(model_file)
     history, _ = load_target(target, rig_model, channel_map)
-    result = Inverter(rig_model, InversionSettings(tuple(band), taper)).invert(history)
+    result = Inverter(rig_model, InversionSettings((band[0], band[1]), taper)).invert(history)
     drive = result.require_within_limits()
     options = {}
     if output.suffix.lower() in (".rsp", ".drv", ".tim", ".rpc"):

@@ -15,7 +15,6 @@ def model() -> None:
 def info(model_file: str) -> None:
     """Static wheel loads, natural frequencies and damping ratios, and the rig's limits."""
     from rig_models import load_model, rig_modes, static_wheel_loads
-
     from rigdrive.cli._common import table
 
     rig_model = load_model(model_file)

@@ -37,15 +37,15 @@ def start(directory: Path, model_file: str, target: Path, channel_map: str | Non
           taper: float) -> None:
     """Create a session and write the first drive DIR/iter_000/drive.csv."""
     from rig_models import load_model
-
     from rigdrive.cli._common import load_target
     from rigdrive.iteration import IterationSettings
     from rigdrive.session import Session
 
     rig_model = load_model(model_file)
     settings = IterationSettings(method=method, gain=gain, max_iterations=max_iter,
-                                 rms_tolerance=rms_tolerance, damage_band=tuple(damage_band),
-                                 basquin_slope=slope, band=tuple(band), taper=taper)
+                                 rms_tolerance=rms_tolerance,
+                                 damage_band=(damage_band[0], damage_band[1]),
+                                 basquin_slope=slope, band=(band[0], band[1]), taper=taper)
     history, report = load_target(target, rig_model, channel_map)
     created = Session.create(directory, rig_model, history, settings,
                              target_source=str(target), target_report=report.as_dict(),
