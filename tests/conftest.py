@@ -9,7 +9,6 @@ test modules do not import this file (several folders have a ``conftest.py``).
 
 from __future__ import annotations
 
-import shutil
 from collections.abc import Callable
 from pathlib import Path
 
@@ -53,7 +52,7 @@ def _random_drive(fs: float, duration: float, *, rms: float = 0.002,
     """Four independent random drives (4, n): flat spectrum inside ``band``, tapered, of a
     given rms (m)."""
     rng = np.random.default_rng(seed)
-    n = int(round(duration * fs))
+    n = round(duration * fs)
     n_fft = 2 * n
     f = np.fft.rfftfreq(n_fft, 1.0 / fs)
     inside = (f >= band[0]) & (f <= band[1])
@@ -136,8 +135,19 @@ def converged_session_folder(tmp_path_factory: pytest.TempPathFactory, nominal: 
 
 
 @pytest.fixture
-def converged_session_copy(converged_session_folder: Path, tmp_path: Path) -> Path:
-    """A private copy of the converged session folder."""
-    copy = tmp_path / "session"
-    shutil.copytree(converged_session_folder, copy)
-    return copy
+def run_cli(capsys: pytest.CaptureFixture[str]) -> Callable[[list[str]], tuple[int, str, str]]:
+    """``run_cli(args) -> (exit code, stdout, stderr)`` through ``rigdrive.cli.main``."""
+    from rigdrive.cli import main
+
+    def run(args: list[str]) -> tuple[int, str, str]:
+        capsys.readouterr()
+        try:
+            main(args)
+            code = 0
+        except SystemExit as exc:
+            code = int(exc.code or 0)
+        captured = capsys.readouterr()
+        return code, captured.out, captured.err
+
+    return run
+

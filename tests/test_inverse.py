@@ -263,8 +263,8 @@ def test_require_within_limits_returns_a_safe_drive(random_drive: Drive,
                                                     play_linear: Play) -> None:
     model = MODELS["mid_size_tractor"]
     fs = model.rig.sample_rate
-    result = invert(accelerations(play_linear(model, random_drive(fs, 20.0, rms=0.001, band=(0.5, 20.0))), fs),
-                    model)
+    quiet = random_drive(fs, 20.0, rms=0.001, band=(0.5, 20.0))
+    result = invert(accelerations(play_linear(model, quiet), fs), model)
     assert result.within_limits and result.violations == ()
     assert result.require_within_limits() is result.drive
 
@@ -315,7 +315,7 @@ def test_a_wrong_rate_is_refused() -> None:
 
 
 def test_a_unit_that_is_not_an_acceleration_is_refused() -> None:
-    with pytest.raises(InputError, match="acc_z_FL.*'g'"):
+    with pytest.raises(InputError, match=r"acc_z_FL.*'g'"):
         invert(accelerations(_small_target(), 1024.0, unit="g"), MODELS["mid_size_tractor"])
     with pytest.raises(InputError, match="'m'"):
         invert(accelerations(_small_target(), 1024.0, unit="m"), MODELS["mid_size_tractor"])

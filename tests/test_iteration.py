@@ -3,6 +3,8 @@ named errors."""
 
 from __future__ import annotations
 
+import dataclasses
+import itertools
 from collections.abc import Callable
 
 import numpy as np
@@ -55,7 +57,7 @@ def assert_converges(model: RigModel, target: TimeHistory, truth: RigModel) -> N
     # The error falls run by run over the first three iterations (or until it converged).
     first_runs = history[:4]
     assert len(first_runs) >= 2
-    assert all(b < a for a, b in zip(first_runs, first_runs[1:], strict=False)), history
+    assert all(b < a for a, b in itertools.pairwise(first_runs)), history
     # Progress is reported once per run, in order.
     assert [k for k, _ in seen] == list(range(len(history)))
     assert seen[-1][1] is result
@@ -221,3 +223,27 @@ def test_a_second_response_to_the_same_drive_is_refused(
         single.record_response(response)
     with pytest.raises(InputError, match="first drive exists"):
         single.first_drive()
+
+
+def test_a_loop_restored_from_its_runs_decides_the_same_next_drive(
+        nominal: RigModel, truth: RigModel, target: TimeHistory) -> None:
+    """What a resumed session does: rebuild the loop from the stored runs and hand in the
+    last response. The next drive must be the one the uninterrupted loop made (restore()
+    promises the state "exactly what it was")."""
+    settings = IterationSettings(max_iterations=3, rms_tolerance=0.01)
+    uninterrupted, _ = run_iteration(nominal, target, SimulatedRig(truth, seed=RIG_SEED),
+                                     settings)
+    assert len(uninterrupted.records) == 3
+    last_response = uninterrupted.records[1].response
+    assert last_response is not None
+    stored = [uninterrupted.records[0],
+              dataclasses.replace(uninterrupted.records[1], response=None, metrics={})]
+    resumed = DriveIteration(nominal, target, settings)
+    resumed.restore(stored)
+    result = resumed.record_response(last_response)
+    assert result.next_drive is not None
+    expected = uninterrupted.records[2].drive.values
+    np.testing.assert_allclose(result.next_drive.values, expected, rtol=0,
+                               atol=1e-9 * np.abs(expected).max())
+    assert result.next_base == uninterrupted.records[2].base
+    assert result.next_gain_scale == uninterrupted.records[2].gain_scale

@@ -192,7 +192,7 @@ def test_a_step_killed_before_its_commit_leaves_the_manifest_and_can_be_run_agai
     assert manifest_bytes(fresh) == before
     reopened = Session.open(fresh)
     assert reopened.current.iteration == 0 and reopened.current.response is None
-    result, next_drive = reopened.step(response, iteration=0)
+    _, next_drive = reopened.step(response, iteration=0)
     assert next_drive == "iter_001/drive.csv"
     np.testing.assert_array_equal(reopened.drive(1).values, uninterrupted.drive(1).values)
     assert reopened.entries[0].metrics == uninterrupted.entries[0].metrics
@@ -313,13 +313,13 @@ def test_a_file_that_differs_from_its_checksum_is_refused_on_open(fresh: Path) -
     lines = text.splitlines()
     lines[5] = lines[5][:-1] + ("1" if lines[5][-1] != "1" else "2")
     drive.write_text("\n".join(lines) + "\n")
-    with pytest.raises(SessionError, match="iter_000/drive.csv differs from its checksum"):
+    with pytest.raises(SessionError, match=r"iter_000/drive\.csv differs from its checksum"):
         Session.open(fresh)
 
 
 def test_a_missing_file_is_refused_on_open(fresh: Path) -> None:
     (fresh / "target.csv").unlink()
-    with pytest.raises(SessionError, match="target.csv is missing"):
+    with pytest.raises(SessionError, match=r"target\.csv is missing"):
         Session.open(fresh)
 
 
