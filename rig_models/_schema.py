@@ -262,13 +262,14 @@ def _check_geometry(wheels: Mapping[str, Wheel], axle: FrontAxle, source: str) -
                 f"{source}: 'wheels.{left}.position' must lie left of (greater y than) "
                 f"'wheels.{right}.position' (y points left)"
             )
-    front_x = min(wheels["FL"].position[0], wheels["FR"].position[0])
-    rear_x = max(wheels["RL"].position[0], wheels["RR"].position[0])
-    if not front_x > 0 > rear_x:
-        raise ModelFileError(
-            f"{source}: front wheels must be ahead of the centre of gravity (x > 0) and rear "
-            f"wheels behind it (x < 0); got front x {front_x:g}, rear x {rear_x:g}"
-        )
+    for name, wheel in wheels.items():
+        ahead = name in FRONT_WHEELS
+        if (wheel.position[0] > 0) != ahead:
+            side = "ahead of" if ahead else "behind"
+            raise ModelFileError(
+                f"{source}: 'wheels.{name}.position' must lie {side} the centre of gravity "
+                f"(x {'>' if ahead else '<'} 0), got x = {wheel.position[0]:g}"
+            )
     if not wheels["FR"].position[1] < axle.pivot[1] < wheels["FL"].position[1]:
         raise ModelFileError(
             f"{source}: 'front_axle.pivot' must lie between the front wheels in y"

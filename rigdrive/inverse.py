@@ -222,6 +222,7 @@ def cosine_taper(n_samples: int, fs: float, duration: float) -> FloatArray:
 
 def _bilinear_sos(zeros: Sequence[complex], poles: Sequence[complex], gain: float,
                   fs: float) -> FloatArray:
+    """Bilinear transform of an analog zpk to second-order sections."""
     z, p, k = signal.bilinear_zpk(np.asarray(zeros), np.asarray(poles), gain, fs)
     return np.asarray(signal.zpk2sos(z, p, k), dtype=np.float64)
 
@@ -239,9 +240,9 @@ class Inverter:
     Notes
     -----
     Signals arrive at the rig's rate. The LTI core runs at an internal rate of
-    ``fs / decimation`` (still ten times the band's upper edge or more): the band ends far below
-    the controller's Nyquist frequency, and halving the samples halves the work. Decimation and
-    interpolation use ``resample_poly``'s linear-phase filters, flat over the band.
+    ``fs / decimation``, twenty times the band's upper edge or more: a controller much faster
+    than the band is decimated (``resample_poly``'s linear-phase filters, flat over the band),
+    which divides the work.
     """
 
     block_seconds = 256.0
@@ -258,7 +259,9 @@ class Inverter:
                 f"frequency of the rig's {self.fs:g} Hz; lower it to at most "
                 f"{0.45 * self.fs / 1.33:.4g} Hz"
             )
-        self.decimation = max(1, int(self.fs // (10 * high)))
+        # Bilinear filters warp frequency by (w T)^2 / 12: at twenty times the band's top
+        # that keeps the round trip inside 1 %; only faster controllers are decimated.
+        self.decimation = max(1, int(self.fs // (20 * high)))
         fs_core = self.fs / self.decimation
         self._fs_core = fs_core
         rig = linear_rig(model)
@@ -327,7 +330,7 @@ class Inverter:
         ])
         deflection_rate = (force - k * deflection) / c
         # The one derivative no filter output provides: u' by a fourth-order central
-        # difference (error (w T)^4 / 30, under 1e-3 at the band's edge).
+        # difference (error (w T)^4 / 30: 3e-4 at 50 Hz and 1024 Hz).
         deflection_accel = (_derivative(force, self._fs_core) - k * deflection_rate) / c
         pan = rig.hub_z @ q + deflection
         pan_rate = rig.hub_z @ qd + deflection_rate
@@ -433,10 +436,11 @@ class Inverter:
                 f"expected accelerations of shape (4, n) for {CONTROL_CHANNELS}, got {values.shape}"
             )
         window = cosine_taper(values.shape[1], self.fs, self.settings.taper)
-        drive = self._band_limited_inverse(values * window, unilateral)
-        _remove_linear_trend(drive)
-        drive *= window
-        return drive
+        # An offset or drift of the sensors must not become a pulse at the fades.
+        centred = values.copy()
+        _remove_linear_trend(centred)
+        drive = self._band_limited_inverse(centred * window, unilateral)
+        return _faded_without_trend(drive, window)
 
     def invert(self, target: TimeHistory,
                control_channels: Sequence[str] = CONTROL_CHANNELS) -> InversionResult:
@@ -508,6 +512,20 @@ def _remove_linear_trend(values: FloatArray) -> None:
     slope = (values @ t)[:, None] / max(float(t @ t), 1.0)
     values -= mean
     values -= slope * t
+
+
+def _faded_without_trend(values: FloatArray, window: FloatArray) -> FloatArray:
+    """``window * (values - a - b t)`` per row, with ``a, b`` chosen so that the faded result
+    has zero mean and no linear trend (and, by the window, rests at both ends)."""
+    n = values.shape[-1]
+    t = np.arange(n, dtype=np.float64) - (n - 1) / 2
+    faded = values * window
+    basis = np.vstack([window, window * t])  # what a and b add to the faded signal
+    gram = np.array([[basis[0].sum(), basis[1].sum()], [basis[0] @ t, basis[1] @ t]])
+    moments = np.vstack([faded.sum(axis=-1), faded @ t])  # (2, rows)
+    coefficients = np.linalg.solve(gram, moments)  # (2, rows)
+    result: FloatArray = faded - coefficients.T @ basis
+    return result
 
 
 def _advanced(values: FloatArray, samples: float) -> FloatArray:

@@ -146,6 +146,9 @@ class LearningOperator(abc.ABC):
         """What the operator learnt, JSON-ready (stored per iteration)."""
         return {}
 
+    def resume(self, state: dict[str, Any]) -> None:
+        """Take up a state :meth:`describe` gave (a resumed session); nothing by default."""
+
 
 class ModelInverse(LearningOperator):
     """The paper's operator: the model file's linear inverse, whatever the rig does."""
@@ -185,6 +188,7 @@ class CalibratedInverse(LearningOperator):
         self._inverter = Inverter(model, settings)
         self.calibration: CalibrationResult | None = None
         self._spectra: list[tuple[float, PairSpectra]] = []  # (fingerprint, spectra) per pair
+        self._start: dict[str, float] | None = None
 
     def learn(self, pairs: Sequence[tuple[FloatArray, FloatArray]]) -> None:
         """Calibrate on every pair so far (spectra of pairs seen before are kept)."""
@@ -198,7 +202,7 @@ class CalibratedInverse(LearningOperator):
         pooled = self._spectra[0][1]
         for _, spectra in self._spectra[1:]:
             pooled = pooled + spectra
-        start = self.calibration.parameters if self.calibration is not None else None
+        start = self.calibration.parameters if self.calibration is not None else self._start
         self.calibration = calibrate(self._model, pooled, start=start)
         self._inverter = Inverter(self.calibration.model, self._settings)
 
@@ -231,12 +235,19 @@ class CalibratedInverse(LearningOperator):
             return {}
         _f, gain = self.gain_curve()
         return {
+            "calibration_parameters": dict(self.calibration.parameters),
             "calibration_factors": self.calibration.factors(),
             "unexplained_before": self.calibration.unexplained_before,
             "unexplained_after": self.calibration.unexplained_after,
             "gain_min": float(gain.min()),
             "gain_median": float(np.median(gain)),
         }
+
+    def resume(self, state: dict[str, Any]) -> None:
+        """Start the next calibration where the stored one ended, as the run would have."""
+        parameters = state.get("calibration_parameters")
+        if parameters is not None:
+            self._start = {str(k): float(v) for k, v in parameters.items()}
 
 
 class FrfInverse(LearningOperator):
@@ -577,11 +588,13 @@ class DriveIteration:
                           f"{base.iteration} at gain {self.settings.effective_gain * scale:.3g}",
                           drive, scale, base.iteration, best.iteration, self.operator.describe())
 
-    def restore(self, records: Sequence[IterationRecord]) -> None:
+    def restore(self, records: Sequence[IterationRecord],
+                operator_state: dict[str, Any] | None = None) -> None:
         """Take over stored runs (a resumed session) instead of starting anew.
 
-        The operator learns from them again when the next drive is decided, so the state is
-        exactly what it was when the session stopped.
+        The operator learns from them again when the next drive is decided, starting from
+        ``operator_state`` (what the last decision's ``StepResult.operator`` held), so the
+        state is exactly what it was when the session stopped.
 
         Raises
         ------
@@ -594,6 +607,8 @@ class DriveIteration:
             if record.response is not None:
                 self.validate_response(record.response)
         self.records = list(records)
+        if operator_state:
+            self.operator.resume(operator_state)
 
     @property
     def best(self) -> IterationRecord:

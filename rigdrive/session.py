@@ -286,12 +286,15 @@ class Session:
         """The loop's state rebuilt from the stored runs."""
         iteration = DriveIteration(self.model, self.target(), self.settings)
         records = []
+        operator_state = None
         for entry in self.entries:
+            if entry.operator:
+                operator_state = entry.operator
             response = self.response(entry.iteration)
             metrics = {n: ChannelMetrics(**m) for n, m in (entry.metrics or {}).items()}
             records.append(IterationRecord(entry.iteration, self.drive(entry.iteration),
                                            entry.gain_scale, entry.base, response, metrics))
-        iteration.restore(records)
+        iteration.restore(records, operator_state)
         return iteration
 
     def step(self, response: TimeHistory, iteration: int | None = None,
@@ -330,7 +333,7 @@ class Session:
             )
         loop = self._iteration()
         loop.validate_response(response)
-        self._check_echo(response, loop.records[-1].drive, current.iteration)
+        self._check_echo(response, loop)
         result = loop.record_response(response)
         folder = iteration_folder(current.iteration)
         response_name = f"{folder}/response.csv"
@@ -354,23 +357,26 @@ class Session:
         self._commit()
         return result, next_name
 
-    def _check_echo(self, response: TimeHistory, drive: TimeHistory, iteration: int) -> None:
-        """A response that carries the drive it was made with must carry this one."""
-        if all(n in response.names for n in ("pan_FL", "pan_FR", "pan_RL", "pan_RR")):
+    def _check_echo(self, response: TimeHistory, loop: DriveIteration) -> None:
+        """A response that carries the drive it was made with (pan or drive channels) must
+        carry the current drive, not an earlier one."""
+        if all(f"pan_{w[-2:]}" in response.names for w in DRIVE_CHANNELS):
             measured = response.select([f"pan_{w[-2:]}" for w in DRIVE_CHANNELS]).values
-            expected = predicted_pan(drive, self.model)
+            expected = [predicted_pan(r.drive, self.model) for r in loop.records]
         elif all(n in response.names for n in DRIVE_CHANNELS):
             measured = response.select(DRIVE_CHANNELS).values
-            expected = drive.values
+            expected = [r.drive.values for r in loop.records]
         else:
             return
-        scale = float(np.sqrt(np.mean(expected**2))) or 1.0
-        mismatch = float(np.sqrt(np.mean((measured - expected) ** 2))) / scale
-        if mismatch > 0.5:
+        mismatch = [float(np.sqrt(np.mean((measured - e) ** 2)))
+                    / (float(np.sqrt(np.mean(e**2))) or 1.0) for e in expected]
+        current = len(expected) - 1
+        closest = int(np.argmin(mismatch))
+        if mismatch[current] > 0.5 or closest != current:
             raise SessionError(
                 f"{self.path}: the response's pan positions do not follow the drive of "
-                f"iteration {iteration} (mismatch {mismatch:.0%} of its rms): it is the "
-                "response to another drive"
+                f"iteration {current} (mismatch {mismatch[current]:.0%} of its rms; "
+                f"iteration {closest}'s drive fits best): it is the response to another drive"
             )
 
     def run(self, rig: RigBackend,

@@ -231,15 +231,16 @@ def test_a_loop_restored_from_its_runs_decides_the_same_next_drive(
     last response. The next drive must be the one the uninterrupted loop made (restore()
     promises the state "exactly what it was")."""
     settings = IterationSettings(max_iterations=3, rms_tolerance=0.01)
+    decisions = []
     uninterrupted, _ = run_iteration(nominal, target, SimulatedRig(truth, seed=RIG_SEED),
-                                     settings)
+                                     settings, lambda _, result: decisions.append(result))
     assert len(uninterrupted.records) == 3
     last_response = uninterrupted.records[1].response
     assert last_response is not None
     stored = [uninterrupted.records[0],
               dataclasses.replace(uninterrupted.records[1], response=None, metrics={})]
     resumed = DriveIteration(nominal, target, settings)
-    resumed.restore(stored)
+    resumed.restore(stored, decisions[0].operator)
     result = resumed.record_response(last_response)
     assert result.next_drive is not None
     expected = uninterrupted.records[2].drive.values
