@@ -134,7 +134,10 @@ def predicted_pan(drive: TimeHistory, model: RigModel) -> FloatArray:
     wn = 2 * np.pi * actuator.natural_frequency
     poles = [complex(p) for p in np.roots([1.0, 2 * actuator.damping_ratio * wn, wn**2])]
     sos = _bilinear_sos([], poles, wn**2, drive.fs)
-    return np.asarray(signal.sosfilt(sos, drive.values, axis=-1), dtype=np.float64)
+    # The pans start at rest where the drive starts (a drive need not start at neutral).
+    initial = signal.sosfilt_zi(sos)[:, None, :] * drive.values[:, 0][None, :, None]
+    pan, _ = signal.sosfilt(sos, drive.values, axis=-1, zi=initial)
+    return np.asarray(pan, dtype=np.float64)
 
 
 def limit_usage(drive: TimeHistory, model: RigModel) -> dict[str, FloatArray]:

@@ -50,7 +50,10 @@ DRIVE_NAMES: tuple[str, ...] = tuple(f"drive_{wheel}" for wheel in WHEELS)
 
 def check_drive_limits(values: FloatArray, fs: float, model: RigModel,
                        names: tuple[str, ...] = DRIVE_NAMES) -> None:
-    """Refuse a drive outside the rig's stroke or velocity.
+    """Refuse a drive outside the rig's limits or the setpoint frames' range.
+
+    The limits are those of every drive rigdrive makes (:func:`rigdrive.inverse.check_limits`:
+    stroke, and velocity and acceleration of the pan motion).
 
     Parameters
     ----------
@@ -59,33 +62,27 @@ def check_drive_limits(values: FloatArray, fs: float, model: RigModel,
     fs
         Sample rate, Hz.
     model
-        Supplies ``rig.stroke`` (m, +-) and ``rig.max_velocity`` (m/s).
+        Supplies the ``[rig]`` limits.
     names
         Channel names for the message.
 
     Raises
     ------
     DriveLimitError
-        Naming the first channel over a limit, the time and the value.
+        Naming every channel over a limit, the time and the value.
     """
-    rig = model.rig
-    stroke = min(rig.stroke, MAX_POSITION)
-    for row, name in enumerate(names):
-        over = np.flatnonzero(np.abs(values[row]) > stroke)
-        if over.size:
-            k = int(over[0])
-            raise DriveLimitError(
-                f"{name} leaves the stroke +-{stroke:g} m at t = {k / fs:.4f} s: "
-                f"{values[row, k]:.6g} m ({over.size} samples over)"
-            )
-        velocity = np.diff(values[row]) * fs
-        over = np.flatnonzero(np.abs(velocity) > rig.max_velocity)
-        if over.size:
-            k = int(over[0])
-            raise DriveLimitError(
-                f"{name} exceeds the velocity limit {rig.max_velocity:g} m/s at "
-                f"t = {(k + 1) / fs:.4f} s: {velocity[k]:.6g} m/s ({over.size} samples over)"
-            )
+    from drivefiles import TimeHistory
+    from rigdrive.inverse import check_limits
+
+    violations = check_limits(TimeHistory(values, fs, names, ("m",) * len(names)), model)
+    if violations:
+        raise DriveLimitError("drive refused before the first frame: "
+                              + "; ".join(str(v) for v in violations))
+    peak = float(np.abs(values).max())
+    if peak > MAX_POSITION:
+        raise DriveLimitError(
+            f"drive refused: {peak:.6g} m exceeds the setpoint frames' range "
+            f"+-{MAX_POSITION:g} m")
 
 
 @dataclass(frozen=True)

@@ -200,11 +200,11 @@ def test_drive_over_the_limits_is_refused_before_any_frame(model, channel, make_
     values = drive.values.copy()
     values[2, 300] = model.rig.stroke + 0.01
     with open_bus("virtual", channel) as listener, open_bus("virtual", channel) as bus:
-        with pytest.raises(DriveLimitError, match=r"drive_RL .*stroke.* t = 0\.29"):
+        with pytest.raises(DriveLimitError, match=r"drive_RL: \|stroke\| .* t = 0\.29"):
             Streamer(bus, model, values)
         fast = drive.values.copy()
-        fast[0, 500:] += 0.005                # a 5 mm step in one sample: 5 m/s
-        with pytest.raises(DriveLimitError, match=r"drive_FL .*velocity"):
+        fast[0, 500:] += 0.005                # a 5 mm step in one sample: the pan cannot follow
+        with pytest.raises(DriveLimitError, match=r"drive_FL: \|(velocity|acceleration)\|"):
             CanRig(model, interface="virtual", channel=channel).play(drive.with_values(fast))
         assert listener.recv(timeout=0) is None
 
