@@ -146,7 +146,7 @@ class LearningOperator(abc.ABC):
         """What the operator learnt, JSON-ready (stored per iteration)."""
         return {}
 
-    def resume(self, state: dict[str, Any]) -> None:
+    def resume(self, state: dict[str, Any]) -> None:  # noqa: B027 (optional hook)
         """Take up a state :meth:`describe` gave (a resumed session); nothing by default."""
 
 
