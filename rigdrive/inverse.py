@@ -19,7 +19,7 @@ for hours of data and each block stays in cache.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -311,12 +311,12 @@ class Inverter:
 
     # -- the LTI core ---------------------------------------------------------------------
 
-    def _command_from_block(self, accelerations: FloatArray, unilateral: bool) -> FloatArray:
-        """Steps 1-4 at the internal rate: (4, n) accelerations -> (4, n) command.
+    def _states_and_force(self, accelerations: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Steps 1-2 at the internal rate: ``[q; q'; q'']`` (18, n) and tyre forces (4, n).
 
         ``accelerations`` have been through the backward pass of the band's high-pass already,
         so the forward integration completes a zero-phase band limit and the forces are in
-        phase with the target where the unilateral tyre is applied.
+        phase with the target where flights are judged.
         """
         vertical = self._accel_to_vertical @ accelerations
         n = vertical.shape[1]
@@ -325,7 +325,15 @@ class Inverter:
             states[[6 * order + i for i in _VERTICAL]] = signal.sosfilt(sos, vertical)
         q, qd, qdd = states[:6], states[6:12], states[12:]
         q[_LATERAL], qd[_LATERAL], qdd[_LATERAL] = self._lateral.respond(q, qd, qdd)
-        force = self._force_map @ states
+        force: FloatArray = self._force_map @ states
+        return states, force
+
+    def _command_from_block(self, accelerations: FloatArray,
+                            airborne: npt.NDArray[np.bool_] | None) -> FloatArray:
+        """Steps 1-4 at the internal rate: (4, n) accelerations -> (4, n) command, the pans
+        taking their flight paths where ``airborne`` (None: the linear inverse throughout)."""
+        states, force = self._states_and_force(accelerations)
+        q, qd, qdd = states[:6], states[6:12], states[12:]
         rig = self._rig
         k, c = rig.tyre_stiffness[:, None], rig.tyre_damping[:, None]
         deflection = np.vstack([
@@ -338,10 +346,8 @@ class Inverter:
         pan = rig.hub_z @ q + deflection
         pan_rate = rig.hub_z @ qd + deflection_rate
         pan_accel = rig.hub_z @ qdd + deflection_accel
-        if unilateral:
-            airborne = self._flights(force)
-            if airborne.any():
-                self._pan_in_flight(pan, pan_rate, pan_accel, airborne)
+        if airborne is not None and airborne.any():
+            self._pan_in_flight(pan, pan_rate, pan_accel, airborne)
         a_coef, b_coef = self._actuator_terms
         command: FloatArray = pan + a_coef * pan_rate + b_coef * pan_accel
         return command
@@ -391,13 +397,14 @@ class Inverter:
                 pan_rate[row, before:after + 1] = rate
                 pan_accel[row, before:after + 1] = np.gradient(rate, step)
 
-    def _band_limited_inverse(self, accelerations: FloatArray, unilateral: bool) -> FloatArray:
-        """Steps 1-4 and the zero-phase band limit over a whole signal, block by block."""
+    def _core_blocks(self, accelerations: FloatArray
+                     ) -> Iterator[tuple[int, int, int, FloatArray]]:
+        """Blocks of the signal at the internal rate, each padded by the margin and through
+        the backward pass of the high-pass: ``(start, stop, pad, core)``."""
         n = accelerations.shape[1]
         r = self.decimation
         pad = r * int(np.ceil(self.margin * self.fs / r))
         block = r * int(self.block_seconds * self.fs / r)
-        out = np.empty((len(DRIVE_CHANNELS), n))
         padded = np.zeros((accelerations.shape[0], block + 2 * pad))
         for start in range(0, n, block):
             stop = min(start + block, n)
@@ -409,8 +416,26 @@ class Inverter:
             offset = pad - (start - lo)
             buffer[:, offset:offset + hi - lo] = accelerations[:, lo:hi]
             core = buffer if r == 1 else signal.resample_poly(buffer, 1, r, axis=-1)
-            core = signal.sosfilt(self._highpass_sos, core[:, ::-1])[:, ::-1]
-            command = self._command_from_block(core, unilateral)
+            yield start, stop, pad, signal.sosfilt(self._highpass_sos, core[:, ::-1])[:, ::-1]
+
+    def _band_limited_inverse(self, accelerations: FloatArray,
+                              flights: npt.NDArray[np.bool_] | None,
+                              unilateral: bool) -> FloatArray:
+        """Steps 1-4 and the zero-phase band limit over a whole signal, block by block."""
+        n = accelerations.shape[1]
+        r = self.decimation
+        out = np.empty((len(DRIVE_CHANNELS), n))
+        for start, stop, pad, core in self._core_blocks(accelerations):
+            airborne = None
+            if unilateral and flights is None:
+                airborne = self._flights(self._states_and_force(core)[1])
+            elif unilateral and flights is not None:
+                full = np.zeros((flights.shape[0], core.shape[1] * r), dtype=bool)
+                lo, hi = max(0, start - pad), min(n, stop + pad)
+                offset = pad - (start - lo)
+                full[:, offset:offset + hi - lo] = flights[:, lo:hi]
+                airborne = full[:, ::r]
+            command = self._command_from_block(core, airborne)
             command = signal.sosfiltfilt(self._lowpass_sos, command, padtype=None)
             if r > 1:
                 command = signal.resample_poly(command, r, 1, axis=-1)
@@ -419,7 +444,33 @@ class Inverter:
 
     # -- public ---------------------------------------------------------------------------
 
-    def inverse(self, accelerations: npt.ArrayLike, unilateral: bool = True) -> FloatArray:
+    def _prepared(self, accelerations: npt.ArrayLike) -> tuple[FloatArray, FloatArray]:
+        """Validated (4, n) accelerations without offset and drift, faded; and the fade."""
+        values = np.asarray(accelerations, dtype=np.float64)
+        if values.ndim != 2 or values.shape[0] != len(CONTROL_CHANNELS):
+            raise InputError(
+                f"expected accelerations of shape (4, n) for {CONTROL_CHANNELS}, got {values.shape}"
+            )
+        window = cosine_taper(values.shape[1], self.fs, self.settings.taper)
+        # An offset or drift of the sensors must not become a pulse at the fades.
+        centred = values.copy()
+        _remove_linear_trend(centred)
+        return centred * window, window
+
+    def flights(self, accelerations: npt.ArrayLike) -> npt.NDArray[np.bool_]:
+        """Where the target ``accelerations`` leave each tyre unloaded, (4, n) bool: what
+        :meth:`inverse` gives its flight paths."""
+        prepared, _ = self._prepared(accelerations)
+        n = prepared.shape[1]
+        out = np.zeros((len(CONTROL_CHANNELS), n), dtype=bool)
+        for start, stop, pad, core in self._core_blocks(prepared):
+            mask = np.repeat(self._flights(self._states_and_force(core)[1]), self.decimation,
+                             axis=1)
+            out[:, start:stop] = mask[:, pad:pad + stop - start]
+        return out
+
+    def inverse(self, accelerations: npt.ArrayLike, unilateral: bool = True,
+                flights: npt.NDArray[np.bool_] | None = None) -> FloatArray:
         """The inverse ``Inv``: (4, n) hub accelerations -> (4, n) drive.
 
         Band-limited, mean and drift removed, tapered.
@@ -430,19 +481,17 @@ class Inverter:
             Target (or plan) accelerations of the four control channels, m/s^2.
         unilateral
             Treat tyres as unable to pull (the default, and what a target with lift-off
-            needs). ``False`` gives the paper's purely linear inverse, which is also the
-            linear operator of an iteration error.
+            needs): where a wheel is in flight the pan takes a smooth path below it.
+            ``False`` gives the paper's purely linear inverse.
+        flights
+            Where the wheels are in flight, (4, n) bool (:meth:`flights` of some target);
+            by default found from ``accelerations`` themselves.
         """
-        values = np.asarray(accelerations, dtype=np.float64)
-        if values.ndim != 2 or values.shape[0] != len(CONTROL_CHANNELS):
-            raise InputError(
-                f"expected accelerations of shape (4, n) for {CONTROL_CHANNELS}, got {values.shape}"
-            )
-        window = cosine_taper(values.shape[1], self.fs, self.settings.taper)
-        # An offset or drift of the sensors must not become a pulse at the fades.
-        centred = values.copy()
-        _remove_linear_trend(centred)
-        drive = self._band_limited_inverse(centred * window, unilateral)
+        prepared, window = self._prepared(accelerations)
+        if flights is not None and flights.shape != prepared.shape:
+            raise InputError(f"flights of shape {flights.shape} for accelerations of shape "
+                             f"{prepared.shape}")
+        drive = self._band_limited_inverse(prepared, flights, unilateral)
         return _faded_without_trend(drive, window)
 
     def invert(self, target: TimeHistory,

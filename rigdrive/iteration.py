@@ -72,6 +72,10 @@ class IterationSettings:
         Basquin exponent of the pseudo-damage.
     band, taper
         Control band (Hz) and fades (s), as :class:`~rigdrive.inverse.InversionSettings`.
+    first_drive_scale
+        The first drive is the model's inverse times this: the first run on a rig the model
+        has not seen yet is played gently, and its response, nearer the linear range (less
+        lift-off), is what the first calibration learns from.
     """
 
     method: str = "calibrated"
@@ -82,6 +86,7 @@ class IterationSettings:
     basquin_slope: float = 5.0
     band: tuple[float, float] = (0.5, 50.0)
     taper: float = 1.0
+    first_drive_scale: float = 0.5
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -95,6 +100,9 @@ class IterationSettings:
         low, high = self.damage_band
         if not 0 < low < 1 < high:
             raise InputError(f"damage_band must satisfy 0 < low < 1 < high, got {self.damage_band}")
+        if not 0 < self.first_drive_scale <= 1:
+            raise InputError(
+                f"first_drive_scale must satisfy 0 < scale <= 1, got {self.first_drive_scale}")
         InversionSettings(self.band, self.taper)  # validates band and taper
 
     @property
@@ -113,6 +121,7 @@ class IterationSettings:
             "method": self.method, "gain": self.gain, "max_iterations": self.max_iterations,
             "rms_tolerance": self.rms_tolerance, "damage_band": list(self.damage_band),
             "basquin_slope": self.basquin_slope, "band": list(self.band), "taper": self.taper,
+            "first_drive_scale": self.first_drive_scale,
         }
 
     @classmethod
@@ -122,6 +131,7 @@ class IterationSettings:
             method=data["method"], gain=data["gain"], max_iterations=data["max_iterations"],
             rms_tolerance=data["rms_tolerance"], damage_band=tuple(data["damage_band"]),
             basquin_slope=data["basquin_slope"], band=tuple(data["band"]), taper=data["taper"],
+            first_drive_scale=data["first_drive_scale"],
         )
 
 
@@ -220,15 +230,18 @@ class CalibratedInverse(LearningOperator):
         return self._inverter.inverse(target)
 
     def increment(self, error: FloatArray, response: FloatArray, gain: float) -> FloatArray:
-        """The secant ``Inv(r + gain beta(f) e) - Inv(r)`` of the unilateral inverse.
+        """The secant ``Inv(r + gain beta(f) e) - Inv(r)`` of the flight-aware inverse.
 
-        Linear parts give ``gain Inv(beta e)``; where a tyre was off its pan in the run and
-        the target wants it off too, both terms clip alike and the drive there is left alone
+        Both terms give the pans their flight paths where the target (``r + e``) has its
+        wheels in flight, so the step is continuous in the gain: linear parts give
+        ``gain Inv(beta e)``, and in flight the path moves with its take-off and landing
         instead of winding up a correction the rig cannot follow.
         """
+        flights = self._inverter.flights(response + error)
         if self.calibration is not None:
             error = _shape_spectrum(error, self._inverter.fs, *self.gain_curve())
-        return self._inverter.inverse(response + gain * error) - self._inverter.inverse(response)
+        return (self._inverter.inverse(response + gain * error, flights=flights)
+                - self._inverter.inverse(response, flights=flights))
 
     def describe(self) -> dict[str, Any]:
         if self.calibration is None:
@@ -459,6 +472,7 @@ class DriveIteration:
         if self.records:
             raise InputError("the first drive exists already")
         values = self.operator.first_drive(self._target_control)
+        values *= self.settings.first_drive_scale
         zero = self._drive_history(np.zeros_like(values), 0)
         limited = step_within_limits(zero, values, self.model)
         if limited.violations:

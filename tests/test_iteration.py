@@ -248,3 +248,39 @@ def test_a_loop_restored_from_its_runs_decides_the_same_next_drive(
                                atol=1e-9 * np.abs(expected).max())
     assert result.next_base == uninterrupted.records[2].base
     assert result.next_gain_scale == uninterrupted.records[2].gain_scale
+
+
+def test_the_first_drive_is_the_inverse_at_the_first_drive_scale(
+        nominal: RigModel, target: TimeHistory) -> None:
+    full = DriveIteration(nominal, target, IterationSettings(first_drive_scale=1.0))
+    gentle = DriveIteration(nominal, target, IterationSettings(first_drive_scale=0.5))
+    full_drive, _ = full.first_drive()
+    gentle_drive, _ = gentle.first_drive()
+    # Where neither was cut back for the rig's limits, the gentle one is exactly half.
+    inside = np.abs(full_drive.values) < 0.5 * nominal.rig.stroke
+    np.testing.assert_allclose(gentle_drive.values[inside], 0.5 * full_drive.values[inside],
+                               rtol=0, atol=1e-9)
+    with pytest.raises(InputError, match="first_drive_scale"):
+        IterationSettings(first_drive_scale=0.0)
+
+
+def test_a_small_gain_makes_a_small_step_where_wheels_fly(
+        nominal: RigModel, truth: RigModel, target: TimeHistory,
+        target_run: tuple[TimeHistory, TimeHistory]) -> None:
+    """The secant step through the flight-aware inverse is continuous in the gain: the
+    flight paths are judged on the target, not on each term, so a hundredth of the gain
+    gives about a hundredth of the step even where the target has its wheels in flight."""
+    _, truth_response = target_run
+    assert max(truth_response.meta["lift_off_fraction"].values()) > 0
+    loop = DriveIteration(nominal, target, IterationSettings())
+    drive, _ = loop.first_drive()
+    response = SimulatedRig(truth, seed=RIG_SEED).play(drive)
+    operator = loop.operator
+    control = loop._inverter.control_values
+    pairs = [(drive.values, control(response))]
+    operator.learn(pairs)
+    error = control(target) - control(response)
+    full = operator.increment(error, control(response), 1.0)
+    small = operator.increment(error, control(response), 0.01)
+    ratio = np.sqrt(np.mean(small**2)) / np.sqrt(np.mean(full**2))
+    assert 0.005 < ratio < 0.02, ratio

@@ -31,10 +31,12 @@ def session() -> None:
 @click.option("--slope", type=float, default=5.0, show_default=True, help="Basquin exponent.")
 @band_option
 @click.option("--taper", type=float, default=1.0, show_default=True, help="Fades in s.")
+@click.option("--first-scale", type=float, default=0.5, show_default=True,
+              help="Scale of the first drive (the first run on an uncalibrated model).")
 def start(directory: Path, model_file: str, target: Path, channel_map: str | None, method: str,
           gain: float | None, max_iter: int, rms_tolerance: float,
           damage_band: tuple[float, float], slope: float, band: tuple[float, float],
-          taper: float) -> None:
+          taper: float, first_scale: float) -> None:
     """Create a session and write the first drive DIR/iter_000/drive.csv."""
     from rig_models import load_model
     from rigdrive.cli._common import load_target
@@ -45,7 +47,8 @@ def start(directory: Path, model_file: str, target: Path, channel_map: str | Non
     settings = IterationSettings(method=method, gain=gain, max_iterations=max_iter,
                                  rms_tolerance=rms_tolerance,
                                  damage_band=(damage_band[0], damage_band[1]),
-                                 basquin_slope=slope, band=(band[0], band[1]), taper=taper)
+                                 basquin_slope=slope, band=(band[0], band[1]), taper=taper,
+                                 first_drive_scale=first_scale)
     history, report = load_target(target, rig_model, channel_map)
     created = Session.create(directory, rig_model, history, settings,
                              target_source=str(target), target_report=report.as_dict(),
