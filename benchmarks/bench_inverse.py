@@ -90,12 +90,14 @@ def main() -> None:
     print(f"inversion of {hours:g} h x 4 channels at {fs:g} Hz "
           f"({accelerations.shape[1]} samples), median of {RUNS}")
     ours, ours_memory = timed(lambda: inverter.inverse(accelerations))
+    linear, linear_memory = timed(lambda: inverter.inverse(accelerations, unilateral=False))
     fft, fft_memory = timed(lambda: baseline(accelerations))
-    print(f"  rigdrive time-domain inverse : {ours:7.3f} s   peak {ours_memory:7.1f} MiB "
+    print(f"  rigdrive inverse (flight-aware)  : {ours:7.3f} s   peak {ours_memory:7.1f} MiB "
           f"(input itself {accelerations.nbytes / 2**20:.0f} MiB)")
-    print(f"  frame-wise FFT inverse       : {fft:7.3f} s   peak {fft_memory:7.1f} MiB")
-    print(f"  speed ratio FFT / rigdrive   : {fft / ours:7.2f}x")
-    print(f"  real-time factor (rigdrive)  : {3600.0 * hours / ours:7.0f}x")
+    print(f"  rigdrive inverse (linear, paper) : {linear:7.3f} s   peak {linear_memory:7.1f} MiB")
+    print(f"  frame-wise FFT inverse (linear)  : {fft:7.3f} s   peak {fft_memory:7.1f} MiB")
+    print(f"  time ratio rigdrive linear / FFT : {linear / fft:7.2f}")
+    print(f"  real-time factor (flight-aware)  : {3600.0 * hours / ours:7.0f}x")
 
 
 if __name__ == "__main__":

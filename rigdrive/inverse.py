@@ -329,10 +329,14 @@ class Inverter:
         return states, force
 
     def _command_from_block(self, accelerations: FloatArray,
-                            airborne: npt.NDArray[np.bool_] | None) -> FloatArray:
+                            airborne: npt.NDArray[np.bool_] | None,
+                            find_flights: bool = False) -> FloatArray:
         """Steps 1-4 at the internal rate: (4, n) accelerations -> (4, n) command, the pans
-        taking their flight paths where ``airborne`` (None: the linear inverse throughout)."""
+        taking their flight paths where ``airborne`` (or, with ``find_flights``, where these
+        accelerations' own forces say; neither: the linear inverse throughout)."""
         states, force = self._states_and_force(accelerations)
+        if find_flights:
+            airborne = self._flights(force)
         q, qd, qdd = states[:6], states[6:12], states[12:]
         rig = self._rig
         k, c = rig.tyre_stiffness[:, None], rig.tyre_damping[:, None]
@@ -427,15 +431,14 @@ class Inverter:
         out = np.empty((len(DRIVE_CHANNELS), n))
         for start, stop, pad, core in self._core_blocks(accelerations):
             airborne = None
-            if unilateral and flights is None:
-                airborne = self._flights(self._states_and_force(core)[1])
-            elif unilateral and flights is not None:
+            if unilateral and flights is not None:
                 full = np.zeros((flights.shape[0], core.shape[1] * r), dtype=bool)
                 lo, hi = max(0, start - pad), min(n, stop + pad)
                 offset = pad - (start - lo)
                 full[:, offset:offset + hi - lo] = flights[:, lo:hi]
                 airborne = full[:, ::r]
-            command = self._command_from_block(core, airborne)
+            command = self._command_from_block(core, airborne,
+                                               find_flights=unilateral and flights is None)
             command = signal.sosfiltfilt(self._lowpass_sos, command, padtype=None)
             if r > 1:
                 command = signal.resample_poly(command, r, 1, axis=-1)
