@@ -29,6 +29,7 @@ from scipy import signal
 from drivefiles import TimeHistory
 from rig_models import WHEELS, RigModel, linear_rig, static_wheel_loads
 from rigdrive.errors import DriveLimitError, InputError
+from rigdrive.metrics import remove_linear_trend
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -456,9 +457,7 @@ class Inverter:
             )
         window = cosine_taper(values.shape[1], self.fs, self.settings.taper)
         # An offset or drift of the sensors must not become a pulse at the fades.
-        centred = values.copy()
-        _remove_linear_trend(centred)
-        return centred * window, window
+        return remove_linear_trend(values) * window, window
 
     def flights(self, accelerations: npt.ArrayLike) -> npt.NDArray[np.bool_]:
         """Where the target ``accelerations`` leave each tyre unloaded, (4, n) bool: what
@@ -556,17 +555,6 @@ def _intervals(mask: npt.NDArray[np.bool_]) -> tuple[npt.NDArray[np.intp], npt.N
     """Starts and stops (exclusive) of the runs of True in a 1-D mask."""
     edges = np.diff(np.concatenate(([0], mask.astype(np.int8), [0])))
     return np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0]
-
-
-def _remove_linear_trend(values: FloatArray) -> None:
-    """Subtract each row's least-squares line, in place (closed form: ``detrend`` solves a
-    full least-squares problem, twenty times slower on hours of data)."""
-    n = values.shape[-1]
-    t = np.arange(n, dtype=np.float64) - (n - 1) / 2
-    mean = values.mean(axis=-1, keepdims=True)
-    slope = (values @ t)[:, None] / max(float(t @ t), 1.0)
-    values -= mean
-    values -= slope * t
 
 
 def _faded_without_trend(values: FloatArray, window: FloatArray) -> FloatArray:

@@ -134,13 +134,13 @@ def band_limit(values: npt.ArrayLike, fs: float, band: tuple[float, float] = DEF
     # periods of the low edge changes it by 0.5-0.8 %. A mirror turns a ramp into a kink, so the
     # linear trend (below the band anyway) is removed first; both steps are linear in the signal.
     padlen = min(n_samples - 1, math.ceil(_PAD_PERIODS * fs / low))
-    detrended = _remove_linear_trend(samples, axis)
+    detrended = remove_linear_trend(samples, axis)
     return np.asarray(
         signal.sosfiltfilt(sos, detrended, axis=axis, padtype="even", padlen=padlen)
     )
 
 
-def _remove_linear_trend(values: FloatArray, axis: int) -> FloatArray:
+def remove_linear_trend(values: FloatArray, axis: int = -1) -> FloatArray:
     """Subtract the least-squares straight line along ``axis``.
 
     Same result as ``scipy.signal.detrend(type="linear")``, which solves a least-squares problem

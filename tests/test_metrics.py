@@ -229,13 +229,13 @@ def test_linear_trend_removal_matches_scipy_detrend(
         shape_and_axis: tuple[tuple[int, ...], int]) -> None:
     from scipy import signal
 
-    from rigdrive.metrics import _remove_linear_trend
+    from rigdrive.metrics import remove_linear_trend
 
     shape, axis = shape_and_axis
     values = np.random.default_rng(8).standard_normal(shape) + 5.0
     values += 0.1 * np.arange(shape[axis]).reshape([-1 if i == axis % len(shape) else 1
                                                     for i in range(len(shape))])
-    np.testing.assert_allclose(_remove_linear_trend(values, axis),
+    np.testing.assert_allclose(remove_linear_trend(values, axis),
                                signal.detrend(values, axis=axis, type="linear"), atol=1e-10)
 
 
