@@ -50,9 +50,10 @@ def demo(out: Path | None, duration: float, compare: bool, max_iter: int) -> Non
         click.echo("\nmax control-channel RMS error %, same rig and seed:")
         click.echo(table(["iter"] + [names[m] for m in result.history], rows))
         for method in result.history:
-            reached = {level: result.first_below(method, level) for level in (0.05, 0.02)}
-            click.echo(f"{names[method]:>12}: <= 5 % at iteration {reached[0.05]}, "
-                       f"<= 2 % at iteration {reached[0.02]}")
+            reached = [result.first_below(method, level) for level in (0.05, 0.02)]
+            said = [f"at iteration {k}" if k is not None else
+                    f"not in {len(result.history[method])} runs" for k in reached]
+            click.echo(f"{names[method]:>12}: <= 5 % {said[0]}, <= 2 % {said[1]}")
     click.echo(f"\nwrote {session.path} and")
     for file in result.files:
         click.echo(f"  {file}")
