@@ -1,26 +1,27 @@
 """Time-domain inversion of the reduced rig model (Fuchs et al. 2025, eqs. 2.6-2.12).
 
-Target hub accelerations in, actuator drives out, in one linear time-invariant pass of
-vectorised filtering (DESIGN.md "Inversion"):
+Target hub accelerations in, actuator drives out, in one pass of vectorised filtering
+(DESIGN.md "Inversion"):
 
 1. hub accelerations -> generalised accelerations by the kinematic least-squares map; drift-free
    integration to velocities and displacements; the lateral and yaw motion that the bars allow
    (no sensor sees it on the rig) from the model's own dynamics;
 2. tyre forces ``u = S^-1 B^T C^T (x' - A x)`` (eq. 2.10, Moore-Penrose with more states than
    inputs; ``S^-1`` computed once);
-3. pan displacement from force per wheel, the tyre ODE of eq. 2.12;
+3. pan displacement from force per wheel, the tyre ODE of eq. 2.12; where the target leaves
+   a tyre unloaded (the wheel in flight) the pan takes a smooth path below the wheel;
 4. the actuator's position loop inverted inside the band, its delay compensated by an advance;
 5. band limit, mean and drift removed, cosine tapers, limits checked.
 
-Integration, steps 2-4 and the zero-phase completion are LTI, so the long signal is cut into
-blocks with margins that hold every filter's transient (overlap-save): memory stays bounded
-for hours of data and each block stays in cache.
+Apart from the flights, steps 1-4 and the zero-phase completion are linear and
+time-invariant, and flights are short, so the long signal is cut into blocks with margins
+that hold every filter's transient (overlap-save): memory stays bounded for hours of data.
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
@@ -104,7 +105,6 @@ class InversionResult:
 
     drive: TimeHistory
     violations: tuple[LimitViolation, ...] = ()
-    notes: tuple[str, ...] = field(default=())
 
     @property
     def within_limits(self) -> bool:
