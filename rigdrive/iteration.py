@@ -1,22 +1,24 @@
 """Drive iteration: correct the drive from the rig's response until the rig reproduces the
 target (DESIGN.md "Iteration").
 
-``d0 = Inv(target)``; after each rig run ``d(k+1) = d(base) + beta * L(target - r(base))``
-with a learning operator ``L``:
+``d0 = s Inv(target)`` (``s`` = ``first_drive_scale``, one half by default: the first run on
+an uncalibrated model is gentle); after each rig run ``d(k+1) = d(base) + step`` from the
+error ``e = target - r(base)`` by a learning operator:
 
 - ``"calibrated"`` (rigdrive's default): the model's physical parameters are calibrated on
-  every drive/response pair so far (:mod:`rigdrive.calibration`), the calibrated model is
-  inverted, and the gain depends on frequency: full where the calibrated model explains the
-  rig, lower where it does not: ``beta(f) = 1 / (1 + delta(f)^2)``, ``delta`` the relative
-  output error the calibrated model leaves at ``f`` (the gain that minimises the expected
-  error when the model's relative error there is ``delta``);
-- ``"model"``: the paper's operator, the model file's inverse with one gain;
+  every drive/response pair so far (:mod:`rigdrive.calibration`), and the step is the secant
+  ``Inv(r + beta e) - Inv(r)`` of the calibrated model's flight-aware inverse, with a gain by
+  frequency: full where the calibrated model explains the rig, lower where it does not:
+  ``beta(f) = 1 / (1 + delta(f)^2)``, ``delta`` the relative output error the calibrated
+  model leaves at ``f`` (the gain that minimises the expected error when the model's relative
+  error there is ``delta``);
+- ``"model"``: the paper's operator, ``beta Inv(e)`` with the model file's linear inverse;
 - ``"frf"``: the classic method, the inverse of a frequency response measured on the rig with
   pink noise before the first run.
 
 The loop keeps the best drive, steps back from it with half the gain when an error grows,
-and stops with a verdict: converged, no further progress, the iteration limit, or a drive
-that would leave the rig's limits.
+cuts a step back locally where it would leave the rig's limits, and stops with a verdict:
+converged, no further progress, the iteration limit, or limits that leave no step.
 """
 
 from __future__ import annotations
