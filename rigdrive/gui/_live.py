@@ -6,7 +6,7 @@ from collections.abc import Callable
 
 from PySide6 import QtCore
 
-from rigdrive.gui._app import DEFAULT_SIZE, application
+from rigdrive.gui._app import DEFAULT_SIZE, application, run_in_window
 from rigdrive.gui._session_window import IterationSnapshot, SessionWindow
 from rigdrive.iteration import StepResult
 from rigdrive.rigs import RigBackend
@@ -114,44 +114,14 @@ def run_with_viewer(session: Session, rig: RigBackend, on_step: StepCallback | N
         view.resize(*DEFAULT_SIZE)
         view.show()
     worker = IterationWorker(session, rig, on_step)
-    loop = QtCore.QEventLoop()
-    outcome: dict[str, object] = {}
-    user_closed = [False]
+    worker.iteration_measured.connect(view.add_iteration,
+                                      QtCore.Qt.ConnectionType.QueuedConnection)
 
-    def finished(result: object) -> None:
-        outcome["result"] = result
-        if exit_when_done or user_closed[0]:
-            loop.quit()
+    def on_end(kind: str, value: object) -> None:
+        if kind == "error":
+            view.show_message(f"The run stopped: {value}")
 
-    def failed(error: object) -> None:
-        outcome["error"] = error
-        if exit_when_done or user_closed[0]:
-            loop.quit()
-        else:
-            view.show_message(f"The run stopped: {error}")
-
-    def closed() -> None:
-        user_closed[0] = True
-        if outcome:
-            loop.quit()
-
-    queued = QtCore.Qt.ConnectionType.QueuedConnection
-    worker.iteration_measured.connect(view.add_iteration, queued)
-    worker.run_finished.connect(finished, queued)
-    worker.run_failed.connect(failed, queued)
-    view.closed.connect(closed)
-    worker.start()
-    try:
-        loop.exec()
-    finally:
-        worker.wait()
-        view.closed.disconnect(closed)
-    if exit_when_done:
-        view.close()
-    if "error" in outcome:
-        error = outcome["error"]
-        assert isinstance(error, BaseException)
-        raise error
-    result = outcome["result"]
+    result = run_in_window(view, worker, worker.run_finished, worker.run_failed,
+                           exit_when_done, on_end)
     assert isinstance(result, StepResult)
     return result

@@ -23,7 +23,7 @@ from PySide6 import QtCore, QtGui, QtWidgets
 from drivefiles import TimeHistory
 from rig_models import WHEELS
 from rigdrive.can import CanRig, FrameCodec, open_bus
-from rigdrive.gui._app import DEFAULT_SIZE, application
+from rigdrive.gui._app import DEFAULT_SIZE, application, run_in_window
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -322,6 +322,7 @@ def stream_with_viewer(rig: CanRig, drive: TimeHistory, *,
         Return as soon as the stream ends, without waiting for the user (tests, scripts;
         the window is closed). None: only where no user can see the window (Qt's
         ``offscreen`` platform), so ``--view`` under ``QT_QPA_PLATFORM=offscreen`` returns.
+    window
         Show the stream in this window instead of a new one.
 
     Returns
@@ -348,45 +349,18 @@ def stream_with_viewer(rig: CanRig, drive: TimeHistory, *,
     decoder.decoded.connect(view.add_frames, queued)
     monitor = BusMonitor(rig, decoder)
     worker = _StreamWorker(rig, drive)
-    loop = QtCore.QEventLoop()
-    outcome: dict[str, object] = {}
-    user_closed = [False]
 
-    def ended(key: str, value: object) -> None:
+    def on_end(kind: str, value: object) -> None:
         monitor.close()
-        outcome[key] = value
         result = rig.last_result
-        if key == "error":
+        if kind == "error":
             view.show_outcome(f"stream failed: {value}")
         elif result is not None:
             view.show_outcome(f"streamed {result.samples_sent} samples in {result.frames_sent} "
                               f"frames; underruns {result.underruns}, smallest buffer fill "
                               f"{result.min_buffer_fill}")
-        if exit_when_done or user_closed[0]:
-            loop.quit()
 
-    def closed() -> None:
-        user_closed[0] = True
-        if outcome:
-            loop.quit()
-
-    worker.played.connect(lambda response: ended("response", response), queued)
-    worker.failed.connect(lambda error: ended("error", error), queued)
-    view.closed.connect(closed)
-    worker.start()
-    try:
-        loop.exec()
-    finally:
-        worker.wait()
-        view.closed.disconnect(closed)
-    # The monitor's last batch was posted just before the loop stopped: deliver it.
-    app.processEvents()
-    if exit_when_done:
-        view.close()
-    if "error" in outcome:
-        error = outcome["error"]
-        assert isinstance(error, BaseException)
-        raise error
-    response = outcome["response"]
+    response = run_in_window(view, worker, worker.played, worker.failed, exit_when_done,
+                             on_end)
     assert isinstance(response, TimeHistory)
     return response

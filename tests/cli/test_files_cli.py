@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -9,20 +10,12 @@ import pytest
 
 import drivefiles
 from drivefiles import TimeHistory
-from rigdrive.cli import main
 
 INTEROP = Path(__file__).resolve().parents[2] / ".." / "shared" / "interop"
 TEST1 = INTEROP / "galuszkm_pyRPC3_test1.rsp"
 
 
-def run(args: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str, str]:
-    try:
-        main(args)
-        code = 0
-    except SystemExit as exc:
-        code = int(exc.code or 0)
-    captured = capsys.readouterr()
-    return code, captured.out, captured.err
+RunCli = Callable[[list[str]], tuple[int, str, str]]
 
 
 def field_csv(tmp_path: Path, fs: float = 1024.0) -> Path:
@@ -33,8 +26,8 @@ def field_csv(tmp_path: Path, fs: float = 1024.0) -> Path:
 
 
 def test_info_prints_header_and_statistics_of_every_channel(
-        capsys: pytest.CaptureFixture[str]) -> None:
-    code, out, _ = run(["info", str(TEST1)], capsys)
+        run_cli: RunCli) -> None:
+    code, out, _ = run_cli(["info", str(TEST1)])
     assert code == 0
     assert "RPC III" in out and "sample rate  250 Hz" in out and "samples      2048" in out
     assert "time type    RESPONSE" in out
@@ -52,11 +45,11 @@ def test_info_prints_header_and_statistics_of_every_channel(
 
 
 def test_convert_csv_to_drive_file_with_map_and_si(tmp_path: Path,
-                                                   capsys: pytest.CaptureFixture[str]) -> None:
+                                                   run_cli: RunCli) -> None:
     target = tmp_path / "target.rsp"
-    code, out, err = run(["convert", str(field_csv(tmp_path)), str(target), "--map",
+    code, out, err = run_cli(["convert", str(field_csv(tmp_path)), str(target), "--map",
                           "LF=acc_z_FL,RF=acc_z_FR", "--to-si", "--full-scale", "10",
-                          "--time-type", "drive"], capsys)
+                          "--time-type", "drive"])
     assert code == 0, err
     assert out.startswith(f"wrote {target}: 2 channels, 2048 samples at 1024 Hz")
     assert "converted acc_z_FL from g to m/s^2" in err
@@ -68,15 +61,15 @@ def test_convert_csv_to_drive_file_with_map_and_si(tmp_path: Path,
 
 
 def test_convert_rpc3_to_csv_and_back_keeps_values(tmp_path: Path,
-                                                   capsys: pytest.CaptureFixture[str]) -> None:
+                                                   run_cli: RunCli) -> None:
     csv = tmp_path / "t.csv"
-    assert run(["convert", str(TEST1), str(csv)], capsys)[0] == 0
+    assert run_cli(["convert", str(TEST1), str(csv)])[0] == 0
     np.testing.assert_array_equal(drivefiles.read(csv).values, drivefiles.read(TEST1).values)
-    code, _, err = run(["convert", str(csv), str(tmp_path / "t.rsp")], capsys)
+    code, _, err = run_cli(["convert", str(csv), str(tmp_path / "t.rsp")])
     # 250 Hz is not an MTS rate: refused in one line, then allowed on request.
     assert code == 2
     assert err.count("\n") == 1 and "250 Hz is not a rate an MTS controller plays" in err
-    code, _, _ = run(["convert", str(csv), str(tmp_path / "t.rsp"), "--allow-any-rate"], capsys)
+    code, _, _ = run_cli(["convert", str(csv), str(tmp_path / "t.rsp"), "--allow-any-rate"])
     assert code == 0 and drivefiles.read(tmp_path / "t.rsp").fs == pytest.approx(250.0)
 
 
@@ -88,21 +81,20 @@ def test_convert_rpc3_to_csv_and_back_keeps_values(tmp_path: Path,
         (["--map", "LF"], "LF: no such channel map file (an inline map reads NAME=NAME"),
     ],
 )
-def test_bad_input_exits_2_with_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+def test_bad_input_exits_2_with_one_line(tmp_path: Path, run_cli: RunCli,
                                          extra: list[str], message: str) -> None:
-    code, _, err = run(["convert", str(field_csv(tmp_path)), str(tmp_path / "x.rsp"), *extra],
-                       capsys)
+    code, _, err = run_cli(["convert", str(field_csv(tmp_path)), str(tmp_path / "x.rsp"), *extra])
     assert code == 2
     assert err.count("\n") == 1 and message in err, err
     assert not (tmp_path / "x.rsp").exists()
 
 
 def test_rpc3_options_for_other_targets_and_missing_files(
-        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    code, _, err = run(["convert", str(TEST1), str(tmp_path / "x.csv"), "--time-type",
-                        "DRIVE"], capsys)
+        tmp_path: Path, run_cli: RunCli) -> None:
+    code, _, err = run_cli(["convert", str(TEST1), str(tmp_path / "x.csv"), "--time-type",
+                        "DRIVE"])
     assert code == 2 and "--time-type only apply to RPC III targets" in err
-    code, _, err = run(["info", str(tmp_path / "none.rsp")], capsys)
+    code, _, err = run_cli(["info", str(tmp_path / "none.rsp")])
     assert code == 2 and err.count("\n") == 1 and "none.rsp: no such file" in err
-    code, _, err = run(["info", str(tmp_path / "x.xyz")], capsys)
+    code, _, err = run_cli(["info", str(tmp_path / "x.xyz")])
     assert code == 2 and "cannot read '.xyz' files" in err
