@@ -8,16 +8,29 @@ import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 
+from drivefiles._errors import FileAccessError
+
 
 @contextlib.contextmanager
 def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
     """Yield a temporary path beside ``path``; on success it is synced and renamed to ``path``.
 
     On any exception the temporary file is removed and ``path`` is left as it was.
+
+    Raises
+    ------
+    FileAccessError
+        If the folder cannot be made or written, or ``path`` is a folder.
     """
     target = Path(path)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    handle, name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".part", dir=target.parent)
+    if target.is_dir():
+        raise FileAccessError(f"{target}: cannot write: it is a folder")
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        handle, name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".part",
+                                        dir=target.parent)
+    except OSError as exc:
+        raise FileAccessError(f"{target}: cannot write: {exc.strerror or exc}") from exc
     os.close(handle)
     temporary = Path(name)
     # mkstemp creates 0600; a drive file must be readable like any file the user writes.
@@ -28,7 +41,10 @@ def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
         yield temporary
         with open(temporary, "rb+") as written:
             os.fsync(written.fileno())
-        os.replace(temporary, target)
+        try:
+            os.replace(temporary, target)
+        except OSError as exc:
+            raise FileAccessError(f"{target}: cannot write: {exc.strerror or exc}") from exc
     finally:
         with contextlib.suppress(FileNotFoundError):
             temporary.unlink()

@@ -36,6 +36,7 @@ is recognised by the sample count agreeing between words 0 (float) and 31 (int).
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -43,7 +44,8 @@ import numpy as np
 
 from drivefiles._atomic import atomic_path
 from drivefiles._errors import DriveFileError, FileFormatError
-from drivefiles._rpc3 import HeaderError, TruncatedFileError
+from drivefiles._inventory import ChannelInfo, FileInventory, Raster
+from drivefiles._rpc3 import MAX_SAMPLE_RATE, MIN_SAMPLE_RATE, HeaderError, TruncatedFileError
 from drivefiles._timehistory import TimeHistory
 
 HEADER_BYTES = 512
@@ -61,8 +63,16 @@ _SIGNATURE_WORDS = bytes.fromhex(
 )
 
 
-def read_dac(path: str | os.PathLike[str]) -> TimeHistory:
+def read_dac(path: str | os.PathLike[str],
+             channels: Sequence[str] | None = None) -> TimeHistory:
     """Read an nCode DAC file (either byte order).
+
+    Parameters
+    ----------
+    path
+        The file.
+    channels
+        None, or the one channel's name (a DAC file holds one).
 
     Returns
     -------
@@ -77,16 +87,17 @@ def read_dac(path: str | os.PathLike[str]) -> TimeHistory:
     TruncatedFileError
         If the file is shorter than its header or its samples.
     HeaderError
-        If neither byte order gives a consistent sample count and rate, or the file is
-        longer than its samples padded to a block.
+        If neither byte order gives a consistent sample count and rate, the rate is not
+        plausible, or the file is longer than its samples padded to a block.
+    ChannelNotFoundError
+        If ``channels`` names another channel.
     DriveFileError
         If a sample is not finite.
     """
     path = Path(path)
     raw = path.read_bytes()
-    if len(raw) < HEADER_BYTES:
-        raise TruncatedFileError(f"{path}: {len(raw)} bytes, shorter than the {HEADER_BYTES}-byte "
-                                 f"DAC header")
+    inventory = _inventory(path, raw)
+    chosen = inventory.select(channels)
     order = _byte_order(path, raw[:HEADER_BYTES])
     floats = np.frombuffer(raw, dtype=order + "f4", count=128)
     ints = np.frombuffer(raw, dtype=order + "i4", count=128)
@@ -103,7 +114,6 @@ def read_dac(path: str | os.PathLike[str]) -> TimeHistory:
             f"block ({padded}); the sample count in the header is wrong"
         )
     values = np.frombuffer(raw, dtype=order + "f4", count=n, offset=HEADER_BYTES)
-    title = _text(raw[TITLE])
     meta: dict[str, Any] = {
         "source": str(path), "format": "DAC", "byte_order": "big" if order == ">" else "little",
         "x_title": _text(raw[X_TITLE]), "x_unit": _text(raw[X_UNIT]),
@@ -114,11 +124,42 @@ def read_dac(path: str | os.PathLike[str]) -> TimeHistory:
             "index_abs_max": int(ints[30]),
         },
     }
+    (info,) = chosen
+    assert info.raster is not None and info.raster.fs is not None
     try:
-        return TimeHistory(values[np.newaxis, :], _float32_rate(floats[1]), (title or path.stem,),
-                           (_text(raw[UNIT]),), meta)
+        return TimeHistory(values[np.newaxis, :], info.raster.fs,
+                           inventory.history_names(chosen, channels), (info.unit,), meta)
     except DriveFileError as exc:
         raise type(exc)(f"{path}: {exc}") from exc
+
+
+def inventory_dac(path: str | os.PathLike[str]) -> FileInventory:
+    """The one channel of a DAC file: name, unit, raster (from the header alone).
+
+    Raises
+    ------
+    TruncatedFileError, HeaderError
+        As :func:`read_dac`.
+    """
+    path = Path(path)
+    with open(path, "rb") as stream:
+        return _inventory(path, stream.read(HEADER_BYTES))
+
+
+def _inventory(path: Path, raw: bytes) -> FileInventory:
+    if len(raw) < HEADER_BYTES:
+        raise TruncatedFileError(f"{path}: {len(raw)} bytes, shorter than the {HEADER_BYTES}-byte "
+                                 f"DAC header")
+    order = _byte_order(path, raw[:HEADER_BYTES])
+    floats = np.frombuffer(raw, dtype=order + "f4", count=128)
+    ints = np.frombuffer(raw, dtype=order + "i4", count=128)
+    fs = _float32_rate(floats[1])
+    if not MIN_SAMPLE_RATE <= fs <= MAX_SAMPLE_RATE:
+        raise HeaderError(f"{path}: the DAC header's rate {fs:.3g} Hz is not a sample rate "
+                          f"between {MIN_SAMPLE_RATE:g} and {MAX_SAMPLE_RATE:g} Hz")
+    name = _text(raw[TITLE]) or path.stem
+    raster = Raster(int(ints[31]), 0.0, fs)
+    return FileInventory(path, "DAC", (ChannelInfo(name, "", _text(raw[UNIT]), raster),))
 
 
 def write_dac(history: TimeHistory, path: str | os.PathLike[str]) -> Path:
@@ -179,18 +220,43 @@ def write_dac(history: TimeHistory, path: str | os.PathLike[str]) -> Path:
 
 
 def write_dac_channels(history: TimeHistory, path: str | os.PathLike[str]) -> list[Path]:
-    """Write one DAC file per channel, named ``<stem>_<channel>.dac`` beside ``path``.
+    """Write one DAC file per channel (nCode's convention), each atomically.
+
+    Parameters
+    ----------
+    history
+        The channels.
+    path
+        A folder (``out/``, an existing folder, or a name without suffix): one
+        ``<channel>.dac`` in it; a pattern with ``{channel}`` (``drive_{channel}.dac``); or
+        a file name ``x.dac``: ``x_<channel>.dac`` beside it.
 
     Returns
     -------
     list of Path
         The written files, in channel order.
+
+    Raises
+    ------
+    FileFormatError
+        As :func:`write_dac`, or if the pattern has other fields than ``{channel}``.
     """
-    path = Path(path)
-    return [
-        write_dac(history.select([name]), path.with_name(f"{path.stem}_{name}.dac"))
-        for name in history.names
-    ]
+    return [write_dac(history.select([name]), target)
+            for name, target in zip(history.names, dac_paths(path, history.names), strict=True)]
+
+
+def dac_paths(path: str | os.PathLike[str], names: Sequence[str]) -> list[Path]:
+    """The files :func:`write_dac_channels` writes for channels ``names`` (see there)."""
+    text = os.fspath(path)
+    target = Path(text)
+    if "{" in text:
+        try:
+            return [Path(text.format(channel=name)) for name in names]
+        except (KeyError, IndexError, ValueError):
+            raise FileFormatError(f"{text}: a DAC pattern may only hold {{channel}}") from None
+    if text.endswith(("/", os.sep)) or target.is_dir() or not target.suffix:
+        return [target / f"{name}.dac" for name in names]
+    return [target.with_name(f"{target.stem}_{name}.dac") for name in names]
 
 
 def _byte_order(path: Path, header: bytes) -> str:

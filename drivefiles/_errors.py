@@ -13,3 +13,8 @@ class FileFormatError(DriveFileError):
 
 class UnsupportedFormatError(DriveFileError):
     """No reader or writer exists for a file extension, or an optional extra is missing."""
+
+
+class FileAccessError(DriveFileError):
+    """A file or folder cannot be read or written (permissions, a folder where a file is meant,
+    a file where a folder is meant)."""

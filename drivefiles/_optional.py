@@ -1,9 +1,12 @@
-"""Readers behind optional extras: MDF4 (asammdf, ``rigdrive[mdf]``), TDMS (npTDMS, ``[tdms]``).
+"""Readers behind optional extras: MDF4 and MDF3 (asammdf, ``rigdrive[mdf]``), TDMS (npTDMS,
+``[tdms]``).
 
-Both libraries are imported when a file is read, never at package import. Both formats allow
-channels on different time bases; a ``TimeHistory`` has one, so a file whose channels do not
-share one uniform raster is refused with the rasters it found (resampling is the caller's
-decision, not the reader's).
+Both libraries are imported when a file is read, never at package import. Both formats hold
+groups of channels on their own time bases, text channels and the same name in several groups.
+:func:`inventory_mdf` and :func:`inventory_tdms` list every channel with its group, raster and
+unit; the readers read only the channels asked for and check only those, so that GPS at 10 Hz or
+a status text beside the accelerations never refuses the file. The channels read must share one
+raster (resampling is the caller's decision, not the reader's).
 """
 
 from __future__ import annotations
@@ -19,109 +22,302 @@ import numpy as np
 import numpy.typing as npt
 
 from drivefiles._errors import DriveFileError, FileFormatError, UnsupportedFormatError
-from drivefiles._timehistory import TimeHistory, sample_rate_from_time
+from drivefiles._inventory import (
+    ChannelInfo,
+    FileInventory,
+    Raster,
+    RasterError,
+    common_raster,
+)
+from drivefiles._timehistory import TimeHistory, time_unit_factor
+
+# Data types of MDF channels that hold text or bytes, not numbers (asammdf's constants).
+_MDF4_TEXT_TYPES = frozenset({6, 7, 8, 9, 10, 11, 12, 17})
+_MDF3_TEXT_TYPES = frozenset({7, 8})
+
+#: Names a TDMS time channel may have (any case), besides being found by its unit.
+TIME_CHANNEL_NAMES = ("time", "t", "zeit", "timestamp")
+
+FloatArray = npt.NDArray[np.float64]
 
 
-class RasterError(FileFormatError):
-    """The channels of a file are not on one uniform time base."""
+def inventory_mdf(path: str | os.PathLike[str]) -> FileInventory:
+    """List the data channels of an MDF4 or MDF3 file: group, raster, unit, numbers or text.
 
-
-def read_mdf(path: str | os.PathLike[str]) -> TimeHistory:
-    """Read every channel of an MDF4 (or MDF3) file that shares one uniform time base.
-
-    Returns
-    -------
-    TimeHistory
-        Channels in file order (masters excluded), names and units as stored; ``meta`` holds
-        ``source``, ``format`` and ``start_time`` (the measurement start, ISO 8601).
+    Groups are named by their acquisition name when it is unique, else by their index.
 
     Raises
     ------
     UnsupportedFormatError
         If asammdf is not installed (``pip install 'rigdrive[mdf]'``).
-    RasterError
-        If channels have different time stamps (the message lists each raster and its
-        channels).
-    DriveFileError
-        If the time stamps are not uniform (naming the time of the gap) or samples are not
-        finite (naming the channel).
     FileFormatError
-        If the file cannot be parsed or holds no channels.
+        If the file cannot be parsed.
     """
-    asammdf = _optional("asammdf", "mdf", "MDF4")
     path = Path(path)
+    mdf = _open_mdf(path)
     try:
-        mdf = asammdf.MDF(path)
-    except Exception as exc:  # asammdf raises many types for a damaged file
-        raise FileFormatError(f"{path}: not a readable MDF file ({exc})") from exc
-    try:
-        signals = [
-            (f"group {s.group_index}", s.name, s.unit, s.samples, s.timestamps)
-            for s in mdf.iter_channels()
-        ]
-        start = mdf.header.start_time.isoformat()
+        return _mdf_inventory(path, mdf)[0]
     finally:
         mdf.close()
-    return _on_one_raster(path, "MDF4", signals, {"start_time": start})
 
 
-def read_tdms(path: str | os.PathLike[str]) -> TimeHistory:
-    """Read every channel of a TDMS file that shares one uniform time base.
+def read_mdf(path: str | os.PathLike[str],
+             channels: Sequence[str] | None = None) -> TimeHistory:
+    """Read channels of an MDF4 (``.mf4``) or MDF3 (``.mdf``, ``.dat``) file.
 
-    The time base of a channel is its waveform properties (``wf_increment``, ``wf_start_offset``)
-    or else a channel named ``time`` (any case) in its group, which is then not a data channel.
+    Parameters
+    ----------
+    path
+        The file.
+    channels
+        Channel names or ``"Group/Channel"`` to read, in this order; only these are read and
+        checked. None: every data channel (they must then share one raster).
 
     Returns
     -------
     TimeHistory
-        Channels in file order, units from ``unit_string``; ``meta`` holds ``source``,
-        ``format`` and ``groups`` (group name -> channel names).
+        Names as asked for (file names when ``channels`` is None, ``Group/Channel`` where a
+        name is in several groups), units as stored (the channel's, else its conversion's);
+        ``meta`` holds ``source``, ``format``, ``start_offset`` and ``start_time``.
+
+    Raises
+    ------
+    UnsupportedFormatError
+        If asammdf is not installed.
+    ChannelNotFoundError
+        If a channel is missing or its name is in several groups.
+    RasterError
+        If the channels read are on different time bases (naming each raster, its offset and
+        its channels) or one has no uniform time base.
+    FileFormatError
+        If the file cannot be parsed, holds no channels, or a channel read holds text.
+    DriveFileError
+        If samples are not finite (naming the channel).
+    """
+    path = Path(path)
+    mdf = _open_mdf(path)
+    try:
+        inventory, where = _mdf_inventory(path, mdf)
+        chosen = _chosen(inventory, channels)
+        raster = common_raster(path, chosen)
+        rows = []
+        for info in chosen:
+            group, index = where[info.key]
+            try:
+                signal = mdf.get(group=group, index=index)
+            except Exception as exc:  # asammdf raises many types for a damaged block
+                raise FileFormatError(f"{path}: channel {info.key} cannot be read ({exc})") \
+                    from exc
+            rows.append(_numbers(path, info, signal.samples))
+        start = mdf.header.start_time.isoformat()
+    finally:
+        mdf.close()
+    return _history(path, inventory, chosen, channels, rows, raster, {"start_time": start})
+
+
+def inventory_tdms(path: str | os.PathLike[str]) -> FileInventory:
+    """List the data channels of a TDMS file: group, raster, unit, numbers or text.
+
+    The time base of a channel is its waveform properties (``wf_increment``,
+    ``wf_start_offset``, ``wf_xunit_string``), or else the time channel of its group: one
+    whose unit (``unit_string`` or ``NI_UnitDescription``) is a time unit, or that holds
+    timestamps, or is named ``time``, ``t`` or ``Zeit`` (any case). Time channels are not
+    listed as data channels.
 
     Raises
     ------
     UnsupportedFormatError
         If npTDMS is not installed (``pip install 'rigdrive[tdms]'``).
-    RasterError
-        If channels have different rasters, or a channel has no time base at all.
-    DriveFileError
-        If a time channel is not uniform (naming the time of the gap) or samples are not
-        finite.
     FileFormatError
-        If the file cannot be parsed or holds no channels.
+        If the file cannot be parsed.
     """
-    nptdms = _optional("nptdms", "tdms", "TDMS")
     path = Path(path)
+    nptdms = _optional("nptdms", "tdms", "TDMS")
     try:
-        tdms = nptdms.TdmsFile.read(path)
+        # Opened here: npTDMS leaves its own handle open when the file is damaged.
+        with open(path, "rb") as stream, nptdms.TdmsFile.open(stream) as tdms:
+            return _tdms_inventory(path, tdms)[0]
+    except DriveFileError:
+        raise
     except Exception as exc:  # npTDMS raises many types for a damaged file
         raise FileFormatError(f"{path}: not a readable TDMS file ({exc})") from exc
-    signals = []
+
+
+def read_tdms(path: str | os.PathLike[str],
+              channels: Sequence[str] | None = None) -> TimeHistory:
+    """Read channels of a TDMS file (time bases as :func:`inventory_tdms` finds them).
+
+    Parameters
+    ----------
+    path
+        The file.
+    channels
+        Channel names or ``"Group/Channel"`` to read, in this order; only these are read and
+        checked. None: every data channel (they must then share one raster).
+
+    Returns
+    -------
+    TimeHistory
+        Names as asked for; units from ``unit_string``, else ``NI_UnitDescription``;
+        ``meta`` holds ``source``, ``format``, ``start_offset`` and ``groups`` (group name ->
+        data channel names).
+
+    Raises
+    ------
+    UnsupportedFormatError
+        If npTDMS is not installed.
+    ChannelNotFoundError
+        If a channel is missing or its name is in several groups.
+    RasterError
+        If the channels read are on different time bases, or one has none.
+    FileFormatError
+        If the file cannot be parsed, a channel read holds text, or its size in the header
+        is more than the file holds.
+    DriveFileError
+        If samples are not finite.
+    """
+    path = Path(path)
+    nptdms = _optional("nptdms", "tdms", "TDMS")
+    try:
+        with open(path, "rb") as stream, nptdms.TdmsFile.open(stream) as tdms:
+            inventory, where = _tdms_inventory(path, tdms)
+            chosen = _chosen(inventory, channels)
+            raster = common_raster(path, chosen)
+            size = path.stat().st_size
+            rows = []
+            for info in chosen:
+                channel = where[info.key]
+                _check_size(path, info, len(channel), channel.dtype, size)
+                rows.append(_numbers(path, info, channel[:]))
+    except DriveFileError:
+        raise
+    except Exception as exc:  # npTDMS raises many types for a damaged file
+        raise FileFormatError(f"{path}: not a readable TDMS file ({exc})") from exc
     groups: dict[str, list[str]] = {}
-    for group in tdms.groups():
-        time_channels = [c for c in group.channels() if c.name.lower() == "time"]
-        groups[group.name] = []
-        for channel in group.channels():
-            if channel.name.lower() == "time":
+    for info in inventory.channels:
+        groups.setdefault(info.group, []).append(info.name)
+    return _history(path, inventory, chosen, channels, rows, raster, {"groups": groups})
+
+
+# -- MDF ------------------------------------------------------------------------------------------
+
+
+def _open_mdf(path: Path) -> Any:
+    asammdf = _optional("asammdf", "mdf", "MDF")
+    try:
+        return asammdf.MDF(path)
+    except Exception as exc:  # asammdf raises many types for a damaged file
+        raise FileFormatError(f"{path}: not a readable MDF file ({exc})") from exc
+
+
+def _mdf_inventory(path: Path, mdf: Any) -> tuple[FileInventory, dict[str, tuple[int, int]]]:
+    version = str(mdf.version)
+    text_types = _MDF4_TEXT_TYPES if version.startswith("4") else _MDF3_TEXT_TYPES
+    labels = [str(getattr(g.channel_group, "acq_name", "") or "") for g in mdf.groups]
+    infos: list[ChannelInfo] = []
+    where: dict[str, tuple[int, int]] = {}
+    try:
+        for number, group in enumerate(mdf.groups):
+            label = labels[number] if labels[number] and labels.count(labels[number]) == 1 \
+                else str(number)
+            master = mdf.masters_db.get(number)
+            members = [(i, c) for i, c in enumerate(group.channels) if i != master]
+            if not members:
                 continue
-            data = channel[:]
+            raster = Raster.from_time(mdf.get_master(number)) if master is not None else None
+            for index, channel in members:
+                info = ChannelInfo(str(channel.name), label, _mdf_unit(channel), raster,
+                                   int(channel.data_type) not in text_types, index)
+                infos.append(info)
+                where[info.key] = (number, index)
+    except DriveFileError:
+        raise
+    except Exception as exc:  # asammdf raises many types for a damaged file
+        raise FileFormatError(f"{path}: not a readable MDF file ({exc})") from exc
+    if not infos:
+        raise FileFormatError(f"{path}: the MDF file holds no data channels")
+    fmt = f"MDF{version[0]}"
+    return FileInventory(path, fmt, tuple(infos), {"version": version}), where
+
+
+def _mdf_unit(channel: Any) -> str:
+    # MDF4 keeps the unit on the channel; MDF3 (and some MDF4 writers) on its conversion.
+    unit = str(getattr(channel, "unit", "") or "")
+    if not unit and channel.conversion is not None:
+        unit = str(getattr(channel.conversion, "unit", "") or "")
+    return unit.strip()
+
+
+# -- TDMS -----------------------------------------------------------------------------------------
+
+
+def _tdms_unit(properties: Mapping[str, Any]) -> str:
+    return str(properties.get("unit_string") or properties.get("NI_UnitDescription") or "").strip()
+
+
+def _is_time_channel(channel: Any) -> bool:
+    unit = _tdms_unit(channel.properties)
+    if unit and time_unit_factor(unit) is not None:
+        return True
+    if np.issubdtype(channel.dtype, np.datetime64):
+        return True
+    return str(channel.name).strip().lower() in TIME_CHANNEL_NAMES
+
+
+def _tdms_inventory(path: Path, tdms: Any) -> tuple[FileInventory, dict[str, Any]]:
+    infos: list[ChannelInfo] = []
+    where: dict[str, Any] = {}
+    size = path.stat().st_size
+    for group in tdms.groups():
+        members = list(group.channels())
+        time_channels = [c for c in members if "wf_increment" not in c.properties
+                         and _is_time_channel(c)]
+        group_time = None
+        if time_channels:
+            clock = time_channels[0]
+            _check_size(path, ChannelInfo(clock.name, group.name), len(clock), clock.dtype, size)
+            group_time = _tdms_time(path, f"{group.name}/{clock.name}", clock[:],
+                                    _tdms_unit(clock.properties))
+        for index, channel in enumerate(members):
+            if channel in time_channels:
+                continue
+            where_text = f"{group.name}/{channel.name}"
+            n = len(channel)
             if "wf_increment" in channel.properties:
-                time = _waveform_time(path, f"{group.name}/{channel.name}", channel.properties,
-                                      len(data))
-            elif time_channels:
-                time = np.asarray(time_channels[0][:], dtype=np.float64)
+                raster = _waveform_raster(path, where_text, channel.properties, n)
+            elif group_time is not None:
+                raster = Raster.from_time(group_time)
+                if raster.n_samples != n:
+                    raster = Raster(n, raster.start, problem=(
+                        f"{n} samples against {raster.n_samples} in its group's time channel"))
             else:
-                raise RasterError(
-                    f"{path}: channel {group.name}/{channel.name} has no time base (neither "
-                    f"wf_increment nor a 'time' channel in its group)"
-                )
-            signals.append((f"group {group.name!r}", channel.name,
-                            str(channel.properties.get("unit_string", "")), data, time))
-            groups[group.name].append(channel.name)
-    return _on_one_raster(path, "TDMS", signals, {"groups": groups})
+                raster = None
+            numeric = np.issubdtype(channel.dtype, np.number) or channel.dtype == np.bool_
+            info = ChannelInfo(str(channel.name), str(group.name),
+                               _tdms_unit(channel.properties), raster, bool(numeric), index)
+            infos.append(info)
+            where[info.key] = channel
+    if not infos:
+        raise FileFormatError(f"{path}: the TDMS file holds no data channels")
+    return FileInventory(path, "TDMS", tuple(infos)), where
 
 
-def _waveform_time(path: Path, where: str, properties: Mapping[str, Any],
-                   n: int) -> npt.NDArray[np.float64]:
+def _tdms_time(path: Path, where: str, values: Any, unit: str) -> FloatArray:
+    values = np.asarray(values)
+    if np.issubdtype(values.dtype, np.datetime64):
+        return (values - values[0]).astype("timedelta64[ns]").astype(np.float64) * 1e-9 \
+            if values.size else np.zeros(0)
+    factor = time_unit_factor(unit)
+    if factor is None:
+        raise FileFormatError(f"{path}: time channel {where} has the unit {unit!r}; expected "
+                              f"s, ms, us or ns")
+    try:
+        return np.asarray(values, dtype=np.float64) * factor
+    except (TypeError, ValueError):
+        raise FileFormatError(f"{path}: time channel {where} does not hold numbers") from None
+
+
+def _waveform_raster(path: Path, where: str, properties: Mapping[str, Any], n: int) -> Raster:
     # Computed here rather than by TdmsChannel.time_track, which raises KeyError when the
     # optional wf_start_offset is absent.
     try:
@@ -131,7 +327,18 @@ def _waveform_time(path: Path, where: str, properties: Mapping[str, Any],
         raise FileFormatError(
             f"{path}: channel {where}: wf_increment / wf_start_offset are not numbers"
         ) from None
-    return start + np.arange(n, dtype=np.float64) * step
+    x_unit = str(properties.get("wf_xunit_string", "s") or "s")
+    factor = time_unit_factor(x_unit)
+    if factor is None:
+        raise FileFormatError(f"{path}: channel {where}: wf_xunit_string {x_unit!r} is not a "
+                              f"time unit (s, ms, us, ns)")
+    if not (np.isfinite(step) and step > 0 and np.isfinite(start)):
+        return Raster(n, problem=f"wf_increment {step!r} is not a positive step")
+    return Raster(n, start * factor, float(1.0 / (step * factor)) if n > 1 else None,
+                  "" if n > 1 else "one sample")
+
+
+# -- shared ---------------------------------------------------------------------------------------
 
 
 def _optional(module: str, extra: str, what: str) -> ModuleType:
@@ -143,46 +350,47 @@ def _optional(module: str, extra: str, what: str) -> ModuleType:
         ) from None
 
 
-Signal = tuple[str, str, str, npt.ArrayLike, npt.ArrayLike]
-
-
-def _on_one_raster(path: Path, fmt: str, signals: Sequence[Signal],
-                   extra_meta: dict[str, Any]) -> TimeHistory:
-    if not signals:
-        raise FileFormatError(f"{path}: the {fmt} file holds no data channels")
-    rasters: dict[bytes, tuple[npt.NDArray[np.float64], list[str]]] = {}
-    for where, name, _, _, time in signals:
-        stamps = np.asarray(time, dtype=np.float64)
-        rasters.setdefault(stamps.tobytes(), (stamps, []))[1].append(f"{where}: {name}")
-    if len(rasters) > 1:
-        described = "; ".join(
-            f"{_describe_raster(stamps)} ({', '.join(names)})" for stamps, names in rasters.values()
-        )
-        raise RasterError(
-            f"{path}: the channels are on {len(rasters)} different time bases, a time history "
-            f"needs one: {described}"
-        )
-    (time, _), = rasters.values()
-    rows = []
-    for where, name, _, samples, _ in signals:
-        try:
-            rows.append(np.asarray(samples, dtype=np.float64))
-        except (TypeError, ValueError):
+def _chosen(inventory: FileInventory, channels: Sequence[str] | None) -> list[ChannelInfo]:
+    chosen = inventory.select(channels)
+    if channels is None:
+        text = [c.key for c in chosen if not c.numeric]
+        if text:
             raise FileFormatError(
-                f"{path}: {where}: channel {name!r} does not hold numbers"
-            ) from None
+                f"{inventory.path}: channels {', '.join(text)} hold text, not numbers; select "
+                f"the channels to read with a channel map"
+            )
+    return chosen
+
+
+def _check_size(path: Path, info: ChannelInfo, n: int, dtype: Any, size: int) -> None:
+    # A damaged header may announce any count: check it against the file before allocating.
+    itemsize = getattr(np.dtype(dtype), "itemsize", 0) if dtype is not None else 0
+    if n * max(itemsize, 1) > size:
+        raise FileFormatError(
+            f"{path}: channel {info.key} announces {n} values, more than the {size}-byte file "
+            f"holds"
+        )
+
+
+def _numbers(path: Path, info: ChannelInfo, samples: Any) -> FloatArray:
+    array = np.asarray(samples)
+    if not info.numeric or array.dtype.kind not in "biuf":
+        raise FileFormatError(f"{path}: channel {info.key!r} does not hold numbers "
+                              f"({array.dtype})")
+    return np.asarray(array, dtype=np.float64)
+
+
+def _history(path: Path, inventory: FileInventory, chosen: Sequence[ChannelInfo],
+             channels: Sequence[str] | None, rows: Sequence[FloatArray], raster: Raster,
+             extra_meta: dict[str, Any]) -> TimeHistory:
+    assert raster.fs is not None
     try:
-        fs = sample_rate_from_time(time)
-        values = np.vstack(rows)
         return TimeHistory(
-            values, fs, tuple(s[1] for s in signals), tuple(s[2] for s in signals),
-            {"source": str(path), "format": fmt, "start_offset": float(time[0]), **extra_meta},
+            np.vstack(rows), raster.fs, inventory.history_names(chosen, channels),
+            tuple(c.unit for c in chosen),
+            {"source": str(path), "format": inventory.format, "start_offset": raster.start,
+             **extra_meta},
         )
     except DriveFileError as exc:
         raise type(exc)(f"{path}: {exc}") from exc
 
-
-def _describe_raster(stamps: npt.NDArray[np.float64]) -> str:
-    if stamps.size < 2:
-        return f"{stamps.size} sample"
-    return f"{stamps.size} samples at {(stamps.size - 1) / (stamps[-1] - stamps[0]):.6g} Hz"

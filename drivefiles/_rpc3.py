@@ -16,6 +16,7 @@ from __future__ import annotations
 import datetime
 import math
 import os
+import re
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -25,7 +26,8 @@ import numpy.typing as npt
 
 from drivefiles._atomic import atomic_path
 from drivefiles._errors import DriveFileError, FileFormatError, UnsupportedFormatError
-from drivefiles._timehistory import TimeHistory
+from drivefiles._inventory import ChannelInfo, FileInventory, Raster
+from drivefiles._timehistory import COMMON_RATES, TimeHistory
 
 RECORD_BYTES = 128
 KEY_BYTES = 32
@@ -38,6 +40,13 @@ DEFAULT_INT_FULL_SCALE = 32752
 
 #: Rates an MTS controller plays at a 1024 Hz system rate, in Hz.
 MTS_SAMPLE_RATES = (1024.0, 512.0, 409.6, 256.0, 204.8, 128.0, 102.4)
+
+#: Sample rates a file may declare, Hz; outside, DELTA_T is taken as damaged.
+MIN_SAMPLE_RATE = 1e-3
+MAX_SAMPLE_RATE = 1e7
+
+_DECIMAL_TEXT = re.compile(
+    r"^[+-]?(?P<whole>\d*)(?:\.(?P<fraction>\d*))?(?:[eEdD](?P<exponent>[+-]?\d+))?$")
 
 #: What ``write_rpc3`` uses: frames of 1024 points, two frames per group.
 WRITE_PTS_PER_FRAME = 1024
@@ -100,6 +109,12 @@ def read_rpc3_header(path: str | os.PathLike[str]) -> dict[str, str]:
                 f"{path}: NUM_PARAMS = {n_params} does not fit in NUM_HEADER_BLOCKS = {blocks} "
                 f"({blocks * RECORDS_PER_BLOCK} records)"
             )
+        size = os.fstat(stream.fileno()).st_size
+        if n_params * RECORD_BYTES > size:
+            raise TruncatedFileError(
+                f"{path}: the file ends inside the header ({size} bytes; NUM_PARAMS = "
+                f"{n_params} needs {n_params * RECORD_BYTES})"
+            )
         rest = stream.read(n_params * RECORD_BYTES - BLOCK_BYTES) if n_params > 4 else b""
     raw = first_block + rest
     if len(raw) < n_params * RECORD_BYTES:
@@ -119,14 +134,24 @@ def read_rpc3_header(path: str | os.PathLike[str]) -> dict[str, str]:
     return header
 
 
-def read_rpc3(path: str | os.PathLike[str]) -> TimeHistory:
+def read_rpc3(path: str | os.PathLike[str],
+              channels: Sequence[str] | None = None) -> TimeHistory:
     """Read an RPC III time history.
 
     Reads ``FORMAT`` ``BINARY`` (little-endian), ``BINARY_IEEE_LITTLE_END`` and
     ``BINARY_IEEE_BIG_END``; ``DATA_TYPE`` ``SHORT_INTEGER`` (value = int16 * ``SCALE.CHAN_n``)
     and ``FLOATING_POINT`` (float32 in engineering units; ``SCALE`` is not applied). The number
     of points is ``FRAMES * PTS_PER_FRAME`` (plus half a frame per ``HALF_FRAMES``), or
-    ``SAMPLES`` when the writer recorded the true length.
+    ``SAMPLES`` when the writer recorded the true length. The rate is ``1 / DELTA_T``, snapped
+    to the MTS (or other common) rate within the precision ``DELTA_T`` is printed with:
+    ``2.441406E-03`` is 409.6 Hz.
+
+    Parameters
+    ----------
+    path
+        The file.
+    channels
+        ``DESC.CHAN_n`` names to read, in this order; None: every channel.
 
     Returns
     -------
@@ -139,51 +164,59 @@ def read_rpc3(path: str | os.PathLike[str]) -> TimeHistory:
     Raises
     ------
     HeaderError
-        If a required key is missing or unparsable, or the counts disagree with the file size.
+        If a required key is missing or unparsable, or the counts disagree with the file size
+        (checked before anything is allocated).
     TruncatedFileError
         If the file ends before its data.
     UnsupportedFormatError
         If the file is ASCII or not a time history.
+    ChannelNotFoundError
+        If a requested channel is missing.
     DriveFileError
         If the data hold non-finite samples (naming channel, sample and time).
     """
     path = Path(path)
     header = read_rpc3_header(path)
     layout = _Layout.from_header(path, header)
-    size = path.stat().st_size
-    expected = layout.data_offset + layout.data_bytes
-    if size < expected:
-        raise TruncatedFileError(
-            f"{path}: {size} bytes, but the header needs {expected} ({layout.describe()}); the "
-            f"file is truncated or a count in the header is wrong"
-        )
-    if size > expected:
-        raise HeaderError(
-            f"{path}: {size} bytes, {size - expected} more than the header announces "
-            f"({layout.describe()} = {expected} bytes)"
-        )
+    inventory = layout.inventory(path)
+    chosen = inventory.select(channels)
+    rows = [info.index for info in chosen]
     raw = np.fromfile(
         path, dtype=layout.dtype, count=layout.data_bytes // layout.dtype.itemsize,
         offset=layout.data_offset,
     )
-    stored = raw.reshape(layout.groups, layout.channels, layout.pts_per_group)
-    values = stored.transpose(1, 0, 2).reshape(layout.channels, -1)[:, : layout.points]
+    stored = raw.reshape(layout.groups, layout.channels, layout.pts_per_group)[:, rows]
+    values = stored.transpose(1, 0, 2).reshape(len(rows), -1)[:, : layout.points]
     values = values.astype(np.float64)
-    if layout.scales is not None:
-        values *= layout.scales[:, np.newaxis]
+    scales = layout.scales[rows] if layout.scales is not None else None
+    if scales is not None:
+        values *= scales[:, np.newaxis]
+    names = inventory.history_names(chosen, channels)
     meta: dict[str, Any] = {
         "source": str(path), "format": "RPC III", "header": dict(header),
-        "time_type": header.get("TIME_TYPE", ""),
+        "time_type": header.get("TIME_TYPE", ""), "start_offset": 0.0,
     }
-    if layout.scales is not None:
+    if scales is not None:
         meta["full_scale"] = dict(
-            zip(layout.names, (float(s) * layout.int_full_scale for s in layout.scales),
-                strict=True)
+            zip(names, (float(s) * layout.int_full_scale for s in scales), strict=True)
         )
     try:
-        return TimeHistory(values, layout.fs, layout.names, layout.units, meta)
+        return TimeHistory(values, layout.fs, names, tuple(c.unit for c in chosen), meta)
     except DriveFileError as exc:
         raise type(exc)(f"{path}: {exc}") from exc
+
+
+def inventory_rpc3(path: str | os.PathLike[str]) -> FileInventory:
+    """List the channels of an RPC III file from its header (no data is read).
+
+    Raises
+    ------
+    HeaderError, TruncatedFileError, UnsupportedFormatError
+        As :func:`read_rpc3`.
+    """
+    path = Path(path)
+    header = read_rpc3_header(path)
+    return _Layout.from_header(path, header).inventory(path)
 
 
 def write_rpc3(history: TimeHistory, path: str | os.PathLike[str], *,
@@ -332,9 +365,12 @@ class _Layout:
         self.scales = scales
         self.int_full_scale = int_full_scale
 
-    def describe(self) -> str:
-        return (f"{self.data_offset} header bytes + {self.groups} groups x {self.channels} "
-                f"channels x {self.pts_per_group} points x {self.dtype.itemsize} bytes")
+    def inventory(self, path: Path) -> FileInventory:
+        raster = Raster(self.points, 0.0, self.fs)
+        return FileInventory(path, "RPC III", tuple(
+            ChannelInfo(name, "", unit, raster, True, index)
+            for index, (name, unit) in enumerate(zip(self.names, self.units, strict=True))
+        ))
 
     @classmethod
     def from_header(cls, path: Path, header: Mapping[str, str]) -> _Layout:
@@ -377,10 +413,35 @@ class _Layout:
         delta_t = _parse_float(path, "DELTA_T", _required(path, header, "DELTA_T"))
         if delta_t <= 0:
             raise HeaderError(f"{path}: DELTA_T must be positive, got {header['DELTA_T']!r}")
+        fs = _rate_from_delta_t(header["DELTA_T"], delta_t)
+        if not MIN_SAMPLE_RATE <= fs <= MAX_SAMPLE_RATE:
+            raise HeaderError(
+                f"{path}: DELTA_T = {header['DELTA_T']!r} gives {fs:.3g} Hz, not a sample rate "
+                f"between {MIN_SAMPLE_RATE:g} and {MAX_SAMPLE_RATE:g} Hz"
+            )
         int_full_scale = _parse_int(
             path, "INT_FULL_SCALE", header.get("INT_FULL_SCALE", str(DEFAULT_INT_FULL_SCALE)),
             minimum=1,
         )
+        blocks = _parse_int(path, "NUM_HEADER_BLOCKS", header["NUM_HEADER_BLOCKS"], minimum=1)
+        # A damaged count must not allocate anything: check the size the header announces
+        # against the file before building a name or a scale per channel.
+        groups = -(-stored_points // pts_per_group)
+        data_offset = blocks * BLOCK_BYTES
+        expected = data_offset + groups * pts_per_group * channels * dtype.itemsize
+        described = (f"{data_offset} header bytes + {groups} groups x {channels} channels x "
+                     f"{pts_per_group} points x {dtype.itemsize} bytes")
+        size = path.stat().st_size
+        if size < expected:
+            raise TruncatedFileError(
+                f"{path}: {size} bytes, but the header needs {expected} ({described}); the "
+                f"file is truncated or a count in the header is wrong"
+            )
+        if size > expected:
+            raise HeaderError(
+                f"{path}: {size} bytes, {size - expected} more than the header announces "
+                f"({described} = {expected} bytes)"
+            )
         names = tuple(header.get(f"DESC.CHAN_{c}", f"channel_{c}") for c in range(1, channels + 1))
         units = tuple(header.get(f"UNITS.CHAN_{c}", "") for c in range(1, channels + 1))
         scales = None
@@ -389,12 +450,35 @@ class _Layout:
                 _parse_float(path, f"SCALE.CHAN_{c}", _required(path, header, f"SCALE.CHAN_{c}"))
                 for c in range(1, channels + 1)
             ])
-        blocks = _parse_int(path, "NUM_HEADER_BLOCKS", header["NUM_HEADER_BLOCKS"], minimum=1)
         return cls(
             dtype=dtype, channels=channels, pts_per_group=pts_per_group, points=points,
-            stored_points=stored_points, data_offset=blocks * BLOCK_BYTES, fs=1.0 / delta_t,
+            stored_points=stored_points, data_offset=data_offset, fs=fs,
             names=names, units=units, scales=scales, int_full_scale=int_full_scale,
         )
+
+
+def _rate_from_delta_t(text: str, delta_t: float) -> float:
+    """The rate ``DELTA_T`` was written for: the first MTS rate, other common rate, or shortest
+    decimal rate whose period lies within half a unit of the last digit printed.
+
+    MTS writes E8.6: ``2.441406E-03`` is 1/409.6 to its seven digits but 409.6000419 Hz taken
+    literally, a rate no controller plays.
+    """
+    match = _DECIMAL_TEXT.match(text.strip())
+    if match is None:
+        return 1.0 / delta_t
+    decimals = len(match.group("fraction") or "")
+    exponent = int(match.group("exponent") or 0)
+    try:
+        half_unit = 0.5 * 10.0 ** (exponent - decimals) * (1 + 1e-9)
+    except OverflowError:
+        return 1.0 / delta_t
+    estimate = 1.0 / delta_t
+    shortest = (float(f"{estimate:.{digits}g}") for digits in range(1, 18))
+    for candidate in (*MTS_SAMPLE_RATES, *COMMON_RATES, *shortest):
+        if abs(1.0 / candidate - delta_t) <= half_unit:
+            return candidate
+    return estimate
 
 
 def _record(raw: bytes, index: int) -> tuple[str, str]:

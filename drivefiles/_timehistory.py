@@ -206,21 +206,79 @@ class TimeHistory:
         )
 
 
-def sample_rate_from_time(time: npt.ArrayLike, tolerance: float = 1e-3) -> float:
-    """Return the sample rate of a uniform time vector.
+#: Units a time column may have, with their factor to seconds (spellings as labs write them).
+TIME_UNITS: dict[str, float] = {
+    "s": 1.0, "sec": 1.0, "second": 1.0, "seconds": 1.0,
+    "ms": 1e-3, "msec": 1e-3, "millisecond": 1e-3, "milliseconds": 1e-3,
+    "us": 1e-6, "\u00b5s": 1e-6, "\u03bcs": 1e-6, "usec": 1e-6, "microseconds": 1e-6,
+    "ns": 1e-9, "nsec": 1e-9, "nanoseconds": 1e-9,
+}
+
+#: Step-to-step jitter a time base may have beyond its printed resolution, relative to the step.
+TIME_JITTER = 1e-3
+
+#: Rates acquisition systems and rig controllers use, in Hz: preferred over other decimal rates
+#: when a short, rounded time column fits several.
+COMMON_RATES: tuple[float, ...] = tuple(sorted(
+    {float(2**k) for k in range(17)} | {409.6, 204.8, 102.4, 51.2, 25.6, 12.8, 6.4}
+    | {m * 10.0**k for m in (1, 2, 2.5, 5) for k in range(6)}
+))
+
+# Decimals tried when looking for the rounding of printed times; past this, float precision.
+_MAX_DECIMALS = 12
+
+
+def time_unit_factor(unit: str) -> float | None:
+    """Return the factor from ``unit`` to seconds (``"ms"`` -> 1e-3), or None if not a time unit.
+
+    An empty unit is seconds. Brackets and case are ignored (``"[ms]"``, ``"S"``).
+    """
+    text = unit.strip().strip("[]()").strip()
+    if not text:
+        return 1.0
+    return TIME_UNITS.get(text) or TIME_UNITS.get(text.lower())
+
+
+def printed_resolution(time: npt.ArrayLike) -> float:
+    """Return the step in which times were printed: ``1e-4`` for a column with four decimals.
+
+    The coarsest power of ten of which every time is a multiple (to 1e-6 of that step), up to
+    twelve decimals; beyond that the float precision of the largest time.
+    """
+    t = np.asarray(time, dtype=np.float64)
+    for decimals in range(_MAX_DECIMALS + 1):
+        scaled = t * 10.0**decimals
+        if np.all(np.abs(scaled - np.rint(scaled)) <= 1e-6):
+            return float(10.0**-decimals)
+    return _float_resolution(t)
+
+
+def _float_resolution(t: npt.NDArray[np.float64]) -> float:
+    return float(8 * np.finfo(np.float64).eps * max(float(np.max(np.abs(t))), 1e-300))
+
+
+def sample_rate_from_time(time: npt.ArrayLike, resolution: float | None = None) -> float:
+    """Return the sample rate of a uniform time vector, judged against its printed rounding.
+
+    Each step may differ from the mean step by the resolution the times were printed with
+    (a time column rounded to four decimals at 1024 Hz steps by 0.0009 and 0.0010 s) plus
+    1e-3 of a step of jitter; nothing like a missing sample passes. The rate returned is the
+    shortest decimal rate whose sample times, rounded as the column was, are the column
+    (1024 Hz, not 1024.0123), or else ``1 / mean step``.
 
     Parameters
     ----------
     time
         Sample times in seconds.
-    tolerance
-        Largest deviation of any step from the mean step, relative to the step; the default
-        admits time columns printed with six decimals, and nothing like a missing sample.
+    resolution
+        The rounding of the printed times in seconds (1e-4 for four decimals); default
+        :func:`printed_resolution` of ``time``.
 
     Raises
     ------
     DriveFileError
-        If there are fewer than two samples, or time is not strictly increasing and uniform.
+        If there are fewer than two samples, time is not strictly increasing or not uniform,
+        or it is printed too coarsely to tell the samples apart.
     """
     t = np.asarray(time, dtype=np.float64)
     if t.ndim != 1 or t.size < 2:
@@ -233,11 +291,51 @@ def sample_rate_from_time(time: npt.ArrayLike, tolerance: float = 1e-3) -> float
         first = int(np.argmax(steps <= 0))
         raise DriveFileError(
             f"time is not strictly increasing at sample {first + 1} (t = {t[first + 1]:g} s)")
-    deviation = np.abs(steps - step) / step
+    if resolution is None:
+        resolution = printed_resolution(t)
+    printed = resolution
+    if resolution > step / 2:
+        # Printed as coarsely as the step (1000 Hz with three decimals): such a column can only
+        # be exact, and a rounding allowance of a whole step would hide a missing sample.
+        resolution = _float_resolution(t)
+    deviation = np.abs(steps - step)
     worst = int(np.argmax(deviation))
-    if deviation[worst] > tolerance:
+    if deviation[worst] > resolution + TIME_JITTER * step:
+        hint = (f"; the times are printed to {printed:g} s, print more decimals"
+                if printed > step * (1 + 1e-9) else "")
         raise DriveFileError(
             f"time is not uniform: step {steps[worst]:.9g} s at sample {worst + 1} "
-            f"(t = {t[worst + 1]:g} s) against a mean step of {step:.9g} s"
+            f"(t = {t[worst + 1]:g} s) against a mean step of {step:.9g} s{hint}"
         )
-    return float(1.0 / step)
+    return _shortest_rate(t, 1.0 / step, resolution)
+
+
+def _shortest_rate(t: npt.NDArray[np.float64], estimate: float, resolution: float) -> float:
+    """The shortest decimal rate whose grid, shifted, stays within the rounding of ``t``.
+
+    ``1 / mean step`` of a printed column is off in its last digits (1000 Hz comes back as
+    999.9999999999999, a four-decimal column at 1024 Hz as 1024.01); the times are the grid
+    ``t0 + i / fs`` rounded, so ``t - i / fs`` spreads over at most one rounding step for the
+    rate that was meant, and the shortest such rate is the one a person wrote down.
+    """
+    index = np.arange(t.size, dtype=np.float64)
+    allowed = resolution * (1 + 1e-9) + 4 * np.finfo(np.float64).eps * float(np.max(np.abs(t)))
+
+    def fits(candidate: float) -> bool:
+        residual = t - index / candidate
+        return float(residual.max() - residual.min()) <= allowed
+
+    # A printed column pins the rate down to about one print step over its whole length.
+    window = max(1e-3, 2 * resolution / float(t[-1] - t[0])) * estimate
+    near = sorted((r for r in COMMON_RATES if abs(r - estimate) <= window),
+                  key=lambda r: abs(r - estimate))
+    decimals = [float(f"{estimate:.{digits}g}") for digits in range(1, 18)]
+    offsets = t - t[0]
+    for candidate in decimals:
+        # Written as arange(n) / fs (write_csv does): the rate that gives it bit for bit.
+        if np.array_equal(offsets, index / candidate):
+            return candidate
+    for candidate in (*near, *decimals):
+        if abs(candidate - estimate) <= window and fits(candidate):
+            return candidate
+    return estimate

@@ -19,6 +19,9 @@ from drivefiles import TimeHistory
 from rig_models import RigModel, load_model, scale_parameters
 from rigdrive.inverse import cosine_taper
 
+#: Third-party files for interop tests, beside the project as in CI (never copied into it).
+INTEROP = Path(__file__).resolve().parents[1].parent / "shared" / "interop"
+
 TARGET_SECONDS = 20.0
 TRUTH_FACTORS = {"mass": 1.15, "inertia": 1.12, "tyre_stiffness": 0.85, "tyre_damping": 1.2,
                  "actuator_frequency": 0.85}
@@ -76,6 +79,24 @@ def _play_linear(model: RigModel, drive: np.ndarray) -> np.ndarray:
     response = drive_frequency_response(model, f)
     spectrum = np.einsum("fij,jf->if", response, np.fft.rfft(drive, n_fft, axis=-1))
     return np.fft.irfft(spectrum, n_fft, axis=-1)[:, :n]
+
+
+@pytest.fixture(scope="session")
+def interop() -> Callable[[str], Path]:
+    """``interop(name) -> Path`` of a third-party file in ``../shared/interop``.
+
+    The test skips, saying why, where the folder is absent (a fresh clone of the project
+    alone): only tests of third-party files use this; fuzz and damaged-file tests run on
+    files the project writes itself.
+    """
+    def find(name: str) -> Path:
+        path = INTEROP / name
+        if not path.is_file():
+            pytest.skip(f"third-party interop file {name} not found: {INTEROP} is absent "
+                        f"(it lies beside the project in CI, not in a clone of it)")
+        return path
+
+    return find
 
 
 @pytest.fixture(scope="session")

@@ -54,5 +54,5 @@ def test_non_finite_or_missing_values_name_channel_sample_time(tmp_path: Path, c
 
 
 def test_same_delimiter_and_decimal_is_refused(tmp_path: Path) -> None:
-    with pytest.raises(FileFormatError, match="decimal mark different from the delimiter"):
+    with pytest.raises(FileFormatError, match="decimal mark different from it"):
         write_csv(history(100.0), tmp_path / "x.csv", delimiter=",", decimal=",")

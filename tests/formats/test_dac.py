@@ -1,7 +1,12 @@
-"""nCode DAC: the interop files against their own header statistics, round trips, errors."""
+"""nCode DAC: the interop files against their own header statistics, round trips, errors.
+
+Interop files skip where ``../shared/interop`` is absent; damaged files are made from a DAC
+file rigdrive writes itself.
+"""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -10,13 +15,13 @@ import pytest
 import drivefiles
 from drivefiles import HeaderError, TimeHistory, TruncatedFileError, read_dac, write_dac
 
-INTEROP = Path(__file__).resolve().parents[2] / ".." / "shared" / "interop"
-FILES = [INTEROP / "fedem_kerb_lhfz.dac", INTEROP / "fedem_kerb_lhfx.dac"]
+FILES = ["fedem_kerb_lhfz.dac", "fedem_kerb_lhfx.dac"]
+Interop = Callable[[str], Path]
 
 
-@pytest.mark.parametrize("path", FILES, ids=["lhfz", "lhfx"])
-def test_interop_file_agrees_with_its_header_statistics(path: Path) -> None:
-    history = read_dac(path)
+@pytest.mark.parametrize("name", FILES, ids=["lhfz", "lhfx"])
+def test_interop_file_agrees_with_its_header_statistics(interop: Interop, name: str) -> None:
+    history = read_dac(interop(name))
     assert history.n_channels == 1 and history.n_samples == 4001 and history.fs == 800.0
     assert history.units == ("N",)
     assert history.meta["byte_order"] == "big"
@@ -32,14 +37,15 @@ def test_interop_file_agrees_with_its_header_statistics(path: Path) -> None:
     assert int(np.argmax(np.abs(values))) + 1 == stats["index_abs_max"]
 
 
-def test_names_come_from_the_header_title() -> None:
-    assert read_dac(FILES[0]).names == ("001 LHF Wheel Vertic",)
-    assert read_dac(FILES[1]).names == ("009 LHF Wheel Fore/A",)
+def test_names_come_from_the_header_title(interop: Interop) -> None:
+    assert read_dac(interop(FILES[0])).names == ("001 LHF Wheel Vertic",)
+    assert read_dac(interop(FILES[1])).names == ("009 LHF Wheel Fore/A",)
 
 
-@pytest.mark.parametrize("path", FILES, ids=["lhfz", "lhfx"])
-def test_rewriting_an_interop_file_reproduces_ncode_header_bytes(path: Path,
+@pytest.mark.parametrize("name", FILES, ids=["lhfz", "lhfx"])
+def test_rewriting_an_interop_file_reproduces_ncode_header_bytes(interop: Interop, name: str,
                                                                  tmp_path: Path) -> None:
+    path = interop(name)
     written = write_dac(read_dac(path), tmp_path / "copy.dac").read_bytes()
     original = path.read_bytes()
     assert len(written) == len(original)
@@ -47,8 +53,9 @@ def test_rewriting_an_interop_file_reproduces_ncode_header_bytes(path: Path,
     assert written[512:512 + 4 * 4001] == original[512:512 + 4 * 4001]
 
 
-def test_little_endian_file_reads_the_same(tmp_path: Path) -> None:
-    original = FILES[1].read_bytes()
+def test_little_endian_file_reads_the_same(own_files: dict[str, Path], tmp_path: Path) -> None:
+    source = own_files["kerb.dac"]
+    original = source.read_bytes()
     swapped = np.frombuffer(original, dtype=">u4").astype("<u4").tobytes()
     # Text fields are bytes, not words: put them back unswapped.
     swapped = swapped[:356] + original[356:512] + swapped[512:]
@@ -56,8 +63,8 @@ def test_little_endian_file_reads_the_same(tmp_path: Path) -> None:
     path.write_bytes(swapped)
     history = read_dac(path)
     assert history.meta["byte_order"] == "little"
-    np.testing.assert_array_equal(history.values, read_dac(FILES[1]).values)
-    assert history.names == read_dac(FILES[1]).names
+    np.testing.assert_array_equal(history.values, read_dac(source).values)
+    assert history.names == read_dac(source).names
 
 
 def test_round_trip_of_float32_values_and_rate(tmp_path: Path) -> None:
@@ -70,8 +77,9 @@ def test_round_trip_of_float32_values_and_rate(tmp_path: Path) -> None:
     assert back.names == ("acc_z_FL",) and back.units == ("m/s^2",)
 
 
-def test_blank_title_falls_back_to_the_file_stem(tmp_path: Path) -> None:
-    raw = bytearray(FILES[0].read_bytes())
+def test_blank_title_falls_back_to_the_file_stem(own_files: dict[str, Path],
+                                                 tmp_path: Path) -> None:
+    raw = bytearray(own_files["kerb.dac"].read_bytes())
     raw[356:380] = b" " * 24
     path = tmp_path / "kerb_z.dac"
     path.write_bytes(bytes(raw))
@@ -87,19 +95,42 @@ def test_multi_channel_write_names_the_count_and_per_channel_files(tmp_path: Pat
     assert [read_dac(p).names for p in paths] == [("a",), ("b",)]
 
 
-def test_damaged_files_raise_named_errors(tmp_path: Path) -> None:
+@pytest.mark.parametrize(
+    ("target", "expected"),
+    [("out/", ["out/a.dac", "out/b.dac"]), ("out", ["out/a.dac", "out/b.dac"]),
+     ("drive_{channel}.dac", ["drive_a.dac", "drive_b.dac"]),
+     ("run1.dac", ["run1_a.dac", "run1_b.dac"])],
+)
+def test_one_file_per_channel_into_a_folder_or_a_pattern(tmp_path: Path, target: str,
+                                                         expected: list[str]) -> None:
+    history = TimeHistory(np.arange(20.0).reshape(2, 10), 100.0, ("a", "b"), ("m", "m"))
+    paths = drivefiles.write_dac_channels(history, f"{tmp_path}/{target}")
+    assert paths == [tmp_path / e for e in expected]
+    for path, name in zip(paths, history.names, strict=True):
+        np.testing.assert_array_equal(read_dac(path).values[0], history.channel(name))
+    with pytest.raises(drivefiles.FileFormatError, match="may only hold {channel}"):
+        drivefiles.write_dac_channels(history, tmp_path / "x_{wheel}.dac")
+
+
+def test_damaged_files_raise_named_errors(own_files: dict[str, Path], tmp_path: Path) -> None:
+    original = own_files["kerb.dac"].read_bytes()
     path = tmp_path / "bad.dac"
-    path.write_bytes(FILES[0].read_bytes()[:400])
+    path.write_bytes(original[:400])
     with pytest.raises(TruncatedFileError, match="shorter than the 512-byte DAC header"):
         read_dac(path)
-    path.write_bytes(FILES[0].read_bytes()[:10_000])
+    path.write_bytes(original[:10_000])
     with pytest.raises(TruncatedFileError, match="4001 samples need 16516"):
         read_dac(path)
-    path.write_bytes(FILES[0].read_bytes() + b"\0" * 512)
+    path.write_bytes(original + b"\0" * 512)
     with pytest.raises(HeaderError, match="more than 4001 samples padded"):
         read_dac(path)
     path.write_bytes(b"\x7f" * 2048)
     with pytest.raises(HeaderError, match="not a DAC file"):
+        read_dac(path)
+    raw = bytearray(original)
+    raw[4:8] = np.array([1e30], dtype=">f4").tobytes()
+    path.write_bytes(bytes(raw))
+    with pytest.raises(HeaderError, match="rate 1e[+]30 Hz is not a sample rate"):
         read_dac(path)
 
 

@@ -1,4 +1,8 @@
-"""Property tests: every writable format round-trips; damaged interop files raise named errors."""
+"""Property tests: every writable format round-trips; damaged files raise named errors.
+
+The damaged files are made from files rigdrive writes itself (``own_files``), so the fuzz
+runs everywhere, ``../shared/interop`` or not.
+"""
 
 from __future__ import annotations
 
@@ -25,10 +29,8 @@ from drivefiles import (
     write_rpc3,
 )
 
-INTEROP = Path(__file__).resolve().parents[2] / ".." / "shared" / "interop"
-RPC_FILES = [INTEROP / "galuszkm_pyRPC3_test1.rsp",
-             INTEROP / "kevin0jung_acc_Belgium_road_half_20Kph_Pass02_DATA7.rsp"]
-DAC_FILES = [INTEROP / "fedem_kerb_lhfz.dac", INTEROP / "fedem_kerb_lhfx.dac"]
+RPC_FILES = ["five.rsp", "partial.rsp"]
+DAC_FILES = ["kerb.dac"]
 
 SETTINGS = settings(max_examples=40, deadline=None)
 names = st.text(alphabet="abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789_@.-",
@@ -128,7 +130,7 @@ def test_csv_round_trip_is_exact(folder: Path, history: TimeHistory,
     assert back.fs == pytest.approx(history.fs, rel=1e-12)
 
 
-# --- fuzzing the readers with damaged interop files ---------------------------------------------
+# --- fuzzing the readers with damaged files -----------------------------------------------------
 
 ALLOWED = (DriveFileError,)
 
@@ -155,9 +157,9 @@ header_values = st.one_of(
 
 @settings(max_examples=150, deadline=None)
 @given(st.sampled_from(RPC_FILES), st.data())
-def test_mutated_rpc3_headers_raise_named_errors(folder: Path, source: Path,
-                                                 data: st.DataObject) -> None:
-    raw = bytearray(source.read_bytes())
+def test_mutated_rpc3_headers_raise_named_errors(folder: Path, own_files: dict[str, Path],
+                                                 source: str, data: st.DataObject) -> None:
+    raw = bytearray(own_files[source].read_bytes())
     n_params = int(raw[2 * 128 + 32:3 * 128].rstrip(b"\0"))
     for _ in range(data.draw(st.integers(1, 3))):
         record = data.draw(st.integers(0, n_params - 1)) * 128
@@ -169,16 +171,18 @@ def test_mutated_rpc3_headers_raise_named_errors(folder: Path, source: Path,
 
 
 @settings(max_examples=100, deadline=None)
-@given(st.sampled_from(RPC_FILES + DAC_FILES), st.data())
-def test_truncated_and_bit_flipped_files_raise_named_errors(folder: Path, source: Path,
+@given(st.sampled_from([*RPC_FILES, *DAC_FILES, "lab.csv"]), st.data())
+def test_truncated_and_bit_flipped_files_raise_named_errors(folder: Path,
+                                                            own_files: dict[str, Path],
+                                                            source: str,
                                                             data: st.DataObject) -> None:
-    raw = bytearray(source.read_bytes())
+    raw = bytearray(own_files[source].read_bytes())
     cut = data.draw(st.integers(0, len(raw)))
     raw = raw[:cut] if data.draw(st.booleans()) else raw
     for _ in range(data.draw(st.integers(0, 4))):
         if raw:
             position = data.draw(st.integers(0, min(len(raw), 1024) - 1))
             raw[position] = data.draw(st.integers(0, 255))
-    path = folder / f"damaged{source.suffix}"
+    path = folder / f"damaged{Path(source).suffix}"
     path.write_bytes(bytes(raw))
     read_or_named_error(path)

@@ -1,8 +1,14 @@
-"""RPC III: the interop files against nCode's own statistics, the MTS writer, named errors."""
+"""RPC III: the interop files against nCode's own statistics, the MTS writer, named errors.
+
+The interop files skip where ``../shared/interop`` is absent; the damaged-file tests run on
+files rigdrive writes itself (``own_files``).
+"""
 
 from __future__ import annotations
 
+import tracemalloc
 import warnings
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -23,9 +29,9 @@ from drivefiles import (
     write_rpc3,
 )
 
-INTEROP = Path(__file__).resolve().parents[2] / ".." / "shared" / "interop"
-TEST1 = INTEROP / "galuszkm_pyRPC3_test1.rsp"
-BELGIUM = INTEROP / "kevin0jung_acc_Belgium_road_half_20Kph_Pass02_DATA7.rsp"
+TEST1 = "galuszkm_pyRPC3_test1.rsp"
+BELGIUM = "kevin0jung_acc_Belgium_road_half_20Kph_Pass02_DATA7.rsp"
+Interop = Callable[[str], Path]
 
 
 def set_record(data: bytearray, key: str, value: str) -> bytearray:
@@ -59,9 +65,9 @@ def read_header_value(data: bytes, key: str) -> str:
 # --- the interop files --------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("path", [TEST1, BELGIUM], ids=["test1", "belgium"])
-def test_every_channel_matches_ncode_statistics(path: Path) -> None:
-    history = read_rpc3(path)
+@pytest.mark.parametrize("name", [TEST1, BELGIUM], ids=["test1", "belgium"])
+def test_every_channel_matches_ncode_statistics(interop: Interop, name: str) -> None:
+    history = read_rpc3(interop(name))
     header = history.meta["header"]
     for number, name in enumerate(history.names, 1):
         values = history.channel(name)
@@ -82,19 +88,19 @@ def test_every_channel_matches_ncode_statistics(path: Path) -> None:
         assert int(np.argmax(np.abs(values))) + 1 == index_abs
 
 
-def test_test1_header_names_units_and_rate() -> None:
-    history = read_rpc3(TEST1)
+def test_test1_header_names_units_and_rate(interop: Interop) -> None:
+    history = read_rpc3(interop(TEST1))
     assert history.names == ("FDO_54xLoc_sh", "ACC_76zGlob", "FFG_78zGlob", "FAD_7yknc",
                              "D_23magLo")
     assert history.units == ("N", "m/s^2", "N", "N", "mm")
-    assert history.fs == pytest.approx(250.0, rel=1e-12)
+    assert history.fs == 250.0  # DELTA_T 4 ms printed as 4.000000E-03
     assert history.n_samples == 2048
     assert history.meta["time_type"] == "RESPONSE"
     assert history.channel("FDO_54xLoc_sh").max() == pytest.approx(241.96741, abs=7.4e-3)
 
 
-def test_belgium_partial_last_group_and_three_digit_exponent() -> None:
-    history = read_rpc3(BELGIUM)
+def test_belgium_partial_last_group_and_three_digit_exponent(interop: Interop) -> None:
+    history = read_rpc3(interop(BELGIUM))
     assert history.meta["header"]["DELTA_T"] == "3.906250E-003"
     assert history.fs == 256.0
     # 75 frames of 1024: the 38th group is only half filled and its padding is not data.
@@ -103,66 +109,137 @@ def test_belgium_partial_last_group_and_three_digit_exponent() -> None:
     assert history.names[0] == "WFT1@LF_Z_Acceler.RN_1"
 
 
-def test_header_is_returned_in_file_order() -> None:
-    header = read_rpc3_header(TEST1)
+def test_header_is_returned_in_file_order(interop: Interop) -> None:
+    header = read_rpc3_header(interop(TEST1))
     assert list(header)[:6] == ["FORMAT", "NUM_HEADER_BLOCKS", "NUM_PARAMS", "FILE_TYPE",
                                 "TIME_TYPE", "DELTA_T"]
     assert len(header) == 59
 
 
-def test_big_endian_file_reads_the_same(tmp_path: Path) -> None:
-    raw = bytearray(TEST1.read_bytes())
-    offset = 512 * 18
-    swapped = np.frombuffer(bytes(raw[offset:]), dtype="<i2").astype(">i2").tobytes()
-    raw[offset:] = swapped
+@pytest.fixture
+def five(own_files: dict[str, Path]) -> Path:
+    """5 channels x 2048 samples at 250 Hz, 16-bit, no SAMPLES key (nCode's layout)."""
+    return own_files["five.rsp"]
+
+
+@pytest.fixture
+def partial(own_files: dict[str, Path]) -> Path:
+    """3 float channels x 3000 samples at 1024 Hz: the second group is partly filled."""
+    return own_files["partial.rsp"]
+
+
+def header_blocks(raw: bytes) -> int:
+    return int(read_header_value(raw, "NUM_HEADER_BLOCKS"))
+
+
+def test_big_endian_file_reads_the_same(five: Path, tmp_path: Path) -> None:
+    raw = bytearray(five.read_bytes())
+    offset = 512 * header_blocks(raw)
+    raw[offset:] = np.frombuffer(bytes(raw[offset:]), dtype="<i2").astype(">i2").tobytes()
     path = tmp_path / "big.rsp"
     path.write_bytes(bytes(set_record(raw, "FORMAT", "BINARY_IEEE_BIG_END")))
-    np.testing.assert_array_equal(read_rpc3(path).values, read_rpc3(TEST1).values)
+    np.testing.assert_array_equal(read_rpc3(path).values, read_rpc3(five).values)
 
 
-def test_optional_keys_take_their_defaults(tmp_path: Path) -> None:
-    raw = bytearray(TEST1.read_bytes())
+def test_optional_keys_take_their_defaults(five: Path, tmp_path: Path) -> None:
+    raw = bytearray(five.read_bytes())
     for key in ("FILE_TYPE", "DESC.CHAN_2", "UNITS.CHAN_3"):
         raw = drop_record(raw, key)
     path = tmp_path / "sparse.rsp"
     path.write_bytes(bytes(raw))
     history = read_rpc3(path)
-    np.testing.assert_array_equal(history.values, read_rpc3(TEST1).values)
+    np.testing.assert_array_equal(history.values, read_rpc3(five).values)
     assert history.names[1] == "channel_2"
     assert history.units[2] == ""
 
 
-def test_half_frames_count_half_a_frame(tmp_path: Path) -> None:
-    raw = set_record(bytearray(TEST1.read_bytes()), "FRAMES", "1")
+def test_half_frames_count_half_a_frame(five: Path, tmp_path: Path) -> None:
+    raw = set_record(bytearray(five.read_bytes()), "FRAMES", "1")
     path = tmp_path / "half.rsp"
     path.write_bytes(bytes(set_record(raw, "HALF_FRAMES", "1")))
     assert read_rpc3(path).n_samples == 1024 + 512
 
 
+def test_channels_are_selected_by_name_in_the_order_asked(five: Path) -> None:
+    every = read_rpc3(five)
+    chosen = read_rpc3(five, ["FAD", "ACC"])
+    assert chosen.names == ("FAD", "ACC") and chosen.units == ("N", "m/s^2")
+    np.testing.assert_array_equal(chosen.values, every.select(["FAD", "ACC"]).values)
+    assert set(chosen.meta["full_scale"]) == {"FAD", "ACC"}
+    with pytest.raises(drivefiles.ChannelNotFoundError, match="no channel 'LF'; channels are "
+                                                              "FDO, ACC, FFG, FAD, D_mag"):
+        read_rpc3(five, ["LF"])
+
+
+@pytest.mark.parametrize(
+    ("delta_t", "fs"),
+    [("2.441406E-03", 409.6), ("2.441406E-003", 409.6), ("4.882812E-03", 204.8),
+     ("9.765625E-04", 1024.0), ("3.906250E-003", 256.0), ("1.000000E-03", 1000.0),
+     ("0.00244140625", 409.6), ("2.4414E-03", 409.6), ("1.25E-03", 800.0)],
+)
+def test_delta_t_snaps_to_the_rate_it_was_printed_for(five: Path, tmp_path: Path,
+                                                      delta_t: str, fs: float) -> None:
+    path = tmp_path / "rate.rsp"
+    path.write_bytes(bytes(set_record(bytearray(five.read_bytes()), "DELTA_T", delta_t)))
+    assert read_rpc3(path).fs == fs
+
+
+def test_delta_t_off_an_mts_rate_beyond_its_digits_is_kept(five: Path, tmp_path: Path) -> None:
+    path = tmp_path / "rate.rsp"
+    path.write_bytes(bytes(set_record(bytearray(five.read_bytes()), "DELTA_T", "2.441500E-03")))
+    fs = read_rpc3(path).fs
+    # Not 409.6 Hz: the shortest rate whose period is 2.441500E-03 to the printed digits.
+    assert fs == 409.5843 and abs(1 / fs - 2.4415e-3) <= 0.5e-9
+
+
 # --- named errors -------------------------------------------------------------------------------
 
 
-def test_truncated_file_names_sizes(tmp_path: Path) -> None:
+def test_truncated_file_names_sizes(partial: Path, tmp_path: Path) -> None:
+    size = partial.stat().st_size
     path = tmp_path / "cut.rsp"
-    path.write_bytes(BELGIUM.read_bytes()[:-1000])
-    with pytest.raises(TruncatedFileError, match=r"943128 bytes, but the header needs 944128"):
+    path.write_bytes(partial.read_bytes()[:-1000])
+    with pytest.raises(TruncatedFileError, match=rf"{size - 1000} bytes, but the header needs "
+                                                 rf"{size} \(.* 2 groups x 3 channels x 2048"):
         read_rpc3(path)
-    path.write_bytes(BELGIUM.read_bytes()[:300])
+    path.write_bytes(partial.read_bytes()[:300])
     with pytest.raises(TruncatedFileError, match="shorter than one 512-byte header block"):
         read_rpc3(path)
 
 
-def test_counts_that_disagree_with_the_size_are_named(tmp_path: Path) -> None:
+def test_counts_that_disagree_with_the_size_are_named(five: Path, tmp_path: Path) -> None:
     path = tmp_path / "long.rsp"
-    path.write_bytes(bytes(set_record(bytearray(TEST1.read_bytes()), "FRAMES", "1")))
+    path.write_bytes(bytes(set_record(bytearray(five.read_bytes()), "FRAMES", "1")))
     # One frame of 1024 still needs one whole group; the file has exactly that, so it reads.
     assert read_rpc3(path).n_samples == 1024
-    path.write_bytes(TEST1.read_bytes() + b"\0" * 512)
+    path.write_bytes(five.read_bytes() + b"\0" * 512)
     with pytest.raises(HeaderError, match="512 more than the header announces"):
         read_rpc3(path)
-    path.write_bytes(bytes(set_record(bytearray(TEST1.read_bytes()), "FRAMES", "3")))
+    path.write_bytes(bytes(set_record(bytearray(five.read_bytes()), "FRAMES", "3")))
     with pytest.raises(TruncatedFileError, match="2 groups x 5 channels x 2048 points"):
         read_rpc3(path)
+
+
+@pytest.mark.parametrize(
+    ("key", "value"),
+    [("CHANNELS", "1000000000"), ("FRAMES", "99999999999999"), ("PTS_PER_GROUP", "2048000000"),
+     ("NUM_PARAMS", "2000000000"), ("NUM_HEADER_BLOCKS", "500000000")],
+)
+def test_huge_counts_are_refused_before_anything_is_allocated(five: Path, tmp_path: Path,
+                                                              key: str, value: str) -> None:
+    raw = bytearray(five.read_bytes())
+    if key == "PTS_PER_GROUP":
+        raw = set_record(raw, "PTS_PER_FRAME", "1024000000")
+    path = tmp_path / "huge.rsp"
+    path.write_bytes(bytes(set_record(raw, key, value)))
+    tracemalloc.start()
+    try:
+        with pytest.raises((TruncatedFileError, HeaderError)):
+            drivefiles.read(path)
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert peak < 2**22, f"{peak} bytes allocated for a {path.stat().st_size}-byte file"
 
 
 @pytest.mark.parametrize(
@@ -170,6 +247,8 @@ def test_counts_that_disagree_with_the_size_are_named(tmp_path: Path) -> None:
     [
         ("DELTA_T", "4,0E-03", r"DELTA_T = '4,0E-03' is not a number"),
         ("DELTA_T", "-1", "DELTA_T must be positive"),
+        ("DELTA_T", "1e300", r"DELTA_T = '1e300' gives 1e-300 Hz, not a sample rate between"),
+        ("DELTA_T", "1e-300", r"gives 1e\+300 Hz, not a sample rate"),
         ("CHANNELS", "five", r"CHANNELS = 'five' is not an integer"),
         ("PTS_PER_GROUP", "1000", "not a multiple of PTS_PER_FRAME"),
         ("SCALE.CHAN_3", "nan", r"SCALE.CHAN_3 = 'nan' is not finite"),
@@ -178,10 +257,11 @@ def test_counts_that_disagree_with_the_size_are_named(tmp_path: Path) -> None:
         ("SAMPLES", "5000", "SAMPLES = 5000 exceeds the 2048 points"),
     ],
 )
-def test_unparsable_keys_are_named(tmp_path: Path, key: str, value: str, message: str) -> None:
-    raw = bytearray(TEST1.read_bytes())
-    if key in ("DATA_TYPE", "SAMPLES"):  # not in the file: rename the OPERATION record
-        offset = next(i for i in range(0, 59 * 128, 128)
+def test_unparsable_keys_are_named(five: Path, tmp_path: Path, key: str, value: str,
+                                   message: str) -> None:
+    raw = bytearray(five.read_bytes())
+    if key == "SAMPLES":  # not in the file: rename the OPERATION record
+        offset = next(i for i in range(0, len(raw), 128)
                       if raw[i:i + 32].rstrip(b"\0") == b"OPERATION")
         raw[offset:offset + 32] = key.encode().ljust(32, b"\0")
     path = tmp_path / "bad.rsp"
@@ -190,15 +270,15 @@ def test_unparsable_keys_are_named(tmp_path: Path, key: str, value: str, message
         read_rpc3(path)
 
 
-def test_missing_required_key_and_wrong_first_records(tmp_path: Path) -> None:
+def test_missing_required_key_and_wrong_first_records(five: Path, tmp_path: Path) -> None:
     path = tmp_path / "bad.rsp"
-    path.write_bytes(bytes(drop_record(bytearray(TEST1.read_bytes()), "DELTA_T")))
+    path.write_bytes(bytes(drop_record(bytearray(five.read_bytes()), "DELTA_T")))
     with pytest.raises(HeaderError, match="the header has no DELTA_T key"):
         read_rpc3(path)
     path.write_bytes(b"time,a\n" + b"0" * 600)
     with pytest.raises(HeaderError, match="header record 1 must be FORMAT"):
         read_rpc3(path)
-    raw = set_record(bytearray(TEST1.read_bytes()), "FORMAT", "ASCII")
+    raw = set_record(bytearray(five.read_bytes()), "FORMAT", "ASCII")
     path.write_bytes(bytes(raw))
     with pytest.raises(UnsupportedFormatError, match="ASCII"):
         read_rpc3(path)
@@ -217,6 +297,8 @@ def test_non_finite_float_samples_are_reported_with_channel_and_time(tmp_path: P
                        match=r"channel 'b' has a non-finite value \(nan\) at sample 100 "
                              r"\(t = 0.0976562 s\); 1 such samples"):
         read_rpc3(path)
+    # Only the channels read are checked.
+    np.testing.assert_array_equal(read_rpc3(path, ["a"]).values, np.zeros((1, 3000)))
 
 
 # --- the writer ---------------------------------------------------------------------------------
