@@ -53,7 +53,7 @@ def test_mdf_groups_on_one_raster_are_merged(tmp_path: Path) -> None:
 def test_mdf_different_rasters_are_refused_unless_selected(tmp_path: Path) -> None:
     slow = np.arange(500) / 256.0
     path = write_mdf(tmp_path / "f.mf4", [(TIME, SIGNALS), (slow, {"T": np.zeros(500)})])
-    with pytest.raises(RasterError, match=r"2 different time bases .*\(the rates differ: 256 Hz "
+    with pytest.raises(RasterError, match=r"2 different time bases.*\(the rates differ: 256 Hz "
                                           r"against 512 Hz\): 1000 samples at 512 Hz from 0 s "
                                           r"\(0/LF, 0/RF\); 500 samples at 256 Hz from 0 s "
                                           r"\(1/T\)"):
