@@ -17,6 +17,7 @@ import datetime
 import math
 import os
 import re
+import sys
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -340,6 +341,8 @@ def nice_full_scale(peak: float) -> float:
     """
     if not peak > 0:
         return 1.0
+    # A subnormal peak would give a decade of 0.0: no full scale is finer than the float's.
+    peak = max(peak, sys.float_info.min)
     decade = 10.0 ** math.floor(math.log10(peak))
     # The last mantissa is 10, so a candidate always exists.
     return next(m * decade for m in _NICE_MANTISSAS if m * decade >= peak)
