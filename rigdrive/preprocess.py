@@ -1,17 +1,24 @@
-"""Field data in, a clean SI time history out: rename, convert units, check, resample, warn.
+"""Field data in, a clean SI time history out: select, rename, convert units, check, resample.
 
+A channel map selects: only mapped channels (and channels already bearing rigdrive's names)
+are read and checked, so a recording may hold other rasters, text and channels of any unit.
+A control channel whose unit is missing or unknown is refused unless its unit is declared
+(``[units]`` in the map file, or ``--units NAME=UNIT``); nothing is assumed SI. Drives are read
+by :func:`load_drive` (lengths to m, anything else refused) and written by :func:`write_drive`.
 Every step reports what it did (``DataReport.notes``) or what looks wrong
 (``DataReport.warnings``); nothing is dropped or repaired silently.
 """
 
 from __future__ import annotations
 
+import math
 import os
 import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from fractions import Fraction
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -19,16 +26,23 @@ import drivefiles
 from drivefiles import TimeHistory
 from rigdrive.errors import InputError, UnitError
 
+if TYPE_CHECKING:
+    from rig_models import RigModel
+
 STANDARD_GRAVITY = 9.80665  # m/s^2, by definition (CGPM 1901)
 
 # unit as written (after normalise_unit) -> (SI unit, factor to SI)
 _SI_FACTORS: dict[str, tuple[str, float]] = {
     "g": ("m/s^2", STANDARD_GRAVITY),
     "G": ("m/s^2", STANDARD_GRAVITY),
+    "gn": ("m/s^2", STANDARD_GRAVITY),
+    "g0": ("m/s^2", STANDARD_GRAVITY),
+    "mg": ("m/s^2", 1e-3 * STANDARD_GRAVITY),
     "m/s^2": ("m/s^2", 1.0),
     "mm/s^2": ("m/s^2", 1e-3),
     "cm/s^2": ("m/s^2", 1e-2),
     "ft/s^2": ("m/s^2", 0.3048),
+    "in/s^2": ("m/s^2", 0.0254),
     "m": ("m", 1.0),
     "mm": ("m", 1e-3),
     "cm": ("m", 1e-2),
@@ -37,6 +51,21 @@ _SI_FACTORS: dict[str, tuple[str, float]] = {
     "N": ("N", 1.0),
     "kN": ("N", 1e3),
     "lbf": ("N", 4.4482216152605),
+}
+
+# Spellings of acquisition systems (NI_UnitDescription, DAQmx, asammdf exports), lower case.
+_UNIT_WORDS: dict[str, str] = {
+    "meters": "m", "metres": "m", "meter": "m", "metre": "m", "millimeters": "mm",
+    "millimetres": "mm", "millimeter": "mm", "millimetre": "mm", "inches": "in", "inch": "in",
+    "newtons": "N", "newton": "N", "kilonewtons": "kN", "pounds": "lbf",
+    "meterspersecondsquared": "m/s^2", "metrespersecondsquared": "m/s^2",
+    "inchespersecondsquared": "in/s^2", "m/s/s": "m/s^2", "m*s^-2": "m/s^2", "m s^-2": "m/s^2",
+    "ms^-2": "m/s^2", "m/sec^2": "m/s^2", "mm/s/s": "mm/s^2", "gs": "g",
+}
+
+#: Quantities of rigdrive's channels, by name prefix, and the SI unit each must convert to.
+CHANNEL_QUANTITIES: dict[str, tuple[str, str]] = {
+    "acc_": ("acceleration", "m/s^2"), "drive_": ("length", "m"), "pan_": ("length", "m"),
 }
 
 #: Resampling ratios must be representable as p/q with q <= this, to 1e-6 relative.
@@ -65,15 +94,43 @@ class DataReport:
 
 
 def normalise_unit(unit: str) -> str:
-    """Return ``unit`` in the spelling of the conversion table (``m/s²`` -> ``m/s^2``)."""
-    text = unit.strip().replace("²", "^2").replace("µ", "u").replace("μ", "u")
+    """Return ``unit`` in the spelling of the conversion table.
+
+    Brackets and parentheses are dropped (``(g)``, ``[m/s^2]``), ``m/s²``, ``m/s2``,
+    ``m·s⁻²``, ``m s^-2`` and words as acquisition systems write them (``Meters``,
+    ``Millimeters``, ``Newtons``) are recognised.
+    """
+    text = unit.strip()
+    while len(text) >= 2 and (text[0], text[-1]) in (("(", ")"), ("[", "]")):
+        text = text[1:-1].strip()
+    text = (text.replace("²", "^2").replace("⁻²", "^-2").replace("·", "*")
+            .replace("µ", "u").replace("μ", "u"))
     if text.endswith("/s2"):
         text = text[:-2] + "s^2"
-    return text
+    if text in _SI_FACTORS:
+        return text
+    key = text.lower()
+    return _UNIT_WORDS.get(key) or _UNIT_WORDS.get(key.replace(" ", "")) or text
 
 
-def parse_channel_map(text_or_path: str | os.PathLike[str] | Mapping[str, str]) -> dict[str, str]:
-    """Parse a channel map: file channel name -> rigdrive name.
+def channel_quantity(name: str) -> tuple[str, str] | None:
+    """``(quantity, SI unit)`` of a rigdrive channel name (``acc_z_FL``), None for others."""
+    return next((q for prefix, q in CHANNEL_QUANTITIES.items() if name.startswith(prefix)), None)
+
+
+def is_rigdrive_channel(name: str) -> bool:
+    """Whether ``name`` is one of rigdrive's channel names (``acc_z_FL``, ``drive_RR``, ...)."""
+    from rig_models import WHEELS
+
+    prefixes = ("acc_z_", "acc_y_", "drive_", "pan_")
+    return any(name == f"{p}{w}" for p in prefixes for w in WHEELS)
+
+
+MapSource = str | os.PathLike[str] | Mapping[str, str]
+
+
+def parse_channel_map(text_or_path: MapSource) -> dict[str, str]:
+    """Parse a channel map: file channel name (or ``Group/Channel``) -> rigdrive name.
 
     Parameters
     ----------
@@ -94,44 +151,8 @@ def parse_channel_map(text_or_path: str | os.PathLike[str] | Mapping[str, str]) 
     FileNotFoundError
         If a path is given that does not exist.
     """
-    if isinstance(text_or_path, Mapping):
-        pairs = [(str(k), v) for k, v in text_or_path.items()]
-        where = "channel map"
-    elif isinstance(text_or_path, os.PathLike) or "=" not in str(text_or_path):
-        path = Path(text_or_path)
-        if not path.is_file():
-            raise FileNotFoundError(
-                f"{path}: no such channel map file (an inline map reads NAME=NAME,NAME=NAME)"
-            )
-        try:
-            document = tomllib.loads(path.read_text(encoding="utf-8"))
-        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-            raise InputError(f"{path}: not a readable TOML channel map ({exc})") from exc
-        table = document.get("channels")
-        if not isinstance(table, dict):
-            raise InputError(f"{path}: needs a [channels] table of file name = rigdrive name")
-        pairs = list(table.items())
-        where = str(path)
-    else:
-        pairs = []
-        where = "channel map"
-        for entry in str(text_or_path).split(","):
-            if not entry.strip():
-                continue
-            source, sep, target = entry.partition("=")
-            if not sep:
-                raise InputError(f"{where}: entry {entry.strip()!r} is not of the form NAME=NAME")
-            pairs.append((source, target))
-    mapping: dict[str, str] = {}
-    for source, target in pairs:
-        if not isinstance(target, str):
-            raise InputError(f"{where}: the target of {source!r} must be a string, got {target!r}")
-        source, target = source.strip(), target.strip()
-        if not source or not target:
-            raise InputError(f"{where}: empty channel name in {source!r} = {target!r}")
-        if source in mapping:
-            raise InputError(f"{where}: channel {source!r} is mapped twice")
-        mapping[source] = target
+    where, pairs = _pairs(text_or_path, "channels", "channel map", "NAME=NAME")
+    mapping = _checked(where, pairs)
     targets = list(mapping.values())
     repeated = sorted({t for t in targets if targets.count(t) > 1})
     if repeated:
@@ -139,10 +160,104 @@ def parse_channel_map(text_or_path: str | os.PathLike[str] | Mapping[str, str]) 
     return mapping
 
 
-def to_si(history: TimeHistory) -> tuple[TimeHistory, list[str]]:
+def parse_units(text_or_path: MapSource) -> dict[str, str]:
+    """Parse unit declarations: channel (file name, ``Group/Channel`` or rigdrive name) -> unit.
+
+    Parameters
+    ----------
+    text_or_path
+        ``"LF=g,RF=g"`` as given to ``--units``, a TOML file with a ``[units]`` table (the
+        channel map file may hold it), or a mapping.
+
+    Returns
+    -------
+    dict
+        The declarations; every unit is one :func:`to_si` knows.
+
+    Raises
+    ------
+    InputError
+        If an entry is malformed or repeated, or the TOML file has no ``[units]`` table.
+    UnitError
+        If a declared unit is unknown.
+    FileNotFoundError
+        If a path is given that does not exist.
+    """
+    where, pairs = _pairs(text_or_path, "units", "--units", "NAME=UNIT")
+    declared = _checked(where, pairs)
+    for name, unit in declared.items():
+        if normalise_unit(unit) not in _SI_FACTORS:
+            raise UnitError(f"{where}: unit {unit!r} declared for {name!r} is unknown; known: "
+                            f"{', '.join(_SI_FACTORS)}")
+    return declared
+
+
+def map_file_units(channel_map: MapSource | None) -> dict[str, str]:
+    """The ``[units]`` table of a channel map file (empty for inline maps or none)."""
+    if channel_map is None or isinstance(channel_map, Mapping):
+        return {}
+    if not isinstance(channel_map, os.PathLike) and "=" in str(channel_map):
+        return {}
+    document = _toml(Path(channel_map), "channel map")
+    return parse_units(Path(channel_map)) if "units" in document else {}
+
+
+def _toml(path: Path, what: str) -> dict[str, Any]:
+    if not path.is_file():
+        form = "NAME=UNIT,NAME=UNIT" if what == "--units" else "NAME=NAME,NAME=NAME"
+        raise FileNotFoundError(
+            f"{path}: no such {what} file (an inline {what} reads {form})"
+        )
+    try:
+        return tomllib.loads(path.read_text(encoding="utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise InputError(f"{path}: not a readable TOML {what} ({exc})") from exc
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read the {what}: {exc.strerror or exc}") from exc
+
+
+def _pairs(text_or_path: MapSource, table_name: str, what: str,
+           form: str) -> tuple[str, list[tuple[str, Any]]]:
+    if isinstance(text_or_path, Mapping):
+        return what, [(str(k), v) for k, v in text_or_path.items()]
+    if isinstance(text_or_path, os.PathLike) or "=" not in str(text_or_path):
+        path = Path(text_or_path)
+        table = _toml(path, "channel map" if table_name == "channels" else what).get(table_name)
+        if not isinstance(table, dict):
+            raise InputError(f"{path}: needs a [{table_name}] table of {form.replace('=', ' = ')}")
+        return str(path), list(table.items())
+    pairs: list[tuple[str, Any]] = []
+    for entry in str(text_or_path).split(","):
+        if not entry.strip():
+            continue
+        source, sep, target = entry.partition("=")
+        if not sep:
+            raise InputError(f"{what}: entry {entry.strip()!r} is not of the form {form}")
+        pairs.append((source, target))
+    return what, pairs
+
+
+def _checked(where: str, pairs: Sequence[tuple[str, Any]]) -> dict[str, str]:
+    mapping: dict[str, str] = {}
+    for source, target in pairs:
+        if not isinstance(target, str):
+            raise InputError(f"{where}: the value of {source!r} must be a string, got {target!r}")
+        source, target = source.strip(), target.strip()
+        if not source or not target:
+            raise InputError(f"{where}: empty name in {source!r} = {target!r}")
+        if source in mapping:
+            raise InputError(f"{where}: channel {source!r} is given twice")
+        mapping[source] = target
+    return mapping
+
+
+def to_si(history: TimeHistory, *,
+          required: Sequence[str] = ()) -> tuple[TimeHistory, list[str]]:
     """Convert every channel to SI (m/s^2, m, N).
 
-    Channels without a unit are kept as they are, with a note.
+    Channels named as rigdrive's (``acc_*``, ``drive_*``, ``pan_*``) must hold their quantity:
+    an acceleration in mm is refused. Other channels without a unit are kept as they are,
+    with a note; ``required`` channels without a unit are refused.
 
     Returns
     -------
@@ -152,8 +267,8 @@ def to_si(history: TimeHistory) -> tuple[TimeHistory, list[str]]:
     Raises
     ------
     UnitError
-        If a unit is not in the table; the message names the channel, the unit and the
-        units that are known.
+        If a unit is unknown, a required channel has none, or a rigdrive channel's unit is
+        not of its quantity; the message names the channel, the unit and how to declare one.
     """
     values = np.array(history.values)
     units: list[str] = []
@@ -161,15 +276,27 @@ def to_si(history: TimeHistory) -> tuple[TimeHistory, list[str]]:
     for row, (name, unit) in enumerate(zip(history.names, history.units, strict=True)):
         spelled = normalise_unit(unit)
         if not spelled:
+            if name in required:
+                raise UnitError(
+                    f"channel {name!r} has no unit; declare it (--units {name}=UNIT, or a "
+                    f"[units] table in the map file): it is never assumed SI"
+                )
             units.append("")
             notes.append(f"{name} has no unit; kept as is (assumed SI)")
             continue
         if spelled not in _SI_FACTORS:
             raise UnitError(
                 f"channel {name!r}: unknown unit {unit!r}; known: {', '.join(_SI_FACTORS)} "
-                f"(or empty)"
+                f"(declare it with --units {name}=UNIT or a [units] table in the map file)"
             )
         si_unit, factor = _SI_FACTORS[spelled]
+        expected = channel_quantity(name)
+        if expected is not None and si_unit != expected[1]:
+            raise UnitError(f"channel {name!r} is in {unit!r}, not an {expected[0]} "
+                            f"(expected {expected[1]} or a unit of it)"
+                            if expected[0] == "acceleration" else
+                            f"channel {name!r} is in {unit!r}, not a {expected[0]} "
+                            f"(expected {expected[1]} or a unit of it)")
         if factor != 1.0:
             values[row] *= factor
             notes.append(f"converted {name} from {unit} to {si_unit} (x {factor:g})")
@@ -178,6 +305,59 @@ def to_si(history: TimeHistory) -> tuple[TimeHistory, list[str]]:
         TimeHistory(values, history.fs, history.names, tuple(units), history.meta),
         notes,
     )
+
+
+def si_factor(unit: str) -> float | None:
+    """The factor from ``unit`` to its SI unit (``mm`` -> 1e-3), None when unknown."""
+    known = _SI_FACTORS.get(normalise_unit(unit))
+    return known[1] if known is not None else None
+
+
+def declare_units(history: TimeHistory, declared: Mapping[str, str],
+                  sources: Mapping[str, str] | None = None) -> tuple[TimeHistory, list[str]]:
+    """Give channels whose file has no (or no known) unit the unit declared for them.
+
+    Parameters
+    ----------
+    history
+        The channels, under their rigdrive names.
+    declared
+        Channel -> unit, by rigdrive name or by the file's name (``Group/Channel``).
+    sources
+        rigdrive name -> the file's name it was mapped from.
+
+    Returns
+    -------
+    TimeHistory, list of str
+        The history with the declared units and one note per declaration used.
+
+    Raises
+    ------
+    UnitError
+        If a declaration contradicts a known unit the file gives (``g`` in the file,
+        ``m/s^2`` declared), or two declarations of one channel differ.
+    """
+    sources = dict(sources or {})
+    units = list(history.units)
+    notes = []
+    for row, name in enumerate(history.names):
+        candidates = {declared[k] for k in (name, sources.get(name, name)) if k in declared}
+        if not candidates:
+            continue
+        if len(candidates) > 1:
+            raise UnitError(f"channel {name!r} is declared in {' and '.join(sorted(candidates))}")
+        (unit,) = candidates
+        given = units[row]
+        if given and si_factor(given) is not None:
+            if _SI_FACTORS[normalise_unit(given)] != _SI_FACTORS[normalise_unit(unit)]:
+                raise UnitError(f"channel {name!r} is in {given!r} by its file, but declared "
+                                f"{unit!r}; a declaration is for channels whose file has no "
+                                f"known unit")
+            continue
+        units[row] = unit
+        notes.append(f"{name} in {unit} as declared" + (f" (the file says {given!r})"
+                                                        if given else ""))
+    return history.with_values(history.values, history.names, units), notes
 
 
 def resample(history: TimeHistory, fs: float) -> tuple[TimeHistory, str]:
@@ -216,6 +396,11 @@ def resample(history: TimeHistory, fs: float) -> tuple[TimeHistory, str]:
             f"{abs(float(factor) - ratio) / ratio:.2g} relative, tolerance {RATIO_TOLERANCE:g})"
         )
     up, down = factor.numerator, factor.denominator
+    if up > MAX_DENOMINATOR:
+        raise InputError(
+            f"cannot resample from {history.fs:g} Hz to {fs:g} Hz: up by {up} is more than "
+            f"{MAX_DENOMINATOR}, not a resampling of a measurement"
+        )
     values = signal.resample_poly(history.values, up, down, axis=-1)
     meta = dict(history.meta)
     meta["resampled_from_fs"] = history.fs
@@ -273,9 +458,9 @@ def find_clipping(history: TimeHistory, min_run: int = 5) -> list[str]:
 
 
 def prepare_field_data(history: TimeHistory, *, fs: float,
-                       channel_map: Mapping[str, str] | str | os.PathLike[str] | None = None,
+                       channel_map: MapSource | None = None, units: MapSource | None = None,
                        required: Sequence[str] = ()) -> tuple[TimeHistory, DataReport]:
-    """Rename, convert to SI, check, resample and screen field data.
+    """Select, rename, declare units, convert to SI, check, resample and screen field data.
 
     Parameters
     ----------
@@ -284,26 +469,34 @@ def prepare_field_data(history: TimeHistory, *, fs: float,
     fs
         The sample rate the result must have, in Hz.
     channel_map
-        File name -> rigdrive name (or anything :func:`parse_channel_map` reads); names not
-        in it are kept, entries not in the data give a warning.
+        File name -> rigdrive name (or anything :func:`parse_channel_map` reads). Given, it
+        selects: only mapped channels and channels already named as rigdrive's are kept;
+        entries not in the data give a warning. None: every channel is kept.
+    units
+        Declared units (anything :func:`parse_units` reads); a map file's ``[units]`` table
+        counts too.
     required
-        Channels that must be present after renaming.
+        Channels that must be present after renaming; each must have a known unit of its
+        quantity (none is assumed).
 
     Returns
     -------
     TimeHistory, DataReport
-        The prepared data (every channel kept) and the report.
+        The prepared data and the report.
 
     Raises
     ------
     InputError
         If a required channel is missing (the message lists the missing and the available),
-        renaming would give two channels one name, or the rate cannot be resampled.
+        or the rate cannot be resampled.
     UnitError
-        If a unit is unknown.
+        If a unit is unknown, missing on a required channel, of the wrong quantity, or a
+        declaration contradicts the file.
     """
     notes: list[str] = []
     warnings: list[str] = []
+    declared = {**map_file_units(channel_map), **(parse_units(units) if units else {})}
+    mapping: dict[str, str] = {}
     if channel_map:
         mapping = parse_channel_map(channel_map)
         unused = [source for source in mapping if source not in history.names]
@@ -312,27 +505,30 @@ def prepare_field_data(history: TimeHistory, *, fs: float,
                 f"channel map entries not in the data: {', '.join(unused)} "
                 f"(available: {', '.join(history.names)})"
             )
+        keep = [n for n in history.names if n in mapping
+                or (is_rigdrive_channel(n) and n not in mapping.values())]
+        dropped = [n for n in history.names if n not in keep]
+        if dropped:
+            notes.append(f"not mapped, not used: {_channel_list(dropped)}")
+            history = history.select(keep)
+        # A channel named as a map target is not kept: the names stay unique.
         renames = {s: t for s, t in mapping.items() if s in history.names and s != t}
-        new_names = [renames.get(n, n) for n in history.names]
-        clashes = sorted({n for n in new_names if new_names.count(n) > 1})
-        if clashes:
-            raise InputError(
-                f"renaming by the channel map gives several channels named {', '.join(clashes)}"
-            )
         if renames:
             history = history.renamed(renames)
             notes.append("renamed " + ", ".join(f"{s} -> {t}" for s, t in renames.items()))
-    history, unit_notes = to_si(history)
-    notes.extend(unit_notes)
     missing = [name for name in required if name not in history.names]
     if missing:
         raise InputError(
             f"missing channels {', '.join(missing)}; available: {', '.join(history.names)}"
             + ("" if channel_map else " (a channel map renames file channels)")
         )
-    extra = [name for name in history.names if required and name not in required]
-    if extra:
-        notes.append(f"kept channels not required: {', '.join(extra)}")
+    if declared:
+        history, declared_notes = declare_units(history, declared,
+                                                {t: s for s, t in mapping.items()})
+        notes.extend(declared_notes)
+    history, unit_notes = to_si(history, required=required)
+    notes.extend(n for n in unit_notes if "assumed SI" not in n)
+    warnings.extend(n for n in unit_notes if "assumed SI" in n)
     # Clipping is looked for before resampling: the filter rounds off flat tops.
     warnings.extend(find_clipping(history))
     if fs != history.fs:
@@ -342,23 +538,260 @@ def prepare_field_data(history: TimeHistory, *, fs: float,
 
 
 def load_field_data(path: str | os.PathLike[str], *, fs: float,
-                    channel_map: Mapping[str, str] | str | os.PathLike[str] | None = None,
-                    required: Sequence[str] = ()) -> tuple[TimeHistory, DataReport]:
-    """Read a field file (any format ``drivefiles.read`` knows) and prepare it.
+                    channel_map: MapSource | None = None, units: MapSource | None = None,
+                    required: Sequence[str] = (),
+                    **read_options: str | None) -> tuple[TimeHistory, DataReport]:
+    """Read the mapped channels of a field file (any format ``drivefiles.read`` knows) and
+    prepare them (:func:`prepare_field_data`).
 
-    See :func:`prepare_field_data` for the parameters, results and errors; in addition
-    ``drivefiles.DriveFileError`` (and subclasses) for a damaged file and
-    ``FileNotFoundError``.
+    Only the channels the map names, and channels already named as rigdrive's, are read
+    and checked: other rasters, text channels and units in the file do no harm.
+
+    Parameters
+    ----------
+    path
+        The file.
+    fs, channel_map, units, required
+        As :func:`prepare_field_data`.
+    **read_options
+        CSV only: ``delimiter``, ``decimal``, ``encoding`` (None: sniffed).
+
+    Raises
+    ------
+    InputError, UnitError
+        As :func:`prepare_field_data`; InputError also when no channel of the file is
+        selected (the message lists the file's channels with group, rate and unit).
+    drivefiles.DriveFileError
+        For a damaged file, a channel named in several groups, or selected channels on
+        different rasters.
+    FileNotFoundError
+        If the file (or the map file) does not exist.
     """
-    history = drivefiles.read(path)
-    prepared, report = prepare_field_data(
-        history, fs=fs, channel_map=channel_map, required=required
+    history, mapping, report = _read_mapped(path, channel_map, read_options)
+    declared = {**map_file_units(channel_map), **(parse_units(units) if units else {})}
+    prepared, prepared_report = prepare_field_data(
+        history, fs=fs, channel_map=mapping or None, units=declared or None, required=required
     )
-    read_note = (
-        f"read {path}: {history.n_channels} channels, {history.n_samples} samples at "
-        f"{history.fs:g} Hz ({history.duration:g} s)"
-    )
-    return prepared, DataReport((read_note, *report.notes), report.warnings)
+    return prepared, DataReport((*report.notes, *prepared_report.notes),
+                                (*report.warnings, *prepared_report.warnings))
+
+
+def load_drive(path: str | os.PathLike[str], *, fs: float | None = None,
+               channel_map: MapSource | None = None, units: MapSource | None = None,
+               **read_options: str | None) -> tuple[TimeHistory, DataReport]:
+    """Read a drive file: ``drive_FL`` ... ``drive_RR`` in m, whatever length unit it is in.
+
+    The one reader of drives (``rigdrive stream``, ``convert``, sessions, export): every
+    length unit is converted to m, a drive in anything but a length (``m/s^2``) or without a
+    unit (unless declared) is refused, and so is a drive at another rate than ``fs``.
+
+    Parameters
+    ----------
+    path
+        The file (any format ``drivefiles.read`` knows).
+    fs
+        The rate the rig plays, Hz; None: any rate.
+    channel_map
+        File name -> ``drive_*`` name, where the file names them otherwise.
+    units
+        Declared units (:func:`parse_units`), for files that do not say them.
+    **read_options
+        CSV only: ``delimiter``, ``decimal``, ``encoding``.
+
+    Returns
+    -------
+    TimeHistory, DataReport
+        The four drive channels in m at the file's rate; ``meta`` keeps the file's
+        ``time_type`` and, where the file has one, ``full_scale`` per channel in m.
+
+    Raises
+    ------
+    InputError
+        If a drive channel is missing, or the rate is not ``fs``.
+    UnitError
+        If a drive channel's unit is not a length, unknown, or missing and not declared.
+    drivefiles.DriveFileError
+        For a damaged file.
+    FileNotFoundError
+        If the file does not exist.
+    """
+    from rigdrive.inverse import DRIVE_CHANNELS
+
+    history, mapping, report = _read_mapped(path, channel_map, read_options)
+    declared = {**map_file_units(channel_map), **(parse_units(units) if units else {})}
+    notes, warnings = list(report.notes), list(report.warnings)
+    history = history.renamed(mapping)
+    missing = [n for n in DRIVE_CHANNELS if n not in history.names]
+    if missing:
+        raise InputError(f"{path}: not a drive: missing channels {', '.join(missing)}; "
+                         f"available: {', '.join(history.names)}")
+    history = history.select(DRIVE_CHANNELS)
+    if declared:
+        history, declared_notes = declare_units(history, declared,
+                                                {t: s for s, t in mapping.items()})
+        notes.extend(declared_notes)
+    file_units = history.units
+    try:
+        drive, unit_notes = to_si(history, required=DRIVE_CHANNELS)
+    except UnitError as exc:
+        raise UnitError(f"{path}: drive refused: {exc}") from exc
+    notes.extend(unit_notes)
+    if fs is not None and not math.isclose(drive.fs, fs, rel_tol=1e-9):
+        raise InputError(f"{path}: the drive is at {drive.fs:g} Hz, the rig plays {fs:g} Hz; "
+                         f"a drive is never resampled silently (convert it first)")
+    meta = dict(drive.meta)
+    full_scale = meta.get("full_scale")
+    if isinstance(full_scale, Mapping):
+        sources = {t: s for s, t in mapping.items()}
+        meta["full_scale"] = {
+            name: float(full_scale[sources.get(name, name)]) * (si_factor(unit) or 1.0)
+            for name, unit in zip(drive.names, file_units, strict=True)
+            if sources.get(name, name) in full_scale
+        }
+    return (TimeHistory(drive.values, drive.fs, drive.names, drive.units, meta),
+            DataReport(tuple(notes), tuple(warnings)))
+
+
+def write_drive(drive: TimeHistory, path: str | os.PathLike[str], *,
+                full_scale: float | Sequence[float], model: RigModel | None = None,
+                rate: float | None = None, allow_any_rate: bool = False,
+                unit: str = "m") -> tuple[list[Path], TimeHistory]:
+    """Write a drive as its controller plays it: the one writer of drives.
+
+    RPC III (``.drv .rsp .tim .rpc``) as TIME_TYPE DRIVE with ``full_scale``; DAC as one
+    file per channel (:func:`drivefiles.write_dac_channels`); CSV as it is. The drive is
+    resampled first when ``rate`` is given, and, with a ``model``, its limits are checked on
+    the samples the file will hold (after resampling and 16-bit quantisation): nothing over
+    a limit is written.
+
+    Parameters
+    ----------
+    drive
+        The drive channels in m.
+    path
+        The file (for DAC a folder, a ``{channel}`` pattern or ``x.dac``).
+    full_scale
+        RPC III full scale in m, one or one per channel (the rig's stroke).
+    model
+        The rig whose limits the written drive must keep; None: not checked.
+    rate
+        Resample to this rate first (polyphase), Hz.
+    allow_any_rate
+        Write RPC III at rates an MTS controller does not play.
+    unit
+        ``"m"`` or ``"mm"`` (for controllers that want millimetres).
+
+    Returns
+    -------
+    list of Path, TimeHistory
+        The written files and the drive as written (in m, at its written rate).
+
+    Raises
+    ------
+    drivefiles.SampleRateError
+        If an RPC III drive's rate is not an MTS rate (naming ``--rate`` and
+        ``--allow-any-rate``).
+    DriveLimitError
+        If the drive as written leaves the rig's limits.
+    InputError
+        If ``unit`` is not m or mm, or the rate cannot be resampled to.
+    """
+    from rigdrive.errors import DriveLimitError
+    from rigdrive.inverse import check_limits
+
+    path = Path(path)
+    if unit not in DRIVE_UNITS:
+        raise InputError(f"drive unit must be one of {', '.join(DRIVE_UNITS)}, got {unit!r}")
+    if rate is not None:
+        drive, _ = resample(drive, rate)
+    suffix = path.suffix.lower()
+    rpc3 = suffix in drivefiles.RPC3_EXTENSIONS
+    scales = np.broadcast_to(np.asarray(full_scale, dtype=np.float64), (drive.n_channels,))
+    if rpc3 and not allow_any_rate and not any(
+            math.isclose(drive.fs, r, rel_tol=1e-9) for r in drivefiles.MTS_SAMPLE_RATES):
+        raise drivefiles.SampleRateError(
+            f"{path}: {drive.fs:g} Hz is not a rate an MTS controller plays ("
+            f"{', '.join(f'{r:g}' for r in drivefiles.MTS_SAMPLE_RATES)} Hz): resample the "
+            f"drive (--rate HZ) or write it anyway (--allow-any-rate)"
+        )
+    played = drivefiles.rpc3_quantised(drive, scales) if rpc3 else drive
+    if model is not None:
+        violations = check_limits(played, model)
+        if violations:
+            raise DriveLimitError(f"{path}: the drive as written exceeds the rig's limits: "
+                                  + "; ".join(str(v) for v in violations))
+    factor = DRIVE_UNITS[unit]
+    written = drive.with_values(drive.values * factor, units=(unit,) * drive.n_channels)
+    if rpc3:
+        paths = [drivefiles.write_rpc3(written, path, full_scale=scales * factor,
+                                       time_type="DRIVE", allow_any_rate=True)]
+    elif suffix == ".dac" or not suffix or str(path).endswith(("/", os.sep)) or path.is_dir():
+        paths = drivefiles.write_dac_channels(written, path)
+    else:
+        paths = [drivefiles.write(written, path)]
+    return paths, played
+
+
+#: Units a drive can be written in, with their factor from m.
+DRIVE_UNITS = {"m": 1.0, "mm": 1e3}
+
+
+def _read_mapped(path: str | os.PathLike[str], channel_map: MapSource | None,
+                 read_options: Mapping[str, str | None]) -> tuple[TimeHistory, dict[str, str],
+                                                                   DataReport]:
+    """Read the channels a map selects: its sources present in the file, and the channels
+    already named as rigdrive's; the map is returned restricted to what was read."""
+    inventory = drivefiles.inventory(path, **read_options)
+    mapping = parse_channel_map(channel_map) if channel_map else {}
+    present, unused = [], []
+    for source in mapping:
+        if inventory.contains(source):
+            present.append(source)
+        elif any(c.name == source for c in inventory.channels):
+            inventory.find(source)  # raises: the name is in several groups
+        else:
+            unused.append(source)
+    names = [c.name for c in inventory.channels]
+    own = [c.name for c in inventory.channels if is_rigdrive_channel(c.name)
+           and names.count(c.name) == 1 and c.name not in mapping.values()
+           and c.name not in present]
+    selection = present + own
+    if not selection:
+        raise InputError(
+            f"{path}: no channel is selected: name the file's channels in a channel map "
+            f"(--map FILE=acc_z_FL,...); the file holds {describe_channels(inventory)}"
+        )
+    history = drivefiles.read(path, selection, **read_options)
+    read = {inventory.find(key).key for key in selection}
+    ignored = [c.key for c in inventory.channels if c.key not in read]
+    notes = [f"read {path}: {history.n_channels} channels, {history.n_samples} samples at "
+             f"{history.fs:g} Hz ({history.duration:g} s)"]
+    if ignored:
+        notes.append(f"not mapped, not read: {_channel_list(ignored)}")
+    warnings = []
+    if unused:
+        warnings.append(f"channel map entries not in the file: {', '.join(unused)} "
+                        f"(it holds {inventory.describe_names()})")
+    return history, {s: mapping[s] for s in present}, DataReport(tuple(notes), tuple(warnings))
+
+
+def describe_channels(inventory: drivefiles.FileInventory, limit: int = 12) -> str:
+    """``name (group, rate, unit)`` of a file's channels, for messages; at most ``limit``."""
+    parts = []
+    problems = []
+    for info in inventory.channels[:limit]:
+        raster = info.raster
+        if raster is not None and raster.fs is not None:
+            rate = f"{raster.fs:g} Hz"
+        else:
+            rate = "no uniform time base"
+            problems.append(raster.problem if raster is not None else "no time channel")
+        what = [info.group] if info.group else []
+        what += [rate, info.unit or "no unit"] + ([] if info.numeric else ["text"])
+        parts.append(f"{info.key} ({', '.join(what)})")
+    more = len(inventory.channels) - limit
+    return (", ".join(parts) + (f" and {more} more" if more > 0 else "")
+            + (f"; {problems[0]}" if problems else ""))
 
 
 def _channel_list(names: Sequence[str]) -> str:

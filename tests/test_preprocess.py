@@ -50,9 +50,9 @@ def test_channel_map_from_toml(tmp_path: Path) -> None:
     ("text", "message"),
     [
         ("LF=acc_z_FL,RF", "'RF' is not of the form"),
-        ("LF=acc_z_FL,LF=acc_z_FR", "'LF' is mapped twice"),
+        ("LF=acc_z_FL,LF=acc_z_FR", "'LF' is given twice"),
         ("LF=acc_z_FL,RF=acc_z_FL", "several channels map to acc_z_FL"),
-        ("LF=", "empty channel name"),
+        ("LF=", "empty name"),
     ],
 )
 def test_bad_channel_map_text_names_the_entry(text: str, message: str) -> None:
@@ -204,29 +204,38 @@ def test_prepare_renames_converts_resamples_and_reports() -> None:
     assert report.as_dict() == {"notes": list(report.notes), "warnings": list(report.warnings)}
 
 
-def test_prepare_keeps_extra_channels_and_names_missing_ones() -> None:
+def test_prepare_with_a_map_keeps_only_mapped_and_rigdrive_channels() -> None:
     history = field_history(fs=1024.0, unit="m/s^2")
+    history = history.renamed({"RR": "acc_y_RR"})
     prepared, report = prepare_field_data(history, fs=1024.0, channel_map="LF=acc_z_FL",
                                           required=["acc_z_FL"])
-    assert prepared.names == ("acc_z_FL", "RF", "LR", "RR")
-    assert "kept channels not required: RF, LR, RR" in report.notes
+    assert prepared.names == ("acc_z_FL", "acc_y_RR")
+    assert "not mapped, not used: RF, LR" in report.notes
     with pytest.raises(InputError, match=r"missing channels acc_z_FR, acc_z_RR; available: "
-                                         r"acc_z_FL, RF, LR, RR"):
+                                         r"acc_z_FL, acc_y_RR"):
         prepare_field_data(history, fs=1024.0, channel_map={"LF": "acc_z_FL"},
                            required=["acc_z_FL", "acc_z_FR", "acc_z_RR"])
 
 
-def test_prepare_refuses_a_rename_clash() -> None:
-    with pytest.raises(InputError, match="several channels named RF"):
-        prepare_field_data(field_history(), fs=512.0, channel_map={"LF": "RF"})
+def test_prepare_without_a_map_keeps_every_channel() -> None:
+    prepared, _ = prepare_field_data(field_history(unit="m/s^2"), fs=512.0)
+    assert prepared.names == ("LF", "RF", "LR", "RR")
+
+
+def test_a_channel_named_as_a_map_target_gives_way_to_the_mapped_one() -> None:
+    history = field_history(unit="m/s^2").renamed({"RF": "acc_z_FL"})
+    prepared, _ = prepare_field_data(history, fs=512.0, channel_map={"LF": "acc_z_FL"})
+    assert prepared.names == ("acc_z_FL",)
+    np.testing.assert_array_equal(prepared.values[0], history.channel("LF"))
 
 
 def test_load_field_data_reads_and_prepares(tmp_path: Path) -> None:
     path = drivefiles.write_csv(field_history(fs=256.0, unit="g"), tmp_path / "field.csv")
-    prepared, report = load_field_data(path, fs=512.0)
+    prepared, report = load_field_data(path, fs=512.0, channel_map="LF=acc_z_FL,RR=acc_z_RR")
     assert prepared.fs == 512.0
-    assert prepared.units == ("m/s^2",) * 4
-    assert report.notes[0].startswith(f"read {path}: 4 channels, 1024 samples at 256 Hz")
+    assert prepared.names == ("acc_z_FL", "acc_z_RR") and prepared.units == ("m/s^2",) * 2
+    assert report.notes[0].startswith(f"read {path}: 2 channels, 1024 samples at 256 Hz")
+    assert report.notes[1] == "not mapped, not read: RF, LR"
     assert isinstance(report, DataReport)
 
 
@@ -235,4 +244,4 @@ def test_load_field_data_reports_a_gap_in_the_time_column(tmp_path: Path) -> Non
     rows = [f"{i / 100:.2f},{np.sin(i / 10):.6f}" for i in range(50) if i != 23]
     path.write_text("time,acc [g]\n" + "\n".join(rows) + "\n")
     with pytest.raises(drivefiles.DriveFileError, match=r"t = 0.24 s"):
-        load_field_data(path, fs=100.0)
+        load_field_data(path, fs=100.0, channel_map="acc=acc_z_FL")
