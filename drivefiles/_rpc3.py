@@ -334,11 +334,14 @@ def write_rpc3(history: TimeHistory, path: str | os.PathLike[str], *,
     return path
 
 
-def rpc3_quantised(history: TimeHistory, full_scale: float | Sequence[float]) -> TimeHistory:
+def rpc3_quantised(history: TimeHistory,
+                   full_scale: float | Sequence[float] | None) -> TimeHistory:
     """The values a 16-bit RPC III file written with ``full_scale`` holds, as read back.
 
     What a controller plays of a drive written by :func:`write_rpc3` (integer data): each
     value rounded to ``full_scale / 32752``; check limits on this, not on the float drive.
+    ``meta["full_scale"]`` of the result holds the full scale used per channel (for None as
+    :func:`write_rpc3` chooses them).
 
     Raises
     ------
@@ -347,7 +350,11 @@ def rpc3_quantised(history: TimeHistory, full_scale: float | Sequence[float]) ->
     """
     scales = _full_scales(history, full_scale, Path(str(history.meta.get("source", "drive"))))
     step = (scales / DEFAULT_INT_FULL_SCALE)[:, np.newaxis]
-    return history.with_values(np.rint(history.values / step) * step)
+    quantised = TimeHistory(np.rint(history.values / step) * step, history.fs, history.names,
+                            history.units,
+                            {**history.meta,
+                             "full_scale": dict(zip(history.names, scales.tolist(), strict=True))})
+    return quantised
 
 
 def nice_full_scale(peak: float) -> float:
@@ -477,8 +484,9 @@ class _Layout:
 
 
 def _rate_from_delta_t(text: str, delta_t: float) -> float:
-    """The rate ``DELTA_T`` was written for: the first MTS rate, other common rate, or shortest
-    decimal rate whose period lies within half a unit of the last digit printed.
+    """The rate ``DELTA_T`` was written for: the shortest decimal rate whose period it is
+    exactly, else the first MTS rate, other common rate, or shortest decimal rate whose period
+    lies within half a unit of the last digit printed.
 
     MTS writes E8.6: ``2.441406E-03`` is 1/409.6 to its seven digits but 409.6000419 Hz taken
     literally, a rate no controller plays.
@@ -493,6 +501,11 @@ def _rate_from_delta_t(text: str, delta_t: float) -> float:
     except OverflowError:
         return 1.0 / delta_t
     estimate = 1.0 / delta_t
+    # Exact first: "0.004" (written by repr) is 250 Hz, though 1/256 rounds to it too.
+    for digits in range(1, 13):
+        candidate = float(f"{estimate:.{digits}g}")
+        if 1.0 / candidate == delta_t:
+            return candidate
     shortest = (float(f"{estimate:.{digits}g}") for digits in range(1, 18))
     for candidate in (*MTS_SAMPLE_RATES, *COMMON_RATES, *shortest):
         if abs(1.0 / candidate - delta_t) <= half_unit:

@@ -567,7 +567,7 @@ def load_field_data(path: str | os.PathLike[str], *, fs: float,
     FileNotFoundError
         If the file (or the map file) does not exist.
     """
-    history, mapping, report = _read_mapped(path, channel_map, read_options)
+    history, mapping, report = read_mapped(path, channel_map, read_options)
     declared = {**map_file_units(channel_map), **(parse_units(units) if units else {})}
     prepared, prepared_report = prepare_field_data(
         history, fs=fs, channel_map=mapping or None, units=declared or None, required=required
@@ -617,7 +617,7 @@ def load_drive(path: str | os.PathLike[str], *, fs: float | None = None,
     """
     from rigdrive.inverse import DRIVE_CHANNELS
 
-    history, mapping, report = _read_mapped(path, channel_map, read_options)
+    history, mapping, report = read_mapped(path, channel_map, read_options)
     declared = {**map_file_units(channel_map), **(parse_units(units) if units else {})}
     notes, warnings = list(report.notes), list(report.warnings)
     history = history.renamed(mapping)
@@ -653,7 +653,7 @@ def load_drive(path: str | os.PathLike[str], *, fs: float | None = None,
 
 
 def write_drive(drive: TimeHistory, path: str | os.PathLike[str], *,
-                full_scale: float | Sequence[float], model: RigModel | None = None,
+                full_scale: float | Sequence[float] | None, model: RigModel | None = None,
                 rate: float | None = None, allow_any_rate: bool = False,
                 unit: str = "m") -> tuple[list[Path], TimeHistory]:
     """Write a drive as its controller plays it: the one writer of drives.
@@ -671,7 +671,8 @@ def write_drive(drive: TimeHistory, path: str | os.PathLike[str], *,
     path
         The file (for DAC a folder, a ``{channel}`` pattern or ``x.dac``).
     full_scale
-        RPC III full scale in m, one or one per channel (the rig's stroke).
+        RPC III full scale in m, one or one per channel (the rig's stroke); None: each
+        channel's peak rounded up to a nice number.
     model
         The rig whose limits the written drive must keep; None: not checked.
     rate
@@ -706,7 +707,6 @@ def write_drive(drive: TimeHistory, path: str | os.PathLike[str], *,
         drive, _ = resample(drive, rate)
     suffix = path.suffix.lower()
     rpc3 = suffix in drivefiles.RPC3_EXTENSIONS
-    scales = np.broadcast_to(np.asarray(full_scale, dtype=np.float64), (drive.n_channels,))
     if rpc3 and not allow_any_rate and not any(
             math.isclose(drive.fs, r, rel_tol=1e-9) for r in drivefiles.MTS_SAMPLE_RATES):
         raise drivefiles.SampleRateError(
@@ -714,7 +714,7 @@ def write_drive(drive: TimeHistory, path: str | os.PathLike[str], *,
             f"{', '.join(f'{r:g}' for r in drivefiles.MTS_SAMPLE_RATES)} Hz): resample the "
             f"drive (--rate HZ) or write it anyway (--allow-any-rate)"
         )
-    played = drivefiles.rpc3_quantised(drive, scales) if rpc3 else drive
+    played = drivefiles.rpc3_quantised(drive, full_scale) if rpc3 else drive
     if model is not None:
         violations = check_limits(played, model)
         if violations:
@@ -723,7 +723,8 @@ def write_drive(drive: TimeHistory, path: str | os.PathLike[str], *,
     factor = DRIVE_UNITS[unit]
     written = drive.with_values(drive.values * factor, units=(unit,) * drive.n_channels)
     if rpc3:
-        paths = [drivefiles.write_rpc3(written, path, full_scale=scales * factor,
+        scales = [played.meta["full_scale"][n] for n in drive.names]
+        paths = [drivefiles.write_rpc3(written, path, full_scale=np.multiply(scales, factor),
                                        time_type="DRIVE", allow_any_rate=True)]
     elif suffix == ".dac" or not suffix or str(path).endswith(("/", os.sep)) or path.is_dir():
         paths = drivefiles.write_dac_channels(written, path)
@@ -736,11 +737,25 @@ def write_drive(drive: TimeHistory, path: str | os.PathLike[str], *,
 DRIVE_UNITS = {"m": 1.0, "mm": 1e3}
 
 
-def _read_mapped(path: str | os.PathLike[str], channel_map: MapSource | None,
+def read_mapped(path: str | os.PathLike[str], channel_map: MapSource | None,
                  read_options: Mapping[str, str | None]) -> tuple[TimeHistory, dict[str, str],
                                                                    DataReport]:
     """Read the channels a map selects: its sources present in the file, and the channels
-    already named as rigdrive's; the map is returned restricted to what was read."""
+    already named as rigdrive's.
+
+    Returns
+    -------
+    TimeHistory, dict, DataReport
+        The channels under the file's names, the map restricted to what was read, and what
+        was read and left out.
+
+    Raises
+    ------
+    InputError
+        If nothing is selected (the message lists the file's channels).
+    drivefiles.DriveFileError
+        As :func:`drivefiles.read`.
+    """
     inventory = drivefiles.inventory(path, **read_options)
     mapping = parse_channel_map(channel_map) if channel_map else {}
     present, unused = [], []

@@ -2,32 +2,84 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import click
+
+F = TypeVar("F", bound=Callable[..., Any])
 
 band_option = click.option(
     "--band", nargs=2, type=float, default=(0.5, 50.0), show_default=True,
     metavar="LOW HIGH", help="Control band in Hz.")
 map_option = click.option(
     "--map", "channel_map", metavar="MAP",
-    help="Channel map: 'FILE=rigdrive,...' or a TOML file with a [channels] table.")
+    help="Channel map, which also selects the channels read: 'FILE=rigdrive,...' "
+         "('Group/Channel' where a name is in several groups) or a TOML file with a "
+         "[channels] (and optionally [units]) table.")
+units_option = click.option(
+    "--units", metavar="NAME=UNIT,...",
+    help="Declare units the file does not give (or gives as unknown), by file or rigdrive "
+         "channel name: 'LF=g,RF=g', or a TOML file with a [units] table.")
+rate_options = (
+    click.option("--rate", type=float, default=None, metavar="HZ",
+                 help="Resample the drive to this rate (polyphase) before writing."),
+    click.option("--allow-any-rate", is_flag=True,
+                 help="Write RPC III at rates an MTS controller does not play."),
+    click.option("--drive-unit", type=click.Choice(["m", "mm"]), default="m",
+                 show_default=True, help="Unit the drive is written in."),
+)
+csv_options = (
+    click.option("--csv-sep", "csv_sep", default=None, metavar="SEP",
+                 help="CSV field separator (',', ';', 'tab'); default: sniffed."),
+    click.option("--decimal", default=None, type=click.Choice([".", ","]),
+                 help="CSV decimal mark; default: sniffed."),
+)
 
 
-def load_target(path: Path, model: Any, channel_map: str | None) -> Any:
+def with_options(*options: Callable[[F], F]) -> Callable[[F], F]:
+    """Apply several click options as one decorator."""
+    def apply(function: F) -> F:
+        for option in reversed(options):
+            function = option(function)
+        return function
+    return apply
+
+
+def csv_read_options(csv_sep: str | None, decimal: str | None) -> dict[str, str | None]:
+    """``drivefiles.read`` keywords from ``--csv-sep`` and ``--decimal``."""
+    separator = "\t" if csv_sep in ("tab", "\\t") else csv_sep
+    return {"delimiter": separator, "decimal": decimal}
+
+
+def echo_report(report: Any) -> None:
+    """Print a DataReport's notes and warnings, indented, on stderr."""
+    for note in report.notes:
+        click.echo(f"  {note}", err=True)
+    for warning in report.warnings:
+        click.echo(f"  warning: {warning}", err=True)
+
+
+def load_target(path: Path, model: Any, channel_map: str | None, units: str | None = None,
+                **read_options: str | None) -> Any:
     """Read a TARGET or RESPONSE file for ``model``'s rig, printing what was done to it."""
     from rigdrive.inverse import CONTROL_CHANNELS
     from rigdrive.preprocess import load_field_data
 
     history, report = load_field_data(path, fs=model.rig.sample_rate, channel_map=channel_map,
-                                      required=CONTROL_CHANNELS)
-    for note in report.notes:
-        click.echo(f"  {note}", err=True)
-    for warning in report.warnings:
-        click.echo(f"  warning: {warning}", err=True)
+                                      units=units, required=CONTROL_CHANNELS, **read_options)
+    echo_report(report)
     return history, report
+
+
+def write_drive_file(drive: Any, output: Path, model: Any, *, rate: float | None,
+                     allow_any_rate: bool, drive_unit: str) -> tuple[list[Path], Any]:
+    """Write a drive for ``model``'s rig (full scale = stroke), limits checked as written."""
+    from rigdrive.preprocess import write_drive
+
+    return write_drive(drive, output, full_scale=model.rig.stroke, model=model, rate=rate,
+                       allow_any_rate=allow_any_rate, unit=drive_unit)
 
 
 def table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:

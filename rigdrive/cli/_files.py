@@ -7,86 +7,203 @@ from typing import Any
 
 import click
 
+from rigdrive.cli._common import csv_options, map_option, units_option, with_options
 from rigdrive.errors import InputError
+
+_HEADER_KEYS = ("TIME_TYPE", "DATA_TYPE", "FORMAT", "DATE", "OPERATION")
 
 
 @click.command()
 @click.argument("path", type=click.Path(path_type=Path, dir_okay=False))
-def info(path: Path) -> None:
-    """Show PATH's header essentials and a table of per-channel statistics."""
-    import numpy as np
-
+@with_options(*csv_options)
+def info(path: Path, csv_sep: str | None, decimal: str | None) -> None:
+    """Show PATH's groups (raster, offset, channel count), header essentials and a table of
+    every channel: group, unit, rate and statistics (text channels are listed as text)."""
     import drivefiles
+    from rigdrive.cli._common import csv_read_options
 
-    history = drivefiles.read(path)
-    meta = history.meta
-    click.echo(f"{path}: {meta.get('format', path.suffix.lstrip('.').upper())}")
-    click.echo(f"  channels     {history.n_channels}")
-    click.echo(f"  samples      {history.n_samples}")
-    click.echo(f"  sample rate  {history.fs:.10g} Hz")
-    click.echo(f"  duration     {history.duration:.10g} s")
-    header = meta.get("header", {})
-    for key in ("TIME_TYPE", "DATA_TYPE", "FORMAT", "DATE", "OPERATION"):
+    options = csv_read_options(csv_sep, decimal)
+    inventory = drivefiles.inventory(path, **options)
+    click.echo(f"{path}: {inventory.format}")
+    groups = inventory.groups
+    readable = [c for c in inventory.channels
+                if c.numeric and c.raster is not None and c.raster.fs is not None]
+    by_group: dict[str, list[Any]] = {}
+    for channel in readable:
+        by_group.setdefault(channel.group, []).append(channel)
+    histories = {group: drivefiles.read(path, [c.key for c in members], **options)
+                 for group, members in by_group.items()}
+    click.echo(f"  channels     {len(inventory.channels)}")
+    if len(groups) == 1 and groups[0].raster is not None and groups[0].raster.fs is not None:
+        raster = groups[0].raster
+        assert raster.fs is not None
+        click.echo(f"  samples      {raster.n_samples}")
+        click.echo(f"  sample rate  {raster.fs:.10g} Hz")
+        click.echo(f"  duration     {raster.n_samples / raster.fs:.10g} s")
+        if raster.start:
+            click.echo(f"  offset       {raster.start:.10g} s")
+    else:
+        click.echo(f"  groups       {len(groups)}")
+        click.echo("")
+        width = max(5, *(len(g.name) for g in groups))
+        click.echo(f"{'group':<{width}}  {'rate Hz':>12} {'offset s':>12} {'samples':>10} "
+                   f"{'channels':>8}")
+        for group in groups:
+            raster = group.raster
+            rate = f"{raster.fs:.10g}" if raster is not None and raster.fs is not None else "-"
+            offset = f"{raster.start:.6g}" if raster is not None else "-"
+            samples = raster.n_samples if raster is not None else "-"
+            click.echo(f"{group.name:<{width}}  {rate:>12} {offset:>12} {samples:>10} "
+                       f"{group.n_channels:>8}")
+    header = next((h.meta.get("header", {}) for h in histories.values()), {})
+    for key in _HEADER_KEYS:
         if key in header:
             click.echo(f"  {key.lower().replace('_', ' '):<12} {header[key]}")
-    values = history.values
-    rows = zip(
-        history.names, history.units, values.min(axis=1), values.max(axis=1),
-        values.mean(axis=1), values.std(axis=1, ddof=1) if history.n_samples > 1
-        else np.zeros(history.n_channels), np.sqrt(np.mean(values**2, axis=1)), strict=True,
-    )
-    width = max(7, *(len(n) for n in history.names))
+    _channel_table(inventory, histories)
+
+
+def _channel_table(inventory: Any, histories: dict[str, Any]) -> None:
+    import numpy as np
+
+    names = [c.name for c in inventory.channels]
+    labels = [c.key if names.count(c.name) > 1 else c.name for c in inventory.channels]
+    grouped = len(inventory.groups) > 1
+    width = max(7, *(len(label) for label in labels))
+    group_width = max(5, *(len(c.group) for c in inventory.channels)) if grouped else 0
     click.echo("")
-    click.echo(f"{'channel':<{width}}  {'unit':<8} {'min':>12} {'max':>12} {'mean':>12} "
-               f"{'std':>12} {'rms':>12}")
-    for name, unit, *numbers in rows:
-        click.echo(f"{name:<{width}}  {unit:<8} " + " ".join(f"{x:>12.6g}" for x in numbers))
+    click.echo(f"{'channel':<{width}}  " + (f"{'group':<{group_width}}  " if grouped else "")
+               + f"{'unit':<8} " + (f"{'rate Hz':>10} " if grouped else "")
+               + f"{'min':>12} {'max':>12} {'mean':>12} {'std':>12} {'rms':>12}")
+    for label, channel in zip(labels, inventory.channels, strict=True):
+        history = histories.get(channel.group)
+        raster = channel.raster
+        if history is not None and channel.key in history.names:
+            values = history.channel(channel.key)
+            std = values.std(ddof=1) if values.size > 1 else 0.0
+            cells = " ".join(f"{x:>12.6g}" for x in (values.min(), values.max(), values.mean(),
+                                                      std, np.sqrt(np.mean(values**2))))
+        elif not channel.numeric:
+            cells = "text"
+        else:
+            cells = f"no time base ({raster.problem if raster is not None else 'none'})"
+        rate = (f"{raster.fs:>10.6g} " if raster is not None and raster.fs is not None
+                else f"{'-':>10} ") if grouped else ""
+        click.echo(f"{label:<{width}}  " + (f"{channel.group:<{group_width}}  " if grouped
+                                            else "")
+                   + f"{channel.unit:<8} " + rate + cells)
 
 
 @click.command()
 @click.argument("source", type=click.Path(path_type=Path, dir_okay=False))
-@click.argument("target", type=click.Path(path_type=Path, dir_okay=False))
-@click.option("--map", "channel_map", metavar="MAP",
-              help="Rename channels: 'LF=acc_z_FL,RF=acc_z_FR' or a TOML file with [channels].")
+@click.argument("target", type=click.Path(path_type=Path))
+@map_option
+@units_option
+@with_options(*csv_options)
 @click.option("--to-si", is_flag=True, help="Convert units to SI (g -> m/s^2, mm -> m, kN -> N).")
 @click.option("--full-scale", metavar="X[,X...]",
-              help="RPC III full scale, one for all channels or one per channel (the rig "
-                   "stroke for drives); default: each peak rounded up to a nice number.")
+              help="RPC III full scale, one for all channels or one per channel, in the "
+                   "written unit (the rig stroke for drives); default: a drive's own full "
+                   "scale, else each peak rounded up to a nice number.")
 @click.option("--time-type", type=click.Choice(["DRIVE", "RESPONSE"], case_sensitive=False),
-              help="RPC III TIME_TYPE (default RESPONSE).")
+              help="RPC III TIME_TYPE; default: DRIVE for a drive (a file of TIME_TYPE DRIVE, "
+                   "or of drive_* channels), else RESPONSE.")
 @click.option("--allow-any-rate", is_flag=True,
               help="Write RPC III at rates an MTS controller does not play.")
-def convert(source: Path, target: Path, channel_map: str | None, to_si: bool,
-            full_scale: str | None, time_type: str | None, allow_any_rate: bool) -> None:
-    """Convert SOURCE to TARGET, the formats chosen by extension."""
+@click.option("--drive-unit", type=click.Choice(["m", "mm"]), default=None,
+              help="Write a drive in this unit (default m).")
+def convert(source: Path, target: Path, channel_map: str | None, units: str | None,
+            csv_sep: str | None, decimal: str | None, to_si: bool, full_scale: str | None,
+            time_type: str | None, allow_any_rate: bool, drive_unit: str | None) -> None:
+    """Convert SOURCE to TARGET, the formats chosen by extension.
+
+    A drive stays a drive: TIME_TYPE DRIVE, its full scale, lengths in m (or --drive-unit
+    mm). A DAC TARGET gets one file per channel (DIR/ or stem_{channel}.dac).
+    """
     import drivefiles
     from rigdrive import preprocess
+    from rigdrive.cli._common import csv_read_options
 
-    options: dict[str, Any] = {}
-    rpc3_target = drivefiles.WRITERS.get(target.suffix.lower()) is drivefiles.write_rpc3
+    suffix = target.suffix.lower()
+    rpc3_target = suffix in drivefiles.RPC3_EXTENSIONS
     given = [name for name, value in (("--full-scale", full_scale), ("--time-type", time_type),
                                       ("--allow-any-rate", allow_any_rate)) if value]
     if given and not rpc3_target:
         # InputError, not click.UsageError: the CLI reports it as one line with exit code 2.
         raise InputError(f"{', '.join(given)} only apply to RPC III targets "
                          f"(.rsp .drv .tim .rpc), not {target.suffix!r}")
-    if full_scale is not None:
-        options["full_scale"] = _parse_full_scale(full_scale)
-    if time_type is not None:
-        options["time_type"] = time_type.upper()
-    if allow_any_rate:
-        options["allow_any_rate"] = True
-
-    history = drivefiles.read(source)
+    scales = _parse_full_scale(full_scale) if full_scale is not None else None
+    options = csv_read_options(csv_sep, decimal)
     if channel_map is not None:
-        history = history.renamed(preprocess.parse_channel_map(channel_map))
+        history, mapping, report = preprocess.read_mapped(source, channel_map, options)
+        history = history.renamed(mapping)
+        for note in report.notes:
+            click.echo(note, err=True)
+        for warning in report.warnings:
+            click.echo(f"warning: {warning}", err=True)
+    else:
+        history = drivefiles.read(source, **options)
+    if _is_drive(history) and (time_type or "DRIVE").upper() == "DRIVE":
+        _convert_drive(source, target, channel_map, units, options, scales, allow_any_rate,
+                       drive_unit or "m")
+        return
+    if drive_unit is not None:
+        raise InputError(f"{source}: --drive-unit applies to drives (TIME_TYPE DRIVE or "
+                         f"drive_* channels); this file holds {', '.join(history.names)}")
+    declared = {**preprocess.map_file_units(channel_map),
+                **(preprocess.parse_units(units) if units else {})}
+    if declared:
+        history, notes = preprocess.declare_units(history, declared)
+        for note in notes:
+            click.echo(note, err=True)
     if to_si:
         history, notes = preprocess.to_si(history)
         for note in notes:
             click.echo(note, err=True)
-    written = drivefiles.write(history, target, **options)
-    click.echo(f"wrote {written}: {history.n_channels} channels, {history.n_samples} samples "
-               f"at {history.fs:.10g} Hz ({', '.join(history.names)})")
+    write_options: dict[str, Any] = {}
+    if rpc3_target:
+        write_options = {"full_scale": scales, "time_type": (time_type or "RESPONSE").upper(),
+                         "allow_any_rate": allow_any_rate}
+    if suffix == ".dac":
+        written = drivefiles.write_dac_channels(history, target)
+    else:
+        written = [drivefiles.write(history, target, **write_options)]
+    _echo_written(written, history)
+
+
+def _is_drive(history: Any) -> bool:
+    from rigdrive.inverse import DRIVE_CHANNELS
+
+    return (str(history.meta.get("time_type", "")).upper() == "DRIVE"
+            or all(name in DRIVE_CHANNELS for name in history.names))
+
+
+def _convert_drive(source: Path, target: Path, channel_map: str | None,
+                   units: str | None, options: dict[str, str | None],
+                   scales: float | list[float] | None, allow_any_rate: bool,
+                   drive_unit: str) -> None:
+    """A drive read as drives are read (lengths to m) and written as drives are written."""
+    import numpy as np
+
+    from rigdrive.preprocess import DRIVE_UNITS, load_drive, write_drive
+
+    drive, report = load_drive(source, channel_map=channel_map, units=units, **options)
+    for note in report.notes:
+        click.echo(note, err=True)
+    if scales is not None:
+        full_scale: Any = np.divide(scales, DRIVE_UNITS[drive_unit])
+    else:
+        own = drive.meta.get("full_scale") or {}
+        full_scale = [own[n] for n in drive.names] if all(n in own for n in drive.names) \
+            else None
+    written, _ = write_drive(drive, target, full_scale=full_scale,
+                             allow_any_rate=allow_any_rate, unit=drive_unit)
+    _echo_written(written, drive)
+
+
+def _echo_written(written: list[Path], history: Any) -> None:
+    click.echo(f"wrote {', '.join(map(str, written))}: {history.n_channels} channels, "
+               f"{history.n_samples} samples at {history.fs:.10g} Hz "
+               f"({', '.join(history.names)})")
 
 
 def _parse_full_scale(text: str) -> float | list[float]:

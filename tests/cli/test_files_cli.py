@@ -11,11 +11,14 @@ import pytest
 import drivefiles
 from drivefiles import TimeHistory
 
-INTEROP = Path(__file__).resolve().parents[2] / ".." / "shared" / "interop"
-TEST1 = INTEROP / "galuszkm_pyRPC3_test1.rsp"
-
-
 RunCli = Callable[[list[str]], tuple[int, str, str]]
+Interop = Callable[[str], Path]
+
+
+@pytest.fixture
+def test1(interop: Interop) -> Path:
+    """nCode's test1.rsp (skips where ../shared/interop is absent)."""
+    return interop("galuszkm_pyRPC3_test1.rsp")
 
 
 def field_csv(tmp_path: Path, fs: float = 1024.0) -> Path:
@@ -26,12 +29,12 @@ def field_csv(tmp_path: Path, fs: float = 1024.0) -> Path:
 
 
 def test_info_prints_header_and_statistics_of_every_channel(
-        run_cli: RunCli) -> None:
-    code, out, _ = run_cli(["info", str(TEST1)])
+        run_cli: RunCli, test1: Path) -> None:
+    code, out, _ = run_cli(["info", str(test1)])
     assert code == 0
     assert "RPC III" in out and "sample rate  250 Hz" in out and "samples      2048" in out
     assert "time type    RESPONSE" in out
-    history = drivefiles.read(TEST1)
+    history = drivefiles.read(test1)
     line = next(row for row in out.splitlines() if row.startswith("FDO_54xLoc_sh"))
     name, unit, *numbers = line.split()
     values = history.channel("FDO_54xLoc_sh")
@@ -60,11 +63,11 @@ def test_convert_csv_to_drive_file_with_map_and_si(tmp_path: Path,
     assert np.max(back.channel("acc_z_FL")) == pytest.approx(0.5 * 9.80665, abs=10 / 32752)
 
 
-def test_convert_rpc3_to_csv_and_back_keeps_values(tmp_path: Path,
-                                                   run_cli: RunCli) -> None:
+def test_convert_rpc3_to_csv_and_back_keeps_values(tmp_path: Path, run_cli: RunCli,
+                                                   test1: Path) -> None:
     csv = tmp_path / "t.csv"
-    assert run_cli(["convert", str(TEST1), str(csv)])[0] == 0
-    np.testing.assert_array_equal(drivefiles.read(csv).values, drivefiles.read(TEST1).values)
+    assert run_cli(["convert", str(test1), str(csv)])[0] == 0
+    np.testing.assert_array_equal(drivefiles.read(csv).values, drivefiles.read(test1).values)
     code, _, err = run_cli(["convert", str(csv), str(tmp_path / "t.rsp")])
     # 250 Hz is not an MTS rate: refused in one line, then allowed on request.
     assert code == 2
@@ -78,7 +81,7 @@ def test_convert_rpc3_to_csv_and_back_keeps_values(tmp_path: Path,
     [
         (["--full-scale", "0.1"], "beyond its full scale"),
         (["--full-scale", "ten"], "--full-scale 'ten' is not a number"),
-        (["--map", "LF"], "LF: no such channel map file (an inline map reads NAME=NAME"),
+        (["--map", "LF"], "LF: no such channel map file (an inline channel map reads NAME=NAME"),
     ],
 )
 def test_bad_input_exits_2_with_one_line(tmp_path: Path, run_cli: RunCli,
@@ -91,8 +94,9 @@ def test_bad_input_exits_2_with_one_line(tmp_path: Path, run_cli: RunCli,
 
 def test_rpc3_options_for_other_targets_and_missing_files(
         tmp_path: Path, run_cli: RunCli) -> None:
-    code, _, err = run_cli(["convert", str(TEST1), str(tmp_path / "x.csv"), "--time-type",
-                        "DRIVE"])
+    source = field_csv(tmp_path)
+    code, _, err = run_cli(["convert", str(source), str(tmp_path / "x.csv"), "--time-type",
+                            "DRIVE"])
     assert code == 2 and "--time-type only apply to RPC III targets" in err
     code, _, err = run_cli(["info", str(tmp_path / "none.rsp")])
     assert code == 2 and err.count("\n") == 1 and "none.rsp: no such file" in err
