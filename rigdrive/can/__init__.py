@@ -25,7 +25,15 @@ from rigdrive.can._protocol import (
     frame_time_worst_case,
     load_database,
 )
-from rigdrive.can._rig import CanRig, open_bus, run_lockstep, simulated_node
+from rigdrive.can._rig import (
+    DEFAULT_VIRTUAL_CHANNEL,
+    CanRig,
+    bus_config,
+    open_bus,
+    run_lockstep,
+    run_node_wall_clock,
+    simulated_node,
+)
 from rigdrive.can._streamer import (
     Streamer,
     StreamResult,
@@ -36,9 +44,9 @@ from rigdrive.can._streamer import (
 )
 
 __all__ = [
-    "CLASSIC", "FD", "MAX_POSITION", "POSITION_SCALE", "PROFILES", "BusLoad", "CanRig", "Fault",
-    "FrameCodec", "Mode", "Profile", "RigNode", "RigState", "StreamResult", "StreamSettings",
-    "Streamer", "abort_on_signals", "bus_load", "check_drive_limits", "cosine_ramp", "crc8",
-    "frame_time_worst_case", "load_database", "open_bus", "run_lockstep", "run_wall_clock",
-    "simulated_node",
+    "CLASSIC", "DEFAULT_VIRTUAL_CHANNEL", "FD", "MAX_POSITION", "POSITION_SCALE", "PROFILES",
+    "BusLoad", "CanRig", "Fault", "FrameCodec", "Mode", "Profile", "RigNode", "RigState",
+    "StreamResult", "StreamSettings", "Streamer", "abort_on_signals", "bus_config", "bus_load",
+    "check_drive_limits", "cosine_ramp", "crc8", "frame_time_worst_case", "load_database",
+    "open_bus", "run_lockstep", "run_node_wall_clock", "run_wall_clock", "simulated_node",
 ]

@@ -34,27 +34,99 @@ logger = logging.getLogger(__name__)
 
 
 
+#: Channel of the ``virtual`` interface when neither ``--channel`` nor python-can's config
+#: gives one.
+DEFAULT_VIRTUAL_CHANNEL = "rigdrive"
+
+
+def bus_config(interface: str | None, channel: str | None) -> dict[str, Any]:
+    """The bus settings python-can users expect: what is given, else python-can's config.
+
+    ``interface`` and ``channel`` that are None come from python-can's configuration
+    (``CAN_INTERFACE``, ``CAN_CHANNEL``, ``CAN_BITRATE``, ``~/.canrc``, ``~/.can``,
+    ``/etc/can.conf``), with their other settings; ``virtual`` without a channel gets
+    :data:`DEFAULT_VIRTUAL_CHANNEL`.
+
+    Raises
+    ------
+    RigError
+        If no interface is given or configured, or the configuration names an unknown one.
+    """
+    given = {key: value for key, value in (("interface", interface), ("channel", channel))
+             if value is not None}
+    try:
+        config = dict(can.util.load_config(config=given))
+    except (can.CanError, ValueError) as error:
+        raise RigError(f"CAN configuration: {error}") from error
+    if not config.get("interface"):
+        raise RigError(
+            "no CAN interface: pass --interface (socketcan, pcan, kvaser, vector, virtual, ...) "
+            "or configure python-can (CAN_INTERFACE, ~/.canrc)"
+        )
+    if config["interface"] == "virtual" and config.get("channel") is None:
+        config["channel"] = DEFAULT_VIRTUAL_CHANNEL
+    return config
+
+
 def open_bus(interface: str | None, channel: str | None, *, bitrate: int | None = None,
              fd: bool = False) -> can.BusABC:
-    """Open a python-can bus; omitted settings come from python-can's config files and env.
+    """Open a python-can bus; omitted settings come from python-can's config (:func:`bus_config`).
 
     ``virtual`` buses keep the senders' timestamps, so lock-step runs log sample-clock times.
+
+    Raises
+    ------
+    RigError
+        If no interface is configured or the bus cannot be opened; the message names the
+        interface and channel that were tried.
     """
-    kwargs: dict[str, Any] = {}
-    if interface is not None:
-        kwargs["interface"] = interface
-    if channel is not None:
-        kwargs["channel"] = channel
+    kwargs = bus_config(interface, channel)
     if bitrate is not None:
         kwargs["bitrate"] = bitrate
     if fd:
         kwargs["fd"] = True
-    if interface == "virtual":
+    if kwargs["interface"] == "virtual":
         kwargs["preserve_timestamps"] = True
     try:
         return can.Bus(**kwargs)
-    except (can.CanError, ValueError, OSError) as error:
-        raise RigError(f"cannot open CAN bus {kwargs}: {error}") from error
+    except (can.CanError, ValueError, OSError, ImportError) as error:
+        raise RigError(f"cannot open CAN bus: interface {kwargs['interface']!r}, channel "
+                       f"{kwargs.get('channel')!r}: {error}") from error
+
+
+def run_node_wall_clock(node: RigNode, *, until: Callable[[], bool] = lambda: False,
+                        clock: Callable[[], float] = time.perf_counter,
+                        sleep: Callable[[float], None] = time.sleep,
+                        max_lag: int | None = None) -> int:
+    """Play ``node`` at its rate on a wall clock until ``until()`` (or Ctrl-C).
+
+    A node that falls behind (a loaded machine, a garbage collection) catches up one status
+    period at a time, so its status frames keep coming and a host's status timeout does not
+    trip; beyond ``max_lag`` samples (default half the setpoint buffer) it drops the rest of
+    the debt rather than playing its buffer empty, and says so in the log.
+
+    Returns
+    -------
+    int
+        The largest lag seen, in samples.
+    """
+    block = node.profile.status_divider
+    max_lag = node.buffer_capacity // 2 if max_lag is None else max_lag
+    started = clock()
+    worst = 0
+    while not until():
+        due = int((clock() - started) * node.fs) - node.tick
+        if due <= 0:
+            sleep(0.5 / node.fs)
+            continue
+        worst = max(worst, due)
+        if due > max_lag:
+            logger.warning("simulated rig %d samples behind the wall clock: %d dropped",
+                           due, due - max_lag)
+            started += (due - max_lag) / node.fs
+            due = max_lag
+        node.step(min(due, block))
+    return worst
 
 
 def run_lockstep(streamer: Streamer, node: RigNode, *, block: int | None = None,
@@ -121,8 +193,9 @@ class CanRig(RigBackend):
     model
         The rig model (sample rate, limits).
     interface, channel, bitrate
-        python-can bus settings. ``interface="virtual"`` starts a simulated rig node on the same
-        channel in-process, run in lock-step with the host (deterministic, faster than real
+        python-can bus settings; None: python-can's configuration (:func:`bus_config`).
+        ``virtual`` (given or configured) starts a simulated rig node on the same channel
+        in-process, run in lock-step with the host (deterministic, faster than real
         time); a fresh ``SimulatedRig(model, seed=seed)`` per :meth:`play`, so each play equals
         ``SimulatedRig(model, seed=seed).play(drive)`` up to the feedback quantisation.
     log
@@ -140,6 +213,8 @@ class CanRig(RigBackend):
     ------
     InputError
         If the model's stroke does not fit the setpoint frames.
+    RigError
+        If no CAN interface is given or configured.
     """
 
     name = "can"
@@ -154,8 +229,9 @@ class CanRig(RigBackend):
                 f"frames' range +-{MAX_POSITION:g} m"
             )
         self.model = model
-        self.interface = interface
-        self.channel = channel
+        config = bus_config(interface, channel)
+        self.interface: str = str(config["interface"])
+        self.channel = config.get("channel")
         self.bitrate = bitrate
         self.log = Path(log) if log is not None else None
         self.fd = fd
@@ -218,8 +294,8 @@ class CanRig(RigBackend):
                 result = run_wall_clock(streamer)
         self.last_result = result
         if result.aborted:
-            raise RigError(f"CAN stream on {self.interface}:{self.channel} aborted: "
-                           f"{result.abort_reason}")
+            raise RigError(f"CAN stream on interface {self.interface!r}, channel "
+                           f"{self.channel!r} aborted: {result.abort_reason}")
         response = result.response
         assert response is not None
         missing = np.isnan(response).any(axis=0)

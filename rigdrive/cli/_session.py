@@ -8,7 +8,7 @@ from typing import Any
 
 import click
 
-from rigdrive.cli._common import band_option, map_option
+from rigdrive.cli._common import band_option, map_option, rate_options, units_option, with_options
 
 
 @click.group()
@@ -20,8 +20,9 @@ def session() -> None:
 @click.argument("directory", type=click.Path(path_type=Path, file_okay=False))
 @click.option("--model", "model_file", required=True, metavar="MODEL", help="Model file.")
 @click.option("--target", type=click.Path(path_type=Path, dir_okay=False), required=True,
-              help="Target accelerations (.csv, .rsp, .dac, .mf4, .tdms, ...).")
+              help="Target accelerations (.csv, .rsp, .dac, .mf4, .mdf, .tdms, ...).")
 @map_option
+@units_option
 @click.option("--method", type=click.Choice(["calibrated", "model"]), default="calibrated",
               show_default=True, help="Learning operator (see rigdrive.iteration).")
 @click.option("--gain", type=float, default=None, help="Gain (default: the method's).")
@@ -33,7 +34,8 @@ def session() -> None:
 @click.option("--taper", type=float, default=1.0, show_default=True, help="Fades in s.")
 @click.option("--first-scale", type=float, default=0.5, show_default=True,
               help="Scale of the first drive (the first run on an uncalibrated model).")
-def start(directory: Path, model_file: str, target: Path, channel_map: str | None, method: str,
+def start(directory: Path, model_file: str, target: Path, channel_map: str | None,
+          units: str | None, method: str,
           gain: float | None, max_iter: int, rms_tolerance: float,
           damage_band: tuple[float, float], slope: float, band: tuple[float, float],
           taper: float, first_scale: float) -> None:
@@ -49,7 +51,7 @@ def start(directory: Path, model_file: str, target: Path, channel_map: str | Non
                                  damage_band=(damage_band[0], damage_band[1]),
                                  basquin_slope=slope, band=(band[0], band[1]), taper=taper,
                                  first_drive_scale=first_scale)
-    history, report = load_target(target, rig_model, channel_map)
+    history, report = load_target(target, rig_model, channel_map, units)
     created = Session.create(directory, rig_model, history, settings,
                              target_source=str(target), target_report=report.as_dict(),
                              model_file=rig_model.source)
@@ -64,15 +66,16 @@ def start(directory: Path, model_file: str, target: Path, channel_map: str | Non
 @click.option("--iteration", type=int, default=None,
               help="Iteration whose drive was played (checked against the current one).")
 @map_option
+@units_option
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object instead of a table.")
 def step(directory: Path, response: Path, iteration: int | None, channel_map: str | None,
-         as_json: bool) -> None:
+         units: str | None, as_json: bool) -> None:
     """Record RESPONSE for the current drive and write the next drive (unless done)."""
     from rigdrive.cli._common import load_target, metrics_table
     from rigdrive.session import Session
 
     opened = Session.open(directory)
-    history, _ = load_target(response, opened.model, channel_map)
+    history, _ = load_target(response, opened.model, channel_map, units)
     result, next_drive = opened.step(history, iteration, source=str(response))
     entry = opened.entries[result.iteration]
     if as_json:
@@ -92,8 +95,10 @@ def step(directory: Path, response: Path, iteration: int | None, channel_map: st
               help="Model file the simulated rig runs (default: the session's model).")
 @click.option("--seed", type=int, default=None, help="Seed of the simulated rig's noise.")
 @click.option("--max-iter", type=int, default=None, help="Change the iteration limit.")
-@click.option("--interface", default=None, help="python-can interface (--rig can).")
-@click.option("--channel", default=None, help="python-can channel (--rig can).")
+@click.option("--interface", default=None,
+              help="python-can interface (--rig can); omitted: python-can's configuration.")
+@click.option("--channel", default=None,
+              help="python-can channel (--rig can); omitted: python-can's configuration.")
 @click.option("--bitrate", type=int, default=None, help="CAN bitrate (--rig can).")
 @click.option("--view", is_flag=True, help="Show the session live in a window.")
 def run(directory: Path, rig_kind: str, sim_model: str | None, seed: int | None,
@@ -135,11 +140,8 @@ def _make_rig(opened: Any, rig_kind: str, sim_model: str | None, seed: int | Non
     if rig_kind == "sim":
         from rigdrive.rigs import SimulatedRig
         return SimulatedRig(model, seed=seed)
-    if interface is None:
-        raise click.UsageError("--rig can needs --interface (and --channel)")
     from rigdrive.can import CanRig
-    return CanRig(model, interface=interface, channel=channel or "", bitrate=bitrate,
-                  seed=seed)
+    return CanRig(model, interface=interface, channel=channel, bitrate=bitrate, seed=seed)
 
 
 @session.command()
@@ -167,10 +169,22 @@ def status(directory: Path, as_json: bool) -> None:
 @click.argument("directory", type=click.Path(path_type=Path, file_okay=False))
 @click.option("-o", "--output", type=click.Path(path_type=Path, dir_okay=False), required=True,
               help="Drive file (.csv, or RPC III: .drv .rsp .tim .rpc).")
-def export(directory: Path, output: Path) -> None:
-    """Write the session's best drive."""
+@with_options(*rate_options)
+def export(directory: Path, output: Path, rate: float | None, allow_any_rate: bool,
+           drive_unit: str) -> None:
+    """Write the session's best drive (limits checked on the drive as written)."""
     from rigdrive.session import Session
 
     opened = Session.open(directory)
-    written, iteration = opened.export(output)
-    click.echo(f"wrote {written}: the drive of iteration {iteration}")
+    if rate is None and not allow_any_rate and drive_unit == "m":
+        written, iteration = opened.export(output)
+        click.echo(f"wrote {written}: the drive of iteration {iteration}")
+        return
+    # Resampled, any rate or mm: the session's drive through the one drive writer.
+    from rigdrive.cli._common import write_drive_file
+
+    best = opened.best_iteration
+    iteration = best if best is not None else opened.current.iteration
+    paths, _ = write_drive_file(opened.drive(iteration), output, opened.model, rate=rate,
+                                allow_any_rate=allow_any_rate, drive_unit=drive_unit)
+    click.echo(f"wrote {', '.join(map(str, paths))}: the drive of iteration {iteration}")
