@@ -238,11 +238,12 @@ class _Layout:
         """The columns ``indices`` as float64 (``names`` for messages)."""
         try:
             frame = self._frame(indices, dtype=np.float64)
-        except ValueError:
+        except ValueError as exc:
             # Some cell is no number: read the columns as text to say which and where.
             for name, cells in zip(names, self.text_columns(indices), strict=True):
                 _diagnose(self.path, name, cells, self.decimal)
-            raise
+            raise FileFormatError(f"{self.path}: a value is not a number with the decimal mark "
+                                  f"{self.decimal!r} ({exc})") from exc
         return [frame[i].to_numpy(dtype=np.float64) for i in indices]
 
     def text_columns(self, indices: Sequence[int], rows: int | None = None) -> list[np.ndarray]:
@@ -346,6 +347,8 @@ def _name_and_unit(cell: str) -> tuple[str, str]:
 def _to_number(cell: str, decimal: str) -> float | None:
     text = cell.strip()
     if decimal != ".":
+        if "." in text:  # a point is no decimal mark in this dialect
+            return None
         text = text.replace(decimal, ".")
     try:
         return float(text)
