@@ -1,0 +1,196 @@
+"""Drives in and out: one reader (lengths to m, nothing else) and one writer (RPC III as
+DRIVE with the stroke as full scale, DAC per channel, resampled and checked as written)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import drivefiles
+from drivefiles import TimeHistory
+from rig_models import RigModel
+from rigdrive.errors import DriveLimitError, InputError, UnitError
+from rigdrive.inverse import DRIVE_CHANNELS
+from rigdrive.preprocess import load_drive, write_drive
+
+RunCli = Callable[[list[str]], tuple[int, str, str]]
+
+
+@pytest.fixture
+def drive(nominal: RigModel) -> TimeHistory:
+    """2 s of a smooth 2 mm drive at the rig's rate."""
+    fs = nominal.rig.sample_rate
+    t = np.arange(int(2 * fs)) / fs
+    window = np.sin(np.pi * t / t[-1]) ** 2
+    values = np.array([0.002 * np.sin(2 * np.pi * (1 + k) * t) * window for k in range(4)])
+    return TimeHistory(values, fs, DRIVE_CHANNELS, ("m",) * 4)
+
+
+@pytest.mark.parametrize(("unit", "factor"), [("m", 1.0), ("mm", 1e3), ("um", 1e6),
+                                             ("in", 1 / 0.0254)])
+def test_every_length_unit_is_read_as_metres(drive: TimeHistory, tmp_path: Path, unit: str,
+                                             factor: float) -> None:
+    path = drivefiles.write_csv(drive.with_values(drive.values * factor, units=(unit,) * 4),
+                                tmp_path / "d.csv")
+    read, report = load_drive(path, fs=drive.fs)
+    assert read.units == ("m",) * 4
+    np.testing.assert_allclose(read.values, drive.values, rtol=1e-12, atol=0)
+    assert (unit == "m") or any(f"from {unit} to m" in note for note in report.notes)
+
+
+@pytest.mark.parametrize(("units", "message"), [
+    (("m/s^2",) * 4, r"drive refused: channel 'drive_FL' is in 'm/s\^2', not a length"),
+    (("",) * 4, r"drive refused: channel 'drive_FL' has no unit; declare it"),
+    (("furlong",) * 4, r"unknown unit 'furlong'"),
+])
+def test_a_drive_that_is_not_a_length_is_refused(drive: TimeHistory, tmp_path: Path,
+                                                 units: tuple[str, ...], message: str) -> None:
+    path = drivefiles.write_csv(drive.with_values(drive.values, units=units), tmp_path / "d.csv")
+    with pytest.raises(UnitError, match=message):
+        load_drive(path, fs=drive.fs)
+
+
+def test_a_drive_without_units_reads_when_they_are_declared(drive: TimeHistory,
+                                                            tmp_path: Path) -> None:
+    path = drivefiles.write_csv(drive.with_values(drive.values * 1e3, units=("",) * 4),
+                                tmp_path / "d.csv")
+    read, _ = load_drive(path, units=",".join(f"{n}=mm" for n in DRIVE_CHANNELS))
+    np.testing.assert_allclose(read.values, drive.values, rtol=1e-12)
+
+
+def test_a_drive_at_another_rate_or_without_drive_channels_is_refused(
+        drive: TimeHistory, tmp_path: Path) -> None:
+    path = drivefiles.write_csv(drive, tmp_path / "d.csv")
+    with pytest.raises(InputError, match=r"the drive is at 1024 Hz, the rig plays 512 Hz"):
+        load_drive(path, fs=512.0)
+    other = drivefiles.write_csv(drive.renamed({"drive_FL": "x"}), tmp_path / "e.csv")
+    with pytest.raises(InputError, match=r"not a drive: missing channels drive_FL"):
+        load_drive(other)
+    read, _ = load_drive(other, channel_map="x=drive_FL")
+    np.testing.assert_array_equal(read.values, drive.values)
+
+
+def test_rpc3_drive_keeps_its_full_scale_in_metres(drive: TimeHistory, tmp_path: Path) -> None:
+    path = drivefiles.write_rpc3(drive.with_values(drive.values * 1e3, units=("mm",) * 4),
+                                 tmp_path / "d.drv", full_scale=125.0, time_type="DRIVE")
+    read, _ = load_drive(path)
+    assert read.meta["time_type"] == "DRIVE"
+    assert read.meta["full_scale"] == {n: pytest.approx(0.125) for n in DRIVE_CHANNELS}
+    np.testing.assert_allclose(read.values, drive.values, atol=0.5 * 0.125 / 32752 * 1.0001)
+
+
+def test_write_drive_checks_limits_as_written_and_writes_nothing_over(
+        drive: TimeHistory, nominal: RigModel, tmp_path: Path) -> None:
+    path = tmp_path / "d.drv"
+    too_big = drive.with_values(drive.values * 100)  # 0.2 m on a 0.125 m stroke
+    with pytest.raises(DriveLimitError, match=r"the drive as written exceeds the rig's limits"):
+        write_drive(too_big, path, full_scale=1.0, model=nominal)
+    assert list(tmp_path.iterdir()) == []
+    paths, played = write_drive(drive, path, full_scale=nominal.rig.stroke, model=nominal)
+    back = drivefiles.read(path)
+    assert paths == [path] and back.meta["time_type"] == "DRIVE"
+    np.testing.assert_array_equal(back.values, played.values)  # checked = written
+
+
+def test_write_drive_resamples_refuses_other_rates_and_writes_mm(
+        drive: TimeHistory, nominal: RigModel, tmp_path: Path) -> None:
+    slow = drive.with_values(drive.values)
+    with pytest.raises(drivefiles.SampleRateError, match=r"800 Hz is not a rate an MTS "
+                                                         r".*--rate HZ.*--allow-any-rate"):
+        write_drive(TimeHistory(slow.values[:, ::2], 800.0, slow.names, slow.units),
+                    tmp_path / "x.drv", full_scale=0.125)
+    paths, written = write_drive(drive, tmp_path / "r.drv", full_scale=0.125, rate=512.0,
+                                 model=nominal, unit="mm")
+    back = drivefiles.read(paths[0])
+    assert back.fs == 512.0 and back.units == ("mm",) * 4 and written.fs == 512.0
+    assert back.meta["header"]["UPPER_LIMIT.CHAN_1"] == "125.0"
+    np.testing.assert_allclose(back.values / 1e3, written.values, atol=1e-9)
+
+
+def test_write_drive_dac_one_file_per_channel(drive: TimeHistory, tmp_path: Path) -> None:
+    paths, _ = write_drive(drive, tmp_path / "out" / "", full_scale=0.125)
+    assert [p.name for p in paths] == [f"{n}.dac" for n in DRIVE_CHANNELS]
+    for path, values in zip(paths, drive.values, strict=True):
+        np.testing.assert_array_equal(drivefiles.read(path).values[0],
+                                      values.astype(np.float32))
+
+
+# -- the command line -----------------------------------------------------------------------
+
+
+def test_convert_keeps_a_drive_a_drive(drive: TimeHistory, tmp_path: Path,
+                                       run_cli: RunCli) -> None:
+    source = drivefiles.write_rpc3(drive, tmp_path / "d.drv", full_scale=0.125,
+                                   time_type="DRIVE")
+    for target in ("copy.drv", "copy.rsp"):
+        code, _, err = run_cli(["convert", str(source), str(tmp_path / target)])
+        assert code == 0, err
+        header = drivefiles.read(tmp_path / target).meta["header"]
+        assert header["TIME_TYPE"] == "DRIVE" and header["UPPER_LIMIT.CHAN_3"] == "0.125"
+    csv = drivefiles.write_csv(drive, tmp_path / "d.csv")
+    code, _, err = run_cli(["convert", str(csv), str(tmp_path / "from_csv.drv"),
+                            "--drive-unit", "mm", "--full-scale", "125"])
+    assert code == 0, err
+    back = drivefiles.read(tmp_path / "from_csv.drv")
+    assert back.meta["time_type"] == "DRIVE" and back.units == ("mm",) * 4
+    assert back.meta["header"]["UPPER_LIMIT.CHAN_1"] == "125.0"
+    np.testing.assert_allclose(back.values / 1e3, drive.values, atol=0.125 / 32752)
+    remapped = drivefiles.write_csv(drive.renamed({"drive_FL": "LF act"}), tmp_path / "r.csv")
+    code, _, err = run_cli(["convert", str(remapped), str(tmp_path / "r.drv"), "--map",
+                            "LF act=drive_FL"])
+    assert code == 0, err
+    assert drivefiles.read(tmp_path / "r.drv").meta["time_type"] == "DRIVE"
+
+
+def test_convert_refuses_a_drive_in_an_acceleration_unit(drive: TimeHistory, tmp_path: Path,
+                                                         run_cli: RunCli) -> None:
+    source = drivefiles.write_csv(drive.with_values(drive.values, units=("m/s^2",) * 4),
+                                  tmp_path / "d.csv")
+    code, _, err = run_cli(["convert", str(source), str(tmp_path / "d.drv")])
+    assert code == 2 and err.count("\n") == 1 and "not a length" in err
+    assert not (tmp_path / "d.drv").exists()
+
+
+def test_stream_converts_a_drive_in_mm_and_refuses_one_in_m_s2(
+        drive: TimeHistory, tmp_path: Path, run_cli: RunCli) -> None:
+    mm = drivefiles.write_csv(drive.with_values(drive.values * 1e3, units=("mm",) * 4),
+                              tmp_path / "mm.csv")
+    record = tmp_path / "response.csv"
+    code, _, err = run_cli(["stream", str(mm), "--model", "mid_size_tractor", "--interface",
+                            "virtual", "--channel", f"mm-{tmp_path.name}", "--record",
+                            str(record), "--seed", "2"])
+    assert code == 0, err
+    pan = drivefiles.read(record).select([f"pan_{w}" for w in ("FL", "FR", "RL", "RR")])
+    # Streamed as 2 mm, not 2 m: the pans follow the drive to within the actuator's lag.
+    assert 0.0015 < np.abs(pan.values).max() < 0.003
+    wrong = drivefiles.write_csv(drive.with_values(drive.values, units=("m/s^2",) * 4),
+                                 tmp_path / "acc.csv")
+    code, _, err = run_cli(["stream", str(wrong), "--model", "mid_size_tractor",
+                            "--interface", "virtual"])
+    assert code == 2 and "not a length" in err and "Traceback" not in err
+
+
+def test_invert_rate_allow_any_rate_and_dac_per_channel(target: TimeHistory, tmp_path: Path,
+                                                        run_cli: RunCli) -> None:
+    source = drivefiles.write_csv(target.select([f"acc_z_{w}" for w in ("FL", "FR", "RL",
+                                                                         "RR")]),
+                                  tmp_path / "t.csv")
+    base = ["invert", str(source), "--model", "mid_size_tractor"]
+    code, _, err = run_cli([*base, "-o", str(tmp_path / "d.drv"), "--rate", "512"])
+    assert code == 0, err
+    assert drivefiles.read(tmp_path / "d.drv").fs == 512.0
+    code, _, err = run_cli([*base, "-o", str(tmp_path / "e.drv"), "--rate", "800"])
+    assert code == 2 and "--rate HZ" in err and "--allow-any-rate" in err
+    code, _, err = run_cli([*base, "-o", str(tmp_path / "e.drv"), "--rate", "800",
+                            "--allow-any-rate"])
+    assert code == 0, err
+    assert drivefiles.read(tmp_path / "e.drv").fs == 800.0
+    code, out, err = run_cli([*base, "-o", str(tmp_path / "dac") + "/"])
+    assert code == 0, err
+    assert sorted(p.name for p in (tmp_path / "dac").iterdir()) == sorted(
+        f"{n}.dac" for n in DRIVE_CHANNELS)
+    code, help_text, _ = run_cli(["invert", "--help"])
+    assert code == 0 and "DAC, one file per channel" in " ".join(help_text.split())
