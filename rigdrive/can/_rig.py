@@ -56,6 +56,10 @@ def bus_config(interface: str | None, channel: str | None) -> dict[str, Any]:
              if value is not None}
     try:
         config = dict(can.util.load_config(config=given))
+    except can.CanInterfaceNotImplementedError as error:
+        if '"None"' not in str(error):  # python-can's words when no interface is configured
+            raise RigError(f"CAN configuration: {error}") from error
+        config = {}
     except (can.CanError, ValueError) as error:
         raise RigError(f"CAN configuration: {error}") from error
     if not config.get("interface"):
