@@ -64,7 +64,9 @@ def read(path: str | os.PathLike[str], channels: Sequence[str] | None = None,
         If the file cannot be opened (permissions, a folder).
     """
     path, reader = _lookup(path, READERS)
-    return _access(path, lambda: reader(path, channels, **_options(path, options)))
+    history: TimeHistory = _access(path, lambda: reader(path, channels,
+                                                        **_options(path, options)))
+    return history
 
 
 def inventory(path: str | os.PathLike[str], **options: Any) -> FileInventory:
@@ -78,7 +80,8 @@ def inventory(path: str | os.PathLike[str], **options: Any) -> FileInventory:
         As :func:`read`.
     """
     path, lister = _lookup(path, INVENTORIES)
-    return _access(path, lambda: lister(path, **_options(path, options)))
+    listed: FileInventory = _access(path, lambda: lister(path, **_options(path, options)))
+    return listed
 
 
 def write(history: TimeHistory, path: str | os.PathLike[str], **options: Any) -> Path:

@@ -26,7 +26,6 @@ from drivefiles._inventory import (
     ChannelInfo,
     FileInventory,
     Raster,
-    RasterError,
     common_raster,
 )
 from drivefiles._timehistory import TimeHistory, time_unit_factor

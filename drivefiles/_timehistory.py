@@ -323,7 +323,7 @@ def _shortest_rate(t: npt.NDArray[np.float64], estimate: float, resolution: floa
 
     def fits(candidate: float) -> bool:
         residual = t - index / candidate
-        return float(residual.max() - residual.min()) <= allowed
+        return bool(float(residual.max() - residual.min()) <= allowed)
 
     # A printed column pins the rate down to about one print step over its whole length.
     window = max(1e-3, 2 * resolution / float(t[-1] - t[0])) * estimate

@@ -724,7 +724,8 @@ def write_drive(drive: TimeHistory, path: str | os.PathLike[str], *,
     written = drive.with_values(drive.values * factor, units=(unit,) * drive.n_channels)
     if rpc3:
         scales = [played.meta["full_scale"][n] for n in drive.names]
-        paths = [drivefiles.write_rpc3(written, path, full_scale=np.multiply(scales, factor),
+        paths = [drivefiles.write_rpc3(written, path,
+                                       full_scale=[float(x) * factor for x in scales],
                                        time_type="DRIVE", allow_any_rate=True)]
     elif suffix == ".dac" or not suffix or str(path).endswith(("/", os.sep)) or path.is_dir():
         paths = drivefiles.write_dac_channels(written, path)

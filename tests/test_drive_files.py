@@ -188,7 +188,7 @@ def test_invert_rate_allow_any_rate_and_dac_per_channel(target: TimeHistory, tmp
                             "--allow-any-rate"])
     assert code == 0, err
     assert drivefiles.read(tmp_path / "e.drv").fs == 800.0
-    code, out, err = run_cli([*base, "-o", str(tmp_path / "dac") + "/"])
+    code, _, err = run_cli([*base, "-o", str(tmp_path / "dac") + "/"])
     assert code == 0, err
     assert sorted(p.name for p in (tmp_path / "dac").iterdir()) == sorted(
         f"{n}.dac" for n in DRIVE_CHANNELS)

@@ -49,13 +49,13 @@ def info(path: Path, csv_sep: str | None, decimal: str | None) -> None:
         click.echo(f"{'group':<{width}}  {'rate Hz':>12} {'offset s':>12} {'samples':>10} "
                    f"{'channels':>8}")
         for group in groups:
-            raster = group.raster
-            rate = f"{raster.fs:.10g}" if raster is not None and raster.fs is not None else "-"
-            offset = f"{raster.start:.6g}" if raster is not None else "-"
-            samples = raster.n_samples if raster is not None else "-"
+            base = group.raster
+            rate = f"{base.fs:.10g}" if base is not None and base.fs is not None else "-"
+            offset = f"{base.start:.6g}" if base is not None else "-"
+            samples = base.n_samples if base is not None else "-"
             click.echo(f"{group.name:<{width}}  {rate:>12} {offset:>12} {samples:>10} "
                        f"{group.n_channels:>8}")
-    header = next((h.meta.get("header", {}) for h in histories.values()), {})
+    header: dict[str, str] = next((h.meta.get("header", {}) for h in histories.values()), {})
     for key in _HEADER_KEYS:
         if key in header:
             click.echo(f"  {key.lower().replace('_', ' '):<12} {header[key]}")
@@ -186,7 +186,8 @@ def _convert_drive(source: Path, target: Path, channel_map: str | None,
 
     from rigdrive.preprocess import DRIVE_UNITS, load_drive, write_drive
 
-    drive, report = load_drive(source, channel_map=channel_map, units=units, **options)
+    drive, report = load_drive(source, channel_map=channel_map, units=units,
+                               delimiter=options["delimiter"], decimal=options["decimal"])
     for note in report.notes:
         click.echo(note, err=True)
     if scales is not None:

@@ -108,7 +108,7 @@ def test_one_file_per_channel_into_a_folder_or_a_pattern(tmp_path: Path, target:
     assert paths == [tmp_path / e for e in expected]
     for path, name in zip(paths, history.names, strict=True):
         np.testing.assert_array_equal(read_dac(path).values[0], history.channel(name))
-    with pytest.raises(drivefiles.FileFormatError, match="may only hold {channel}"):
+    with pytest.raises(drivefiles.FileFormatError, match=r"may only hold \{channel\}"):
         drivefiles.write_dac_channels(history, tmp_path / "x_{wheel}.dac")
 
 
@@ -130,7 +130,7 @@ def test_damaged_files_raise_named_errors(own_files: dict[str, Path], tmp_path: 
     raw = bytearray(original)
     raw[4:8] = np.array([1e30], dtype=">f4").tobytes()
     path.write_bytes(bytes(raw))
-    with pytest.raises(HeaderError, match="rate 1e[+]30 Hz is not a sample rate"):
+    with pytest.raises(HeaderError, match=r"rate 1e\+30 Hz is not a sample rate"):
         read_dac(path)
 
 
