@@ -267,10 +267,11 @@ def write_rpc3(history: TimeHistory, path: str | os.PathLike[str], *,
     path = Path(path)
     fs = history.fs
     if not allow_any_rate and not any(math.isclose(fs, r, rel_tol=1e-9) for r in MTS_SAMPLE_RATES):
+        # Ten digits: 409.6000419 Hz must not print as 409.6, one of the rates listed.
         raise SampleRateError(
-            f"{path}: {fs:g} Hz is not a rate an MTS controller plays; use one of "
-            f"{', '.join(f'{r:g}' for r in MTS_SAMPLE_RATES)} Hz (resample first) or "
-            f"allow_any_rate=True"
+            f"{path}: {fs:.10g} Hz is not a rate an MTS controller plays; use one of "
+            f"{', '.join(f'{r:g}' for r in MTS_SAMPLE_RATES)} Hz (resample first: --rate) or "
+            f"allow any rate (--allow-any-rate, allow_any_rate=True)"
         )
     time_type = time_type.upper()
     if time_type not in _TIME_TYPES:

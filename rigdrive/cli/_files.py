@@ -107,13 +107,16 @@ def _channel_table(inventory: Any, histories: dict[str, Any]) -> None:
 @click.option("--time-type", type=click.Choice(["DRIVE", "RESPONSE"], case_sensitive=False),
               help="RPC III TIME_TYPE; default: DRIVE for a drive (a file of TIME_TYPE DRIVE, "
                    "or of drive_* channels), else RESPONSE.")
+@click.option("--rate", type=float, default=None, metavar="HZ",
+              help="Resample to this rate (polyphase) before writing.")
 @click.option("--allow-any-rate", is_flag=True,
               help="Write RPC III at rates an MTS controller does not play.")
 @click.option("--drive-unit", type=click.Choice(["m", "mm"]), default=None,
               help="Write a drive in this unit (default m).")
 def convert(source: Path, target: Path, channel_map: str | None, units: str | None,
             csv_sep: str | None, decimal: str | None, to_si: bool, full_scale: str | None,
-            time_type: str | None, allow_any_rate: bool, drive_unit: str | None) -> None:
+            time_type: str | None, rate: float | None, allow_any_rate: bool,
+            drive_unit: str | None) -> None:
     """Convert SOURCE to TARGET, the formats chosen by extension.
 
     A drive stays a drive: TIME_TYPE DRIVE, its full scale, lengths in m (or --drive-unit
@@ -143,8 +146,8 @@ def convert(source: Path, target: Path, channel_map: str | None, units: str | No
     else:
         history = drivefiles.read(source, **options)
     if _is_drive(history) and (time_type or "DRIVE").upper() == "DRIVE":
-        _convert_drive(source, target, channel_map, units, options, scales, allow_any_rate,
-                       drive_unit or "m")
+        _convert_drive(source, target, channel_map, units, options, scales, rate,
+                       allow_any_rate, drive_unit or "m")
         return
     if drive_unit is not None:
         raise InputError(f"{source}: --drive-unit applies to drives (TIME_TYPE DRIVE or "
@@ -159,6 +162,9 @@ def convert(source: Path, target: Path, channel_map: str | None, units: str | No
         history, notes = preprocess.to_si(history)
         for note in notes:
             click.echo(note, err=True)
+    if rate is not None:
+        history, note = preprocess.resample(history, rate)
+        click.echo(note, err=True)
     write_options: dict[str, Any] = {}
     if rpc3_target:
         write_options = {"full_scale": scales, "time_type": (time_type or "RESPONSE").upper(),
@@ -179,8 +185,8 @@ def _is_drive(history: Any) -> bool:
 
 def _convert_drive(source: Path, target: Path, channel_map: str | None,
                    units: str | None, options: dict[str, str | None],
-                   scales: float | list[float] | None, allow_any_rate: bool,
-                   drive_unit: str) -> None:
+                   scales: float | list[float] | None, rate: float | None,
+                   allow_any_rate: bool, drive_unit: str) -> None:
     """A drive read as drives are read (lengths to m) and written as drives are written."""
     import numpy as np
 
@@ -196,7 +202,7 @@ def _convert_drive(source: Path, target: Path, channel_map: str | None,
         own = drive.meta.get("full_scale") or {}
         full_scale = [own[n] for n in drive.names] if all(n in own for n in drive.names) \
             else None
-    written, _ = write_drive(drive, target, full_scale=full_scale,
+    written, _ = write_drive(drive, target, full_scale=full_scale, rate=rate,
                              allow_any_rate=allow_any_rate, unit=drive_unit)
     _echo_written(written, drive)
 
