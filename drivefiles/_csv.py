@@ -191,8 +191,16 @@ class _Layout:
     @classmethod
     def parse(cls, path: Path, delimiter: str | None, decimal: str | None,
               encoding: str | None) -> _Layout:
+        try:
+            return cls._parse(path, delimiter, decimal, encoding)
+        except csv.Error as exc:  # a NUL byte, a quote left open
+            raise FileFormatError(f"{path}: not a readable CSV header ({exc})") from exc
+
+    @classmethod
+    def _parse(cls, path: Path, delimiter: str | None, decimal: str | None,
+               encoding: str | None) -> _Layout:
         text, encoding = _decode(path, encoding)
-        stream = io.StringIO(text)
+        stream = io.StringIO(text, newline=None)  # \r, \r\n and \n end lines, as for pandas
         lines = [line.rstrip("\r\n") for line, _ in zip(stream, range(SNIFF_LINES), strict=False)]
         blank = next((i for i, line in enumerate(lines) if line.strip()), None)
         if blank is None:

@@ -62,7 +62,7 @@ def inventory_mdf(path: str | os.PathLike[str]) -> FileInventory:
 
 def read_mdf(path: str | os.PathLike[str],
              channels: Sequence[str] | None = None) -> TimeHistory:
-    """Read channels of an MDF4 (``.mf4``) or MDF3 (``.mdf``, ``.dat``) file.
+    """Read channels of an MDF4 (``.mf4``) or MDF3 (``.mdf``) file.
 
     Parameters
     ----------

@@ -188,7 +188,8 @@ def read_rpc3(path: str | os.PathLike[str],
     )
     stored = raw.reshape(layout.groups, layout.channels, layout.pts_per_group)[:, rows]
     values = stored.transpose(1, 0, 2).reshape(len(rows), -1)[:, : layout.points]
-    values = values.astype(np.float64)
+    with np.errstate(invalid="ignore"):  # a signalling NaN warns; TimeHistory names it
+        values = values.astype(np.float64)
     scales = layout.scales[rows] if layout.scales is not None else None
     if scales is not None:
         values *= scales[:, np.newaxis]

@@ -47,7 +47,8 @@ class TimeHistory:
     meta: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        values = np.array(self.values, dtype=np.float64, copy=True)
+        with np.errstate(invalid="ignore"):  # a signalling NaN warns; refused below by name
+            values = np.array(self.values, dtype=np.float64, copy=True)
         if values.ndim == 1:
             values = values[np.newaxis, :]
         if values.ndim != 2:
