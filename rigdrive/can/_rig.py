@@ -219,6 +219,8 @@ class CanRig(RigBackend):
         If the model's stroke does not fit the setpoint frames.
     RigError
         If no CAN interface is given or configured.
+    InputError
+        If ``log`` has a suffix python-can writes no log for.
     """
 
     name = "can"
@@ -238,6 +240,8 @@ class CanRig(RigBackend):
         self.channel = config.get("channel")
         self.bitrate = bitrate
         self.log = Path(log) if log is not None else None
+        if self.log is not None:
+            _check_log_path(self.log)
         self.fd = fd
         self.seed = seed
         base = settings or StreamSettings()
@@ -313,3 +317,14 @@ class CanRig(RigBackend):
                     "ramp_in_samples": result.ramp_in_samples,
                     "ramp_out_samples": result.ramp_out_samples}}
         return TimeHistory(response, drive.fs, RESPONSE_NAMES, RESPONSE_UNITS, meta)
+
+
+def _check_log_path(path: Path) -> None:
+    """Refuse a log python-can cannot write before anything moves (not after the stream)."""
+    from can.io.logger import MESSAGE_WRITERS
+
+    suffixes = [x.lower() for x in path.suffixes]
+    suffix = suffixes[-2] if len(suffixes) >= 2 and suffixes[-1] == ".gz" else path.suffix.lower()
+    if suffix not in MESSAGE_WRITERS:
+        raise InputError(f"{path}: python-can writes no {suffix or 'suffix-less'} log; use one "
+                         f"of {', '.join(sorted(MESSAGE_WRITERS))}")

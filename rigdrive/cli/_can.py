@@ -38,7 +38,7 @@ _fd = click.option("--fd", is_flag=True, help="Use the CAN FD frames.")
 @click.option("--record", "record_path", type=click.Path(path_type=Path, dir_okay=False),
               default=None, help="Write the recorded response here.")
 @_fd
-@click.option("--seed", type=int, default=None,
+@click.option("--seed", type=click.IntRange(min=0), default=None,
               help="Seed of the in-process simulated rig (interface virtual).")
 @click.option("--view", is_flag=True,
               help="Show setpoints, feedback and the rig's buffer live in a window.")
@@ -60,6 +60,8 @@ def stream(drive_path: Path, model_path: str, interface: str | None, channel: st
     from rigdrive.cli._common import csv_read_options, echo_report
     from rigdrive.preprocess import load_drive
 
+    if record_path is not None:
+        _check_record_path(record_path)
     model = load_model(model_path)
     drive, report = load_drive(drive_path, fs=model.rig.sample_rate, channel_map=channel_map,
                                units=units, **csv_read_options(csv_sep, decimal))
@@ -96,7 +98,8 @@ def stream(drive_path: Path, model_path: str, interface: str | None, channel: st
 @_channel
 @_bitrate
 @_fd
-@click.option("--seed", type=int, default=None, help="Seed of the simulated rig.")
+@click.option("--seed", type=click.IntRange(min=0), default=None,
+              help="Seed of the simulated rig.")
 def simrig(model_path: str, interface: str | None, channel: str | None, bitrate: int | None,
            fd: bool, seed: int | None) -> None:
     """Run the simulated rig as a CAN node on a wall clock at the rig's rate, until Ctrl-C."""
@@ -121,3 +124,20 @@ def simrig(model_path: str, interface: str | None, channel: str | None, bitrate:
                    f"{node.underruns} underruns, {node.rejected_frames} frames rejected", err=True)
     finally:
         bus.shutdown()
+
+
+def _check_record_path(path: Path) -> None:
+    """Refuse a response file that cannot be written before the rig moves, not after."""
+    import os
+
+    import drivefiles
+    from rigdrive.errors import InputError
+
+    if path.suffix.lower() not in drivefiles.WRITERS:
+        raise InputError(f"--record {path}: cannot write {path.suffix!r} files; writable: "
+                         f"{', '.join(sorted(drivefiles.WRITERS))}")
+    folder = path.parent
+    while not folder.exists() and folder != folder.parent:
+        folder = folder.parent
+    if not folder.is_dir() or not os.access(folder, os.W_OK):
+        raise InputError(f"--record {path}: the folder {folder} cannot be written")

@@ -139,3 +139,22 @@ def test_a_node_far_behind_drops_the_debt_beyond_half_its_buffer(model, channel)
         # 2000 behind: half a buffer is played, the rest dropped, then the clock is followed
         # (about 100 samples more) instead of replaying 1744 samples in a burst.
         assert half <= node.tick <= half + 110
+
+
+@pytest.mark.parametrize(("extra", "message"), [
+    (["--log", "traffic.xyz"], "python-can writes no .xyz log"),
+    (["--record", "response.xyz"], "cannot write '.xyz' files"),
+    (["--seed", "-1"], "-1 is not in the range"),
+])
+def test_stream_refuses_bad_outputs_before_the_rig_moves(model, channel, make_drive,
+                                                         tmp_path: Path,
+                                                         capsys: pytest.CaptureFixture[str],
+                                                         extra: list[str], message: str) -> None:
+    drive_path = drivefiles.write(make_drive(model, 0.5), tmp_path / "drive.csv")
+    before = sorted(tmp_path.iterdir())
+    with pytest.raises(SystemExit) as exit_info:
+        main(["stream", str(drive_path), "--model", str(MODEL_PATH), "--interface", "virtual",
+              "--channel", channel, *[str(tmp_path / e) if "." in e else e for e in extra]])
+    assert exit_info.value.code == 2
+    assert message in capsys.readouterr().err
+    assert sorted(tmp_path.iterdir()) == before
