@@ -12,8 +12,8 @@ full precision.
 
 from __future__ import annotations
 
+import codecs
 import csv
-import io
 import os
 import re
 from collections.abc import Sequence
@@ -68,7 +68,7 @@ def read_csv(path: str | os.PathLike[str], channels: Sequence[str] | None = None
         The channels; ``fs`` is the shortest decimal rate the time column gives within its
         rounding (files written by :func:`write_csv` round-trip exactly); ``meta`` holds
         ``source``, ``format``, ``start_offset`` (the first time, s), ``delimiter``,
-        ``decimal`` and ``encoding``.
+        ``decimal`` and ``encoding`` (``utf-8-sig`` reads UTF-8 with or without a BOM).
 
     Raises
     ------
@@ -175,14 +175,12 @@ class _Layout:
     """Where the header, units and data of a CSV file are, and how its numbers are written."""
 
     path: Path
-    text: str
     encoding: str
     delimiter: str
     decimal: str
     columns: tuple[_Column, ...]  # every named column, time included
     time_index: int
     skip_rows: int  # lines before the data (blank lines, header, units row)
-    width: int  # fields of the header
 
     @property
     def time_name(self) -> str:
@@ -199,9 +197,11 @@ class _Layout:
     @classmethod
     def _parse(cls, path: Path, delimiter: str | None, decimal: str | None,
                encoding: str | None) -> _Layout:
-        text, encoding = _decode(path, encoding)
-        stream = io.StringIO(text, newline=None)  # \r, \r\n and \n end lines, as for pandas
-        lines = [line.rstrip("\r\n") for line, _ in zip(stream, range(SNIFF_LINES), strict=False)]
+        encoding = _encoding(path, encoding)
+        # Universal newlines: \r, \r\n and \n end lines, as they do for pandas.
+        with open(path, encoding=encoding, newline=None, errors="strict") as stream:
+            lines = [line.rstrip("\n") for line, _ in zip(stream, range(SNIFF_LINES),
+                                                            strict=False)]
         blank = next((i for i, line in enumerate(lines) if line.strip()), None)
         if blank is None:
             raise FileFormatError(f"{path}: not a readable CSV file (it is empty)")
@@ -232,8 +232,7 @@ class _Layout:
             raise FileFormatError(f"{path}: column {', '.join(map(repr, repeated))} appears "
                                   f"more than once in the header")
         skip = blank + 1 + (units_row is not None)
-        return cls(path, text, encoding, delimiter, decimal, tuple(columns), time_index, skip,
-                   len(header))
+        return cls(path, encoding, delimiter, decimal, tuple(columns), time_index, skip)
 
     def inventory(self) -> FileInventory:
         channels = tuple(ChannelInfo(c.name, "", c.unit, None, True, c.index)
@@ -244,32 +243,39 @@ class _Layout:
 
     def numbers(self, indices: Sequence[int], names: Sequence[str]) -> list[np.ndarray]:
         """The columns ``indices`` as float64 (``names`` for messages)."""
-        try:
-            frame = self._frame(indices, dtype=np.float64)
-        except ValueError as exc:
-            # Some cell is no number: read the columns as text to say which and where.
-            for name, cells in zip(names, self.text_columns(indices), strict=True):
-                _diagnose(self.path, name, cells, self.decimal)
-            raise FileFormatError(f"{self.path}: a value is not a number with the decimal mark "
-                                  f"{self.decimal!r} ({exc})") from exc
-        return [frame[i].to_numpy(dtype=np.float64) for i in indices]
+        # Every column is parsed (pandas' usecols halves its speed) and each column's type
+        # inferred: a text column beside the ones asked for does no harm.
+        frame = self._frame()
+        columns = []
+        for index, name in zip(indices, names, strict=True):
+            if index not in frame.columns:
+                raise FileFormatError(f"{self.path}: channel {name!r} has no values (the rows "
+                                      f"are shorter than the header)")
+            column = frame[index]
+            if column.dtype.kind not in "fiub":
+                _diagnose(self.path, name, column.astype(str).str.strip().to_numpy(),
+                          self.decimal)
+                raise FileFormatError(f"{self.path}: channel {name!r} does not hold numbers "
+                                      f"with the decimal mark {self.decimal!r}")
+            columns.append(column.to_numpy(dtype=np.float64))
+        return columns
 
-    def text_columns(self, indices: Sequence[int], rows: int | None = None) -> list[np.ndarray]:
-        """The columns ``indices`` as stripped text."""
-        frame = self._frame(indices, dtype=str, rows=rows, keep_default_na=False)
-        return [frame[i].str.strip().to_numpy() for i in indices]
+    def text_columns(self, indices: Sequence[int], rows: int) -> list[np.ndarray]:
+        """The first ``rows`` of the columns ``indices`` as stripped text."""
+        frame = self._frame(rows=rows, dtype=str, keep_default_na=False)
+        return [frame[i].str.strip().to_numpy() if i in frame.columns else np.array([], str)
+                for i in indices]
 
-    def _frame(self, indices: Sequence[int], rows: int | None = None, **options: object) -> Any:
+    def _frame(self, rows: int | None = None, **options: object) -> Any:
         import pandas as pd
 
         try:
             return pd.read_csv(
-                io.StringIO(self.text), sep=self.delimiter, decimal=self.decimal, header=None,
-                skiprows=self.skip_rows, usecols=sorted(set(indices)), nrows=rows,
-                skip_blank_lines=True, skipinitialspace=True, engine="c",
-                names=list(range(self.width)), index_col=False, **options,
+                self.path, encoding=self.encoding, sep=self.delimiter, decimal=self.decimal,
+                header=None, skiprows=self.skip_rows, nrows=rows, skip_blank_lines=True,
+                engine="c", index_col=False, **options,
             )
-        except (pd.errors.EmptyDataError, pd.errors.ParserError) as exc:
+        except (pd.errors.EmptyDataError, pd.errors.ParserError, UnicodeDecodeError) as exc:
             raise FileFormatError(f"{self.path}: not a readable CSV file ({exc})") from exc
 
     def time_base(self, time: np.ndarray) -> tuple[float, float]:
@@ -287,23 +293,25 @@ class _Layout:
         return float(time[0] * factor), sample_rate_from_time(time * factor, resolution)
 
 
-def _decode(path: Path, encoding: str | None) -> tuple[str, str]:
-    raw = path.read_bytes()
-    if encoding is not None:
+def _encoding(path: Path, encoding: str | None) -> str:
+    """The text encoding: as given (checked), else UTF-8 (a BOM skipped), else Windows-1252,
+    else Latin-1 (which maps every byte). Checked chunk by chunk, the file is not held."""
+    candidates = [encoding] if encoding is not None else ["utf-8-sig", "cp1252", "latin-1"]
+    for candidate in candidates:
         try:
-            return raw.decode(encoding), encoding
-        except (UnicodeDecodeError, LookupError) as exc:
-            raise FileFormatError(f"{path}: cannot decode the file as {encoding} ({exc})") \
-                from exc
-    try:
-        return raw.decode("utf-8-sig"), "utf-8"
-    except UnicodeDecodeError:
-        pass
-    try:
-        return raw.decode("cp1252"), "cp1252"
-    except UnicodeDecodeError:
-        # cp1252 leaves five bytes undefined; Latin-1 maps every byte.
-        return raw.decode("latin-1"), "latin-1"
+            decoder = codecs.getincrementaldecoder(candidate)()
+            with open(path, "rb") as stream:
+                while chunk := stream.read(1 << 24):
+                    decoder.decode(chunk)
+                decoder.decode(b"", final=True)
+            return candidate
+        except UnicodeDecodeError as exc:
+            if encoding is not None:
+                raise FileFormatError(f"{path}: cannot decode the file as {encoding} ({exc})") \
+                    from exc
+        except LookupError as exc:
+            raise FileFormatError(f"{path}: unknown encoding {encoding!r}") from exc
+    return "latin-1"
 
 
 def _split(line: str, delimiter: str) -> list[str]:

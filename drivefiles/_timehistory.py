@@ -247,9 +247,14 @@ def printed_resolution(time: npt.ArrayLike) -> float:
     twelve decimals; beyond that the float precision of the largest time.
     """
     t = np.asarray(time, dtype=np.float64)
+
+    def multiples(values: npt.NDArray[np.float64], decimals: int) -> bool:
+        scaled = values * 10.0**decimals
+        return bool(np.all(np.abs(scaled - np.rint(scaled)) <= 1e-6))
+
+    head = t[:1000]  # a cheap first look; the whole column confirms
     for decimals in range(_MAX_DECIMALS + 1):
-        scaled = t * 10.0**decimals
-        if np.all(np.abs(scaled - np.rint(scaled)) <= 1e-6):
+        if multiples(head, decimals) and multiples(t, decimals):
             return float(10.0**-decimals)
     return _float_resolution(t)
 
