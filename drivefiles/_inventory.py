@@ -40,14 +40,18 @@ class Raster:
     problem: str = ""  # why there is no rate (non-uniform, one sample), else ""
 
     @classmethod
-    def from_time(cls, time: npt.ArrayLike) -> Raster:
-        """The raster of sample times in seconds (never raises: a bad time base is noted)."""
+    def from_time(cls, time: npt.ArrayLike, resolution: float | None = None) -> Raster:
+        """The raster of sample times in seconds (never raises: a bad time base is noted).
+
+        ``resolution``: how finely the times are stored, as for
+        :func:`drivefiles.sample_rate_from_time`.
+        """
         stamps = np.asarray(time, dtype=np.float64)
         if stamps.size == 0:
             return cls(0, problem="no samples")
         start = float(stamps[0])
         try:
-            return cls(int(stamps.size), start, sample_rate_from_time(stamps))
+            return cls(int(stamps.size), start, sample_rate_from_time(stamps, resolution))
         except DriveFileError as exc:
             return cls(int(stamps.size), start, problem=str(exc))
 

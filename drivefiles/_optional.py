@@ -37,6 +37,10 @@ _MDF3_TEXT_TYPES = frozenset({7, 8})
 #: Names a TDMS time channel may have (any case), besides being found by its unit.
 TIME_CHANNEL_NAMES = ("time", "t", "zeit", "timestamp")
 
+#: How finely TDMS timestamps come back, s: npTDMS truncates them to microseconds, and
+#: writers that go through float seconds since 1904 lose half a microsecond more.
+TIMESTAMP_RESOLUTION = 2e-6
+
 FloatArray = npt.NDArray[np.float64]
 
 
@@ -223,6 +227,7 @@ def _mdf_inventory(path: Path, mdf: Any) -> tuple[FileInventory, dict[str, tuple
             members = [(i, c) for i, c in enumerate(group.channels) if i != master]
             if not members:
                 continue
+            _check_cycles(path, label, group)
             raster = Raster.from_time(mdf.get_master(number)) if master is not None else None
             for index, channel in members:
                 info = ChannelInfo(str(channel.name), label, _mdf_unit(channel), raster,
@@ -237,6 +242,21 @@ def _mdf_inventory(path: Path, mdf: Any) -> tuple[FileInventory, dict[str, tuple
         raise FileFormatError(f"{path}: the MDF file holds no data channels")
     fmt = f"MDF{version[0]}"
     return FileInventory(path, fmt, tuple(infos), {"version": version}), where
+
+
+def _check_cycles(path: Path, label: str, group: Any) -> None:
+    """Refuse a group whose record count its data blocks cannot hold, before reading it.
+
+    A damaged cycle count (``cycles_nr = 10**12``) would otherwise size asammdf's buffers.
+    """
+    header = group.channel_group
+    record = int(header.samples_byte_nr) + int(getattr(header, "invalidation_bytes_nr", 0) or 0)
+    stored = sum(int(block.original_size or 0) for block in group.data_blocks)
+    if int(header.cycles_nr) * record > stored:
+        raise FileFormatError(
+            f"{path}: group {label} announces {header.cycles_nr} records of {record} bytes, "
+            f"but its data blocks hold {stored} bytes"
+        )
 
 
 def _mdf_unit(channel: Any) -> str:
@@ -272,11 +292,14 @@ def _tdms_inventory(path: Path, tdms: Any) -> tuple[FileInventory, dict[str, Any
         time_channels = [c for c in members if "wf_increment" not in c.properties
                          and _is_time_channel(c)]
         group_time = None
+        resolution = None
         if time_channels:
             clock = time_channels[0]
             _check_size(path, ChannelInfo(clock.name, group.name), len(clock), clock.dtype, size)
             group_time = _tdms_time(path, f"{group.name}/{clock.name}", clock[:],
                                     _tdms_unit(clock.properties))
+            if np.issubdtype(clock.dtype, np.datetime64):
+                resolution = TIMESTAMP_RESOLUTION
         for index, channel in enumerate(members):
             if channel in time_channels:
                 continue
@@ -285,7 +308,7 @@ def _tdms_inventory(path: Path, tdms: Any) -> tuple[FileInventory, dict[str, Any
             if "wf_increment" in channel.properties:
                 raster = _waveform_raster(path, where_text, channel.properties, n)
             elif group_time is not None:
-                raster = Raster.from_time(group_time)
+                raster = Raster.from_time(group_time, resolution)
                 if raster.n_samples != n:
                     raster = Raster(n, raster.start, problem=(
                         f"{n} samples against {raster.n_samples} in its group's time channel"))

@@ -118,3 +118,41 @@ def test_damaged_file_is_a_format_error(tmp_path: Path) -> None:
     path.write_bytes(b"not a tdms file" * 10)
     with pytest.raises(drivefiles.FileFormatError, match=r"junk\.tdms: not a readable TDMS file"):
         read_tdms(path)
+
+
+def test_mdf_cycle_count_beyond_its_data_is_refused_before_reading(tmp_path: Path) -> None:
+    import struct
+    import tracemalloc
+
+    from asammdf import MDF
+
+    path = write_mdf(tmp_path / "f.mf4", [(TIME, SIGNALS)])
+    mdf = MDF(path)
+    address = mdf.groups[0].channel_group.address
+    mdf.close()
+    raw = bytearray(path.read_bytes())
+    at = raw.find(struct.pack("<Q", TIME.size), address)  # cycles_nr of the channel group
+    raw[at:at + 8] = struct.pack("<Q", 10**12)
+    path.write_bytes(bytes(raw))
+    tracemalloc.start()
+    try:
+        with pytest.raises(drivefiles.FileFormatError,
+                           match=r"announces 1000000000000 records of 24 bytes, but its data "
+                                 r"blocks hold 24000 bytes"):
+            read_mdf(path)
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert peak < 100e6
+
+
+def test_tdms_timestamps_and_time_units_give_the_time_base(tmp_path: Path) -> None:
+    stamps = np.datetime64("2024-05-01T10:00:00") + (TIME * 1e9).astype("timedelta64[ns]")
+    path = write_tdms(tmp_path / "f.tdms", [("road", "Zeitstempel", stamps, {}),
+                                            ("road", "LF", SIGNALS["LF"], {"unit_string": "g"})])
+    assert read_tdms(path).fs == FS
+    path = write_tdms(tmp_path / "g.tdms", [
+        ("road", "clock", TIME * 1e6, {"NI_UnitDescription": "us"}),
+        ("road", "LF", SIGNALS["LF"], {"NI_UnitDescription": "g"})])
+    history = read_tdms(path)
+    assert history.names == ("LF",) and history.fs == FS and history.units == ("g",)
