@@ -243,9 +243,11 @@ class _Layout:
 
     def numbers(self, indices: Sequence[int], names: Sequence[str]) -> list[np.ndarray]:
         """The columns ``indices`` as float64 (``names`` for messages)."""
-        # Every column is parsed (pandas' usecols halves its speed) and each column's type
-        # inferred: a text column beside the ones asked for does no harm.
-        frame = self._frame()
+        # A few columns are picked by pandas' usecols; many are faster parsed all (usecols
+        # then halves pandas' speed). Each column's type is inferred: a text column beside
+        # the ones asked for does no harm.
+        wanted = sorted(set(indices))
+        frame = self._frame(usecols=wanted if 2 * len(wanted) < len(self.columns) else None)
         columns = []
         for index, name in zip(indices, names, strict=True):
             if index not in frame.columns:
