@@ -24,12 +24,14 @@ from rig_models._schema import (
     Actuator,
     Chassis,
     FrontAxle,
+    ImplausibleModelError,
     LateralBar,
     ModelFileError,
     Rig,
     RigModel,
     Simulation,
     Wheel,
+    check_plausibility,
     load_model,
     model_from_dict,
     model_to_dict,
@@ -39,8 +41,9 @@ from rig_models._schema import (
 
 __all__ = [
     "COORDINATES", "FRONT_WHEELS", "GRAVITY", "WHEELS", "Actuator", "Chassis", "FrontAxle",
-    "LateralBar", "LinearRig", "Mode", "ModelFileError", "Rig", "RigModel", "Simulation", "Wheel",
-    "actuator_response", "drive_frequency_response", "force_input_model", "gravity_load",
-    "hub_jacobians", "linear_rig", "load_model", "model_from_dict", "model_to_dict",
-    "pan_input_model", "rig_modes", "scale_parameters", "shipped_models", "static_wheel_loads",
+    "ImplausibleModelError", "LateralBar", "LinearRig", "Mode", "ModelFileError", "Rig",
+    "RigModel", "Simulation", "Wheel", "actuator_response", "check_plausibility",
+    "drive_frequency_response", "force_input_model", "gravity_load", "hub_jacobians",
+    "linear_rig", "load_model", "model_from_dict", "model_to_dict", "pan_input_model",
+    "rig_modes", "scale_parameters", "shipped_models", "static_wheel_loads",
 ]

@@ -20,6 +20,10 @@ class ModelFileError(ValueError):
     """A model file or table is invalid; the message names the file and the key."""
 
 
+class ImplausibleModelError(ModelFileError):
+    """A model file's figures cannot be those of a tractor on a four-poster rig."""
+
+
 @dataclass(frozen=True)
 class Chassis:
     """Sprung body: frame, engine, cab, rear axle and rear wheels."""
@@ -331,14 +335,17 @@ def _simulation(table: Mapping[str, Any], source: str) -> Simulation:
 
 
 def load_model(path: str | os.PathLike[str]) -> RigModel:
-    """Read and validate a model file (``rig_models/*.toml``).
+    """Read and validate a model file (``rig_models/*.toml``), schema and plausibility.
 
     A bare name such as ``mid_size_tractor`` finds a model shipped in ``rig_models/``.
 
     Raises
     ------
     ModelFileError
-        If the file is missing, is not TOML, or breaks the schema; the message names it.
+        If the file is missing or unreadable, is not UTF-8 TOML, or breaks the schema;
+        the message names it.
+    ImplausibleModelError
+        If a value is no figure of a tractor on a four-poster (:func:`check_plausibility`).
     """
     path = Path(path)
     if not path.exists() and path.parent == Path("."):
@@ -352,9 +359,139 @@ def load_model(path: str | os.PathLike[str]) -> RigModel:
         raise ModelFileError(
             f"{path}: no such model file; shipped models: {', '.join(shipped_models())}"
         ) from None
+    except OSError as exc:  # a folder, no read permission, ...
+        raise ModelFileError(f"{path}: cannot read the model file ({exc.strerror})") from None
+    except UnicodeDecodeError as exc:
+        raise ModelFileError(f"{path}: not UTF-8 text (TOML files are UTF-8; byte "
+                             f"{exc.start} is {exc.object[exc.start:exc.start + 1]!r})") from None
     except tomllib.TOMLDecodeError as exc:
         raise ModelFileError(f"{path}: not valid TOML ({exc})") from exc
-    return model_from_dict(data, str(path))
+    model = model_from_dict(data, str(path))
+    check_plausibility(model)
+    return model
+
+
+#: Plausible ranges of the ``[rig]`` figures of a four-poster: (low, high, unit, hint).
+RIG_RANGES: dict[str, tuple[float, float, str, str]] = {
+    "sample_rate": (100.0, 20000.0, "Hz", "a rig controller runs at 100 Hz to 20 kHz"),
+    "stroke": (0.005, 1.0, "m", "an actuator travels +-5 mm to +-1 m: is it in mm?"),
+    "max_velocity": (0.01, 10.0, "m/s", "an actuator moves at 0.01-10 m/s: is it in mm/s?"),
+    "max_acceleration": (1.0, 1000.0, "m/s^2",
+                         "a pan accelerates at 1-1000 m/s^2: is it in mm/s^2 or in g?"),
+}
+
+
+def check_plausibility(model: RigModel) -> None:
+    """Check that a model's figures can be those of a tractor on a four-poster rig.
+
+    The schema accepts any positive number; a unit typed wrongly (a stroke in mm, a mass in
+    t, a stiffness in kN/m, a delay in ms) still gives numbers the inversion runs on, and a
+    drive that is nonsense (an all-zero drive for ``delay = 100``, a full scale of +-125 m).
+    Each check compares a figure, or figures against each other, with wide ranges that every
+    real rig and tractor lies well inside.
+
+    Raises
+    ------
+    ImplausibleModelError
+        On the first implausible figure, naming the key(s), the value and what was expected.
+    """
+    source = model.source
+    rig = model.rig
+    for key, (low, high, unit, hint) in RIG_RANGES.items():
+        value = getattr(rig, key)
+        if not low <= value <= high:
+            raise ImplausibleModelError(f"{source}: 'rig.{key}' = {value:g} {unit} is "
+                                        f"implausible ({hint})")
+    actuator = rig.actuator
+    if actuator is not None:
+        checks = (
+            ("natural_frequency", actuator.natural_frequency, 2.0, math.inf, "Hz",
+             "a servo-hydraulic position loop has a bandwidth of 2 Hz or more"),
+            ("damping_ratio", actuator.damping_ratio, 0.05, 5.0, "",
+             "a position loop's damping ratio lies between 0.05 and 5"),
+            ("delay", actuator.delay, 0.0, 0.05, "s",
+             "a position loop's delay is milliseconds, at most 0.05 s: is it in ms?"),
+        )
+        for key, value, low, high, unit, hint in checks:
+            if not low <= value <= high:
+                raise ImplausibleModelError(
+                    f"{source}: 'rig.actuator.{key}' = {value:g}{f' {unit}' if unit else ''} "
+                    f"is implausible ({hint})")
+    _check_geometry_plausible(model)
+    _check_masses_plausible(model)
+
+
+def _check_geometry_plausible(model: RigModel) -> None:
+    wheels = model.wheels
+    wheelbase = wheels["FL"].position[0] - wheels["RL"].position[0]
+    tracks = {axle: wheels[left].position[1] - wheels[right].position[1]
+              for axle, (left, right) in {"front": ("FL", "FR"), "rear": ("RL", "RR")}.items()}
+    if not 0.5 <= wheelbase <= 10.0:
+        raise ImplausibleModelError(
+            f"{model.source}: 'wheels.*.position' give a wheelbase of {wheelbase:g} m, "
+            "implausible (0.5-10 m; positions are in m)")
+    for axle, track in tracks.items():
+        if not 0.3 <= track <= 5.0:
+            raise ImplausibleModelError(
+                f"{model.source}: 'wheels.*.position' give a {axle} track of {track:g} m, "
+                "implausible (0.3-5 m; positions are in m)")
+
+
+def _check_masses_plausible(model: RigModel) -> None:
+    """Masses, inertias, stiffnesses and damping against each other (a unit off by 1000
+    moves a frequency by 30x, a radius of gyration by 30x)."""
+    source = model.source
+    chassis, axle, wheels = model.chassis, model.front_axle, model.wheels
+    if axle.mass >= chassis.mass:
+        raise ImplausibleModelError(
+            f"{source}: 'front_axle.mass' ({axle.mass:g} kg) must be below 'chassis.mass' "
+            f"({chassis.mass:g} kg): the chassis carries the engine, cab and rear axle")
+    for key in ("stiffness", "damping"):
+        values = {name: getattr(wheel, key) for name, wheel in wheels.items()}
+        low, high = min(values, key=values.__getitem__), max(values, key=values.__getitem__)
+        if values[high] > 10 * values[low]:
+            raise ImplausibleModelError(
+                f"{source}: 'wheels.{low}.{key}' ({values[low]:g}) is "
+                f"{values[high] / values[low]:,.0f} times below 'wheels.{high}.{key}' "
+                f"({values[high]:g}); a tractor's tyres differ by less than 10x: is a unit off?")
+    stiffness = sum(w.stiffness for w in wheels.values())
+    damping = sum(w.damping for w in wheels.values())
+    mass = model.total_mass
+    heave = math.sqrt(stiffness / mass) / (2 * math.pi)
+    if not 0.5 <= heave <= 15.0:
+        raise ImplausibleModelError(
+            f"{source}: {mass:g} kg ('chassis.mass' + 'front_axle.mass') on tyres of "
+            f"{stiffness:g} N/m ('wheels.*.stiffness') bounce at {heave:.3g} Hz, implausible "
+            "(a tractor on its tyres: 0.5-15 Hz): is a mass in t or a stiffness in kN/m?")
+    front = wheels["FL"].stiffness + wheels["FR"].stiffness
+    hop = math.sqrt(front / axle.mass) / (2 * math.pi)
+    if not 1.0 <= hop <= 100.0:
+        raise ImplausibleModelError(
+            f"{source}: 'front_axle.mass' ({axle.mass:g} kg) on the front tyres ({front:g} N/m) "
+            f"hops at {hop:.3g} Hz, implausible (1-100 Hz): is a unit off?")
+    ratio = damping / (2 * math.sqrt(stiffness * mass))
+    if not 0.002 <= ratio <= 2.0:
+        raise ImplausibleModelError(
+            f"{source}: tyre damping ('wheels.*.damping', {damping:g} N s/m in all) gives "
+            f"{ratio:.3g} of critical damping on the tyres, implausible (0.002-2): is it in "
+            "kN s/m?")
+    gyration = [("chassis.inertia[0]", chassis.inertia[0], chassis.mass),
+                ("chassis.inertia[1]", chassis.inertia[1], chassis.mass),
+                ("chassis.inertia[2]", chassis.inertia[2], chassis.mass),
+                ("front_axle.roll_inertia", axle.roll_inertia, axle.mass)]
+    for key, inertia, body_mass in gyration:
+        radius = math.sqrt(inertia / body_mass)
+        if not 0.1 <= radius <= 5.0:
+            raise ImplausibleModelError(
+                f"{source}: '{key}' ({inertia:g} kg m^2) on {body_mass:g} kg is a radius of "
+                f"gyration of {radius:.3g} m, implausible (0.1-5 m): is a unit off?")
+    ixx, iyy, izz = chassis.inertia
+    for key, moment, others in (("[0]", ixx, iyy + izz), ("[1]", iyy, ixx + izz),
+                                ("[2]", izz, ixx + iyy)):
+        if moment > 1.001 * others:
+            raise ImplausibleModelError(
+                f"{source}: 'chassis.inertia{key}' ({moment:g} kg m^2) exceeds the sum of the "
+                f"other two ({others:g}): no rigid body has such moments of inertia")
 
 
 def shipped_models() -> list[str]:

@@ -3,14 +3,17 @@
 from __future__ import annotations
 
 import dataclasses
+import tomllib
 from pathlib import Path
 
 import pytest
 
 from rig_models import (
     WHEELS,
+    ImplausibleModelError,
     ModelFileError,
     RigModel,
+    check_plausibility,
     load_model,
     model_from_dict,
     model_to_dict,
@@ -222,6 +225,98 @@ def test_a_non_physical_value_is_named(tmp_path: Path, what: str, header: str, o
                                        new: str, occurrence: int, key: str) -> None:
     message = load_error(tmp_path, edited(SHIPPED_TEXT, header, old, new, occurrence))
     assert key in message, f"{what}: the message does not name {key}: {message}"
+
+
+IMPLAUSIBLE = [
+    # (what, header, old, new, occurrence, fragments the one line must hold)
+    ("stroke typed in mm", "[rig]", "stroke = 0.125", "stroke = 125.0", 0,
+     ("'rig.stroke'", "125 m", "mm")),
+    ("stroke of a toy", "[rig]", "stroke = 0.125", "stroke = 0.001", 0, ("'rig.stroke'",)),
+    ("velocity in mm/s", "[rig]", "max_velocity = 1.0", "max_velocity = 1000.0", 0,
+     ("'rig.max_velocity'", "mm/s")),
+    ("acceleration in g", "[rig]", "max_acceleration = 60.0", "max_acceleration = 0.5", 0,
+     ("'rig.max_acceleration'",)),
+    ("sample rate of 1 GHz", "[rig]", "sample_rate = 1024.0", "sample_rate = 1e9", 0,
+     ("'rig.sample_rate'", "1e+09 Hz")),
+    ("sample rate of 80 Hz", "[rig]", "sample_rate = 1024.0", "sample_rate = 80.0", 0,
+     ("'rig.sample_rate'",)),
+    ("delay in ms", "[rig.actuator]", "delay = 0.002", "delay = 2.0", 0,
+     ("'rig.actuator.delay'", "ms")),
+    ("delay of 100 s", "[rig.actuator]", "delay = 0.002", "delay = 100.0", 0,
+     ("'rig.actuator.delay'",)),
+    ("actuator at 1e-6 Hz", "[rig.actuator]", "natural_frequency = 35.0",
+     "natural_frequency = 1e-6", 0, ("'rig.actuator.natural_frequency'", "bandwidth")),
+    ("actuator damping 50", "[rig.actuator]", "damping_ratio = 0.6", "damping_ratio = 50.0", 0,
+     ("'rig.actuator.damping_ratio'",)),
+    ("chassis mass in t", "[chassis]", "mass = 5200.0", "mass = 5.2", 0,
+     ("'front_axle.mass'", "'chassis.mass'")),
+    ("all masses in t", "[chassis]", "mass = 5200.0", "mass = 5.2", 0, ()),
+    ("one tyre's stiffness in kN/m", "[wheels.RL]", "stiffness = 520e3", "stiffness = 520.0", 0,
+     ("'wheels.RL.stiffness'", "'wheels.RR.stiffness'")),
+    ("one tyre's damping in kN s/m", "[wheels.FL]", "damping = 3200.0", "damping = 3.2", 0,
+     ("'wheels.FL.damping'",)),
+    ("roll inertia in t m^2", "[chassis]", "inertia = [2300.0, 8500.0, 8000.0]",
+     "inertia = [2.3, 8500.0, 8000.0]", 0, ("'chassis.inertia[0]'", "gyration")),
+    ("impossible inertia", "[chassis]", "inertia = [2300.0, 8500.0, 8000.0]",
+     "inertia = [2300.0, 8500.0, 19000.0]", 0, ("'chassis.inertia[2]'", "rigid body")),
+    ("axle roll inertia in t m^2", "[front_axle]", "roll_inertia = 180.0",
+     "roll_inertia = 0.18", 0, ("'front_axle.roll_inertia'",)),
+    ("positions in mm", "[wheels.FL]", "position = [1.55, 0.95, -0.38]",
+     "position = [1550.0, 0.95, -0.38]", 0, ("wheelbase",)),
+]
+
+
+def _all_masses_in_tonnes(text: str) -> str:
+    text = edited(text, "[chassis]", "mass = 5200.0", "mass = 5.2")
+    return edited(text, "[front_axle]", "mass = 450.0", "mass = 0.45")
+
+
+@pytest.mark.parametrize(("what", "header", "old", "new", "occurrence", "fragments"),
+                         IMPLAUSIBLE, ids=[case[0] for case in IMPLAUSIBLE])
+def test_an_implausible_model_is_refused_in_one_line_naming_the_key(
+        tmp_path: Path, what: str, header: str, old: str, new: str, occurrence: int,
+        fragments: tuple[str, ...]) -> None:
+    text = (_all_masses_in_tonnes(SHIPPED_TEXT) if what == "all masses in t"
+            else edited(SHIPPED_TEXT, header, old, new, occurrence))
+    # The schema takes it (every number is positive and finite): plausibility refuses it.
+    assert model_from_dict(tomllib.loads(text), "edited") is not None
+    path = write(tmp_path, text)
+    with pytest.raises(ImplausibleModelError) as caught:
+        load_model(path)
+    message = str(caught.value)
+    assert "\n" not in message and message.startswith(f"{path}: ")
+    assert "implausible" in message or "rigid body" in message or "below" in message
+    for fragment in fragments:
+        assert fragment in message, f"{what}: {message}"
+
+
+def test_masses_in_tonnes_are_named_as_such(tmp_path: Path) -> None:
+    message = load_error(tmp_path, _all_masses_in_tonnes(SHIPPED_TEXT))
+    assert "bounce at" in message and "in t" in message
+
+
+def test_every_tyre_in_kn_per_m_or_kn_s_per_m_is_named(tmp_path: Path) -> None:
+    soft = SHIPPED_TEXT.replace("stiffness = 380e3", "stiffness = 380.0").replace(
+        "stiffness = 520e3", "stiffness = 520.0")
+    assert "bounce at" in load_error(tmp_path, soft)
+    weak = SHIPPED_TEXT.replace("damping = 3200.0", "damping = 3.2").replace(
+        "damping = 4500.0", "damping = 4.5")
+    assert "critical damping" in load_error(tmp_path, weak)
+
+
+def test_both_shipped_models_are_plausible() -> None:
+    for name in shipped_models():
+        check_plausibility(load_model(name))
+
+
+def test_a_latin1_model_file_and_an_unreadable_one_are_named(tmp_path: Path) -> None:
+    latin = tmp_path / "latin.toml"
+    latin.write_bytes(SHIPPED_TEXT.replace("unballasted", "ungewichtet, Gr\u00f6\u00dfe")
+                      .encode("latin-1"))
+    with pytest.raises(ModelFileError, match=r"latin\.toml: not UTF-8 text"):
+        load_model(latin)
+    with pytest.raises(ModelFileError, match="cannot read the model file"):
+        load_model(tmp_path)  # a folder
 
 
 def test_text_that_is_not_toml_names_the_file(tmp_path: Path) -> None:
