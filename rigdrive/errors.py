@@ -26,11 +26,26 @@ class SessionError(RigdriveError):
     """A session folder is missing, damaged, or asked for something out of turn."""
 
 
+class SessionLockedError(SessionError):
+    """Another process is writing to the session (it holds the session's lock)."""
+
+
 class RigError(RigdriveError):
     """A rig backend failed or aborted (fault, lost heartbeat, underrun, bus error)."""
 
 
-#: Everything the CLI reports as one line and exit code 2 instead of a traceback.
+#: Everything the CLI reports as one line and exit code 2 instead of a traceback: bad input,
+#: and what the file system refuses (no permission, a folder where a file is to go, a full
+#: disk), which is the user's to fix just as much.
 USER_ERRORS: tuple[type[Exception], ...] = (
-    RigdriveError, DriveFileError, ModelFileError, FileNotFoundError,
+    RigdriveError, DriveFileError, ModelFileError, OSError,
 )
+
+
+def describe_error(error: BaseException) -> str:
+    """The one line the CLI prints for a user error: the message, or for an ``OSError`` the
+    file and what the system said (``out/x.csv: Permission denied``)."""
+    if isinstance(error, OSError) and error.strerror:
+        names = [str(n) for n in (error.filename, error.filename2) if n is not None]
+        return ": ".join([*names, error.strerror]) if names else error.strerror
+    return str(error)

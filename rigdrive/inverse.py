@@ -62,8 +62,8 @@ class InversionSettings:
         low, high = self.band
         if not 0 < low < high:
             raise InputError(f"band must satisfy 0 < low < high, got {self.band}")
-        if self.taper < 0:
-            raise InputError(f"taper must not be negative, got {self.taper:g} s")
+        if not np.isfinite(self.taper) or self.taper < 0:
+            raise InputError(f"taper must be a finite number >= 0, got {self.taper:g} s")
 
     @property
     def highpass_corner(self) -> float:

@@ -105,6 +105,9 @@ class IterationSettings:
         if not 0 < self.first_drive_scale <= 1:
             raise InputError(
                 f"first_drive_scale must satisfy 0 < scale <= 1, got {self.first_drive_scale}")
+        if not 1 <= self.basquin_slope <= 30:  # also refuses nan; 3-15 is what metals have
+            raise InputError(
+                f"basquin_slope must lie in [1, 30] (Basquin exponent), got {self.basquin_slope}")
         InversionSettings(self.band, self.taper)  # validates band and taper
 
     @property

@@ -208,6 +208,9 @@ def resample(history: TimeHistory, fs: float) -> tuple[TimeHistory, str]:
     if fs == history.fs:
         return history, f"kept {history.fs:g} Hz (no resampling needed)"
     ratio = fs / history.fs
+    if not 1 / MAX_DENOMINATOR <= ratio <= MAX_DENOMINATOR:  # a damaged DELTA_T, not a rate
+        raise InputError(f"cannot resample from {history.fs:g} Hz to {fs:g} Hz: a factor of "
+                         f"{ratio:.3g} is no resampling (is the file's sample rate right?)")
     factor = Fraction(ratio).limit_denominator(MAX_DENOMINATOR)
     if abs(float(factor) - ratio) > RATIO_TOLERANCE * ratio:
         raise InputError(

@@ -3,43 +3,78 @@
 
 Layout::
 
-    DIR/manifest.json        model, target, settings, per-iteration metrics, sha256 of files
-    DIR/target.csv           the target as prepared (SI units, the rig's rate)
-    DIR/iter_000/drive.csv   the first drive
-    DIR/iter_000/response.csv
-    DIR/iter_001/drive.csv   ...
+    DIR/manifest.json          model and its hash, target, settings, per-iteration metrics,
+                               sha256 of every file: the commit point of each step
+    DIR/target.rsp             the target as prepared (SI units, the rig's rate)
+    DIR/iter_000/drive.drv     the first drive, as the rig plays it
+    DIR/iter_000/response.rsp  its response
+    DIR/iter_001/drive.drv     ...
+
+Drives and responses are RPC III files of float32 samples, the controller's own format
+(drives: TIME_TYPE DRIVE, full scale = the rig's stroke), so the rig can play a drive straight
+from the folder; a 10-min, 12-channel response is 30 MB instead of 150 MB of CSV. The loop
+works on exactly what is stored: targets, drives and responses are rounded to float32 before
+anything is computed from them, so a session run, stepped by hand or resumed gives the same
+drives bit for bit. Sessions written before (version 1: ``target.csv``,
+``iter_NNN/drive.csv``, ``response.csv``) keep opening and stepping; the files they gain
+are written in the new format. CSV appears only on ``session export -o x.csv``.
 
 Every file is written to a temporary name and renamed; the manifest is written last, so it
 is the commit point of each step. A step killed half-way leaves the manifest as it was, and
-the same step can simply be run again: nothing is lost and nothing is repeated.
+the same step can simply be run again: nothing is lost and nothing is repeated. A response
+that was measured but not committed (a run killed while it computed the next drive) stays
+at ``iter_NNN/response.rsp``, and the next ``run`` steps it instead of playing the drive
+again.
+
+One writer at a time: every writing method holds an exclusive lock on the folder
+(:class:`SessionLock`); stale temporary files are removed when a writer takes the lock.
 """
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
 import hashlib
 import json
+import logging
+import math
 import os
-from collections.abc import Callable
+import re
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from datetime import UTC, datetime
-from pathlib import Path
+from pathlib import Path, PurePosixPath
 from typing import Any
 
 import numpy as np
 
 import drivefiles
-from drivefiles import TimeHistory, atomic_path
+from drivefiles import DriveFileError, TimeHistory, atomic_path
 from rig_models import RigModel, model_from_dict, model_to_dict
-from rigdrive.errors import SessionError
-from rigdrive.inverse import DRIVE_CHANNELS, predicted_pan
+from rigdrive.errors import DriveLimitError, RigdriveError, SessionError, SessionLockedError
+from rigdrive.guards import check_target_span, refuse_session_output, write_drive
+from rigdrive.inverse import CONTROL_CHANNELS, DRIVE_CHANNELS, check_limits, predicted_pan
 from rigdrive.iteration import DriveIteration, IterationRecord, IterationSettings, StepResult
 from rigdrive.metrics import ChannelMetrics
 from rigdrive.rigs import RigBackend
 
+logger = logging.getLogger(__name__)
+
 MANIFEST = "manifest.json"
-TARGET_FILE = "target.csv"
+TARGET_FILE = "target.rsp"
+DRIVE_FILE = "drive.drv"
+RESPONSE_FILE = "response.rsp"
+LOCK_FILE = ".rigdrive.lock"
 FORMAT = "rigdrive-session"
-VERSION = 1
+VERSION = 2
+#: Version 1: the same layout with CSV files.
+READABLE_VERSIONS = (1, 2)
+STATES = ("awaiting_response", "converged", "stopped")
+#: A response whose control channels differ from the target's by less than this (relative
+#: RMS) is the target itself: no rig reproduces a field measurement to a millionth.
+SAME_AS_TARGET = 1e-6
+
+_SHA256 = re.compile(r"[0-9a-f]{64}")
 
 
 def sha256(path: Path) -> str:
@@ -51,6 +86,25 @@ def sha256(path: Path) -> str:
     return digest.hexdigest()
 
 
+def stored_values(history: TimeHistory) -> TimeHistory:
+    """``history`` as the session stores it: float32 samples, as its RPC III files read back."""
+    return history.with_values(history.values.astype(np.float32).astype(np.float64))
+
+
+def control_checksum(history: TimeHistory) -> str:
+    """sha256 of a target's or response's control channels as stored (float32): two
+    responses with the same checksum are the same measurement, whatever else they hold."""
+    values = np.ascontiguousarray(history.select(CONTROL_CHANNELS).values, dtype="<f4")
+    return hashlib.sha256(values.tobytes()).hexdigest()
+
+
+def model_digest(data: dict[str, Any]) -> str:
+    """sha256 of a model as the manifest holds it (canonical JSON): the session's model is
+    the one it started with as long as this matches."""
+    text = json.dumps(data, sort_keys=True, allow_nan=False, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
 def _now() -> str:
     return datetime.now(UTC).isoformat(timespec="seconds")
 
@@ -58,6 +112,100 @@ def _now() -> str:
 def iteration_folder(iteration: int) -> str:
     """``iter_NNN`` for an iteration number."""
     return f"iter_{iteration:03d}"
+
+
+def is_session_file(folder: str | os.PathLike[str], path: str | os.PathLike[str]) -> bool:
+    """Whether ``path`` is (or would be) one of the files a session in ``folder`` writes:
+    its manifest, lock, target, or anything in an ``iter_NNN`` or ``identify`` folder."""
+    root = Path(folder).resolve()
+    candidate = Path(path).resolve()
+    if not candidate.is_relative_to(root) or candidate == root:
+        return False
+    first = candidate.relative_to(root).parts[0]
+    return (first in (MANIFEST, LOCK_FILE, TARGET_FILE, "target.csv", "identify")
+            or re.fullmatch(r"iter_\d{3,}", first) is not None)
+
+
+class SessionLock:
+    """An exclusive lock on a session folder: ``flock`` on ``DIR/.rigdrive.lock``.
+
+    The kernel releases the lock when its holder dies, so a killed writer never blocks the
+    next one; the file holds the holder's pid, host, command and start time, for the message
+    the next writer gives. The file is removed on release (after checking, on acquiring, that
+    the file locked is still the one in the folder, so a release and an acquire that cross
+    never give two holders).
+
+    Parameters
+    ----------
+    folder
+        The session folder.
+    """
+
+    def __init__(self, folder: Path) -> None:
+        self.folder = folder
+        self.path = folder / LOCK_FILE
+        self._descriptor: int | None = None
+
+    def acquire(self) -> None:
+        """Take the lock, or fail at once.
+
+        Raises
+        ------
+        SessionLockedError
+            If another process holds it (naming who, where and since when).
+        SessionError
+            If the lock file cannot be created (a read-only folder).
+        """
+        import fcntl
+        import socket
+        import sys
+
+        while True:
+            try:
+                descriptor = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+            except OSError as exc:
+                raise SessionError(f"{self.folder}: cannot lock the session for writing "
+                                   f"({exc.strerror})") from None
+            try:
+                fcntl.flock(descriptor, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                holder = self._holder(descriptor)
+                os.close(descriptor)
+                raise SessionLockedError(
+                    f"{self.folder}: the session is being written by {holder}; wait until it "
+                    "has finished (a holder that was killed frees the lock by itself)") from None
+            try:
+                current = os.stat(self.path)
+                locked = os.fstat(descriptor)
+                if (current.st_ino, current.st_dev) == (locked.st_ino, locked.st_dev):
+                    break
+            except FileNotFoundError:
+                pass
+            os.close(descriptor)  # the previous holder removed the file we opened: again
+        identity = {"pid": os.getpid(), "host": socket.gethostname(),
+                    "command": " ".join([Path(sys.argv[0]).name, *sys.argv[1:]]),
+                    "since": _now()}
+        os.ftruncate(descriptor, 0)
+        os.write(descriptor, json.dumps(identity).encode())
+        self._descriptor = descriptor
+
+    @staticmethod
+    def _holder(descriptor: int) -> str:
+        try:
+            holder = json.loads(os.pread(descriptor, 4096, 0))
+            return (f"pid {holder['pid']} on {holder['host']} since {holder['since']} "
+                    f"({holder['command']})")
+        except (ValueError, KeyError, TypeError, OSError):
+            return "another process (it has not said who yet)"
+
+    def release(self) -> None:
+        """Give the lock up (nothing if not held)."""
+        if self._descriptor is None:
+            return
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(self.path)
+        os.close(self._descriptor)
+        self._descriptor = None
 
 
 @dataclass(frozen=True)
@@ -76,6 +224,7 @@ class IterationEntry:
     verdict: str | None = None
     operator: dict[str, Any] | None = None
     response_source: str = ""
+    response_checksum: str | None = None
 
     def as_dict(self) -> dict[str, Any]:
         return dict(self.__dict__)
@@ -89,50 +238,72 @@ class IterationEntry:
         }
 
 
+_ENTRY_KEYS = {f.name for f in dataclasses.fields(IterationEntry)}
+_ENTRY_REQUIRED = ("iteration", "drive", "gain_scale", "base", "note")
+
+
 class Session:
     """An iteration session folder: open, start, step, run, export.
 
-    Use :meth:`create` for a new session and :meth:`open` for an existing one.
+    Use :meth:`create` for a new session, :meth:`open` for an existing one, and
+    :meth:`open_for_writing` to hold the session's lock over several operations (every
+    writing method takes the lock itself otherwise).
     """
 
-    def __init__(self, path: Path, manifest: dict[str, Any]) -> None:
+    def __init__(self, path: Path, manifest: dict[str, Any],
+                 manifest_bytes: bytes | None = None) -> None:
         self.path = path
         self._manifest = manifest
+        self._on_disk = manifest_bytes  # the manifest as last read or written
+        self._lock: SessionLock | None = None
+        self._lock_depth = 0
 
     # -- opening ------------------------------------------------------------------------
 
     @classmethod
     def open(cls, path: str | os.PathLike[str]) -> Session:
-        """Open a session folder and verify every file against its checksum.
+        """Open a session folder and verify its manifest and every file against its checksum.
 
         Raises
         ------
         SessionError
-            If the folder or manifest is missing, the manifest is not a session manifest,
-            or a file is missing or differs from its checksum.
+            If the folder or manifest is missing, the manifest is not a session manifest or
+            is damaged (named), the model differs from the one the session started with, a
+            path points outside the folder, or a file is missing or differs from its
+            checksum.
         """
         folder = Path(path)
         manifest_path = folder / MANIFEST
         if not manifest_path.is_file():
             raise SessionError(f"{folder}: not a session (no {MANIFEST})")
-        try:
-            manifest = json.loads(manifest_path.read_text())
-        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-            raise SessionError(f"{manifest_path}: corrupt manifest ({exc})") from exc
-        if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
-            raise SessionError(f"{manifest_path}: not a rigdrive session manifest")
-        if manifest.get("version") != VERSION:
-            raise SessionError(
-                f"{manifest_path}: session version {manifest.get('version')!r}, this rigdrive "
-                f"reads version {VERSION}"
-            )
-        required = ("model", "settings", "iterations", "files", "state")
-        missing = [key for key in required if key not in manifest]
-        if missing:
-            raise SessionError(f"{manifest_path}: corrupt manifest, missing {missing}")
-        session = cls(folder, manifest)
+        raw = manifest_path.read_bytes()
+        session = cls(folder, _parse_manifest(raw, manifest_path), raw)
         session.verify()
         return session
+
+    @classmethod
+    @contextlib.contextmanager
+    def open_for_writing(cls, path: str | os.PathLike[str]) -> Iterator[Session]:
+        """Lock the session folder, then open it: ``with Session.open_for_writing(d) as s``.
+
+        Raises
+        ------
+        SessionLockedError
+            If another process is writing to the session.
+        SessionError
+            As :meth:`open`.
+        """
+        folder = Path(path)
+        if not (folder / MANIFEST).is_file():
+            raise SessionError(f"{folder}: not a session (no {MANIFEST})")
+        lock = SessionLock(folder)
+        lock.acquire()
+        try:
+            session = cls.open(folder)
+            with session._writing(lock):
+                yield session
+        finally:
+            lock.release()
 
     def verify(self) -> None:
         """Check every file the manifest names against its sha256.
@@ -140,57 +311,103 @@ class Session:
         Raises
         ------
         SessionError
-            Naming the first missing or changed file.
+            Naming the first missing or changed file, or one outside the folder.
         """
         for name, digest in self._manifest["files"].items():
-            file = self.path / name
+            file = self._file(name)
             if not file.is_file():
                 raise SessionError(f"{self.path}: {name} is missing")
             if sha256(file) != digest:
                 raise SessionError(f"{self.path}: {name} differs from its checksum (changed "
                                    "or damaged since it was written)")
 
+    def _file(self, name: str) -> Path:
+        """The path of a file the manifest names, refused if it leads outside the folder."""
+        file = self.path / name
+        if not file.resolve().is_relative_to(self.path.resolve()):
+            raise SessionError(f"{self.path}: {name} lies outside the session folder")
+        return file
+
     @classmethod
     def create(cls, path: str | os.PathLike[str], model: RigModel, target: TimeHistory,
                settings: IterationSettings, *, target_source: str = "",
                target_report: dict[str, list[str]] | None = None,
                model_file: str | os.PathLike[str] | None = None) -> Session:
-        """Create a session and write its first drive ``iter_000/drive.csv``.
+        """Create a session and write its first drive ``iter_000/drive.drv``.
+
+        Everything is checked before anything is written: the target's length against the
+        fades and the band, its control channels (a dead sensor is refused), the first drive
+        against the rig's limits.
 
         Raises
         ------
         SessionError
-            If ``path`` already holds a session.
+            If ``path`` already holds a session or is a file.
+        InputError
+            If the target is too short, a control channel is dead or missing, or the
+            settings do not fit the model's rig (nothing is written).
         DriveLimitError
             If the first drive cannot be kept inside the rig's limits (nothing is written).
         """
         folder = Path(path)
+        if folder.exists() and not folder.is_dir():
+            raise SessionError(f"{folder}: is a file, not a session folder")
         if (folder / MANIFEST).exists():
             raise SessionError(f"{folder}: a session exists already")
-        iteration = DriveIteration(model, target, settings)
+        stored_target = stored_values(target)
+        check_target_span(stored_target, settings.band, settings.taper)
+        iteration = DriveIteration(model, stored_target, settings)
+        iteration.metrics(stored_target)  # the metrics refuse a dead control channel
         drive, note = iteration.first_drive()
-        folder.mkdir(parents=True, exist_ok=True)
-        drivefiles.write_csv(target, folder / TARGET_FILE)
+        model_data = model_to_dict(model)
         manifest: dict[str, Any] = {
             "format": FORMAT, "version": VERSION, "created": _now(), "updated": _now(),
             "model": {
                 "name": model.name, "source": str(model_file or model.source),
                 "sha256": sha256(Path(model_file)) if model_file else None,
-                "data": model_to_dict(model),
+                "data_sha256": model_digest(model_data), "data": model_data,
             },
             "target": {"file": TARGET_FILE, "source": target_source,
                        "report": target_report or {"notes": [], "warnings": []},
                        "channels": list(target.names), "fs": target.fs,
-                       "samples": target.n_samples},
+                       "samples": target.n_samples,
+                       "checksum": control_checksum(stored_target)},
             "settings": settings.as_dict(),
             "iterations": [], "files": {}, "state": "awaiting_response",
             "verdict": None, "best_iteration": None,
         }
         session = cls(folder, manifest)
-        session._write_drive(IterationEntry(0, "", 1.0, None, note), drive)
-        session._register(TARGET_FILE)
-        session._commit()
+        _check_json(manifest, folder / MANIFEST)
+        made = not folder.exists()
+        folder.mkdir(parents=True, exist_ok=True)
+        lock = SessionLock(folder)
+        lock.acquire()
+        try:
+            if (folder / MANIFEST).exists():
+                raise SessionError(f"{folder}: a session exists already")
+            with session._writing(lock):
+                session._store(stored_target, TARGET_FILE)
+                session._write_drive(IterationEntry(0, "", 1.0, None, note), drive)
+                session._commit()
+        except BaseException:
+            session._remove_written(made)
+            lock.release()
+            raise
+        lock.release()
         return session
+
+    def _remove_written(self, made: bool) -> None:
+        """After a failed :meth:`create`: nothing of a session that never was is left."""
+        import shutil
+
+        if made:
+            shutil.rmtree(self.path, ignore_errors=True)
+            return
+        for name in self._manifest["files"]:
+            with contextlib.suppress(OSError):
+                (self.path / name).unlink()
+        with contextlib.suppress(OSError):
+            (self.path / iteration_folder(0)).rmdir()
 
     # -- reading ------------------------------------------------------------------------
 
@@ -232,18 +449,37 @@ class Session:
         """The last iteration (awaiting its response unless the session stopped)."""
         return self.entries[-1]
 
+    def _read(self, name: str) -> TimeHistory:
+        """A stored file, on the target's exact time base (RPC III keeps ``1 / fs``)."""
+        history = drivefiles.read(self._file(name))
+        fs = float(self._manifest["target"]["fs"])
+        if history.fs != fs and math.isclose(history.fs, fs, rel_tol=1e-9):
+            history = TimeHistory(history.values, fs, history.names, history.units,
+                                  history.meta)
+        return history
+
     def target(self) -> TimeHistory:
         """The prepared target."""
-        return drivefiles.read_csv(self.path / TARGET_FILE)
+        return self._read(self._manifest["target"]["file"])
 
     def drive(self, iteration: int) -> TimeHistory:
         """The drive of one iteration."""
-        return drivefiles.read_csv(self.path / self.entries[iteration].drive)
+        return self._read(self.entries[iteration].drive)
 
     def response(self, iteration: int) -> TimeHistory | None:
         """The response of one iteration, if recorded."""
         entry = self.entries[iteration]
-        return drivefiles.read_csv(self.path / entry.response) if entry.response else None
+        return self._read(entry.response) if entry.response else None
+
+    @property
+    def kept_response(self) -> Path | None:
+        """A response to the current drive that was measured but not committed (a run or
+        step interrupted while it computed the next drive), if there is one."""
+        current = self.current
+        if self.state != "awaiting_response" or current.response is not None:
+            return None
+        file = self.path / iteration_folder(current.iteration) / RESPONSE_FILE
+        return file if file.is_file() else None
 
     @property
     def best_iteration(self) -> int | None:
@@ -272,15 +508,16 @@ class Session:
         SessionError
             If the session has stopped, or ``limit`` is below the runs already made.
         """
-        if self.state != "awaiting_response":
-            raise SessionError(f"{self.path}: the session has {self.state}: {self.verdict}")
-        if limit <= self.current.iteration:
-            raise SessionError(f"{self.path}: {self.current.iteration} runs are made already; "
-                               f"the limit must exceed that, got {limit}")
-        settings = dict(self._manifest["settings"], max_iterations=limit)
-        IterationSettings.from_dict(settings)
-        self._manifest["settings"] = settings
-        self._commit()
+        with self._writing():
+            if self.state != "awaiting_response":
+                raise SessionError(f"{self.path}: the session has {self.state}: {self.verdict}")
+            if limit <= self.current.iteration:
+                raise SessionError(f"{self.path}: {self.current.iteration} runs are made "
+                                   f"already; the limit must exceed that, got {limit}")
+            settings = dict(self._manifest["settings"], max_iterations=limit)
+            IterationSettings.from_dict(settings)
+            self._manifest["settings"] = settings
+            self._commit()
 
     def _iteration(self) -> DriveIteration:
         """The loop's state rebuilt from the stored runs."""
@@ -301,6 +538,10 @@ class Session:
              source: str = "") -> tuple[StepResult, str | None]:
         """Record ``response`` for the current drive and write the next drive.
 
+        The response is stored first (as float32, and the loop works on what is stored),
+        then the next drive, then the manifest: a step interrupted after the response was
+        stored keeps it (:attr:`kept_response`).
+
         Parameters
         ----------
         response
@@ -318,11 +559,19 @@ class Session:
         Raises
         ------
         SessionError
-            If the session has stopped, or the response is for another drive.
+            If the session has stopped, the response is for another drive, is one the
+            session holds already, or is the target itself.
+        SessionLockedError
+            If another process is writing to the session.
         InputError
             If the response does not fit the drive (rate, length, channels); the session is
             left as it was.
         """
+        with self._writing():
+            return self._step(response, iteration, source)
+
+    def _step(self, response: TimeHistory, iteration: int | None,
+              source: str) -> tuple[StepResult, str | None]:
         if self.state != "awaiting_response":
             raise SessionError(f"{self.path}: the session has {self.state}: {self.verdict}")
         current = self.current
@@ -333,16 +582,18 @@ class Session:
             )
         loop = self._iteration()
         loop.validate_response(response)
-        self._check_echo(response, loop)
-        result = loop.record_response(response)
+        stored = stored_values(response)
+        self._check_echo(stored, loop)
+        checksum = self._check_new(stored, loop)
         folder = iteration_folder(current.iteration)
-        response_name = f"{folder}/response.csv"
-        drivefiles.write_csv(response, self.path / response_name)
-        self._register(response_name)
+        response_name = f"{folder}/{RESPONSE_FILE}"
+        self._store(stored, response_name)
+        result = loop.record_response(stored)
         entry = IterationEntry(
             current.iteration, current.drive, current.gain_scale, current.base, current.note,
             response_name, {n: m.as_dict() for n, m in result.metrics.items()},
             result.converged, result.stopped, result.verdict, result.operator, source,
+            checksum,
         )
         self._manifest["iterations"][-1] = entry.as_dict()
         self._manifest["best_iteration"] = result.best_iteration
@@ -379,55 +630,203 @@ class Session:
                 f"iteration {closest}'s drive fits best): it is the response to another drive"
             )
 
+    def _check_new(self, response: TimeHistory, loop: DriveIteration) -> str:
+        """Refuse a response that says nothing new: one the session holds already (by the
+        checksum of its control channels, whatever else it carries) or the target itself.
+
+        Returns the response's checksum.
+        """
+        checksum = control_checksum(response)
+        target = loop.target.select(CONTROL_CHANNELS).values
+        difference = response.select(CONTROL_CHANNELS).values - target
+        if (checksum == self._manifest["target"].get("checksum")
+                or np.sqrt(np.mean(difference**2)) <= SAME_AS_TARGET * np.sqrt(np.mean(target**2))):
+            raise SessionError(
+                f"{self.path}: the response's control channels are the target's: hand in "
+                "what the rig measured (no rig reproduces the target exactly)")
+        for entry, record in zip(self.entries, loop.records, strict=True):
+            if record.response is None:
+                continue
+            known = entry.response_checksum or control_checksum(record.response)
+            if known == checksum:
+                raise SessionError(
+                    f"{self.path}: the response is the one of iteration {entry.iteration} "
+                    f"again (same control channels, sha256 {checksum[:12]}...): every rig "
+                    "run gives a new response")
+        return checksum
+
     def run(self, rig: RigBackend,
             on_step: Callable[[IterationEntry, StepResult], None] | None = None) -> StepResult:
         """Play the current drive on ``rig`` and step, until the session stops.
 
         The response goes through the same file and the same :meth:`step` as a response
-        handed in by hand, so a run and a hand-stepped session give the same drives.
+        handed in by hand, so a run and a hand-stepped session give the same drives. A
+        response that the rig measured is never thrown away: if the step fails, it is kept
+        at ``iter_NNN/response.rsp`` (the message says so), and the next run steps it
+        instead of playing the drive again (:attr:`kept_response`).
         """
-        if self.state != "awaiting_response":
-            raise SessionError(f"{self.path}: the session has {self.state}: {self.verdict}")
-        while True:
-            drive = self.drive(self.current.iteration)
-            response = rig.play(drive)
-            result, _ = self.step(response, source=f"rig {rig.name}")
-            if on_step is not None:
-                on_step(self.entries[result.iteration], result)
-            if result.stopped:
-                return result
+        with self._writing():
+            if self.state != "awaiting_response":
+                raise SessionError(f"{self.path}: the session has {self.state}: "
+                                   f"{self.verdict}")
+            while True:
+                k = self.current.iteration
+                kept = self.kept_response
+                if kept is not None:
+                    logger.warning("stepping the response to iteration %d measured before an "
+                                   "interruption: %s", k, kept)
+                    result = self._step_kept(kept, k)
+                else:
+                    response = rig.play(self.drive(k))
+                    try:
+                        result, _ = self._step(response, None, f"rig {rig.name}")
+                    except BaseException as error:
+                        self._keep(response, k, error)
+                        raise
+                if on_step is not None:
+                    on_step(self.entries[result.iteration], result)
+                if result.stopped:
+                    return result
+
+    def _step_kept(self, kept: Path, iteration: int) -> StepResult:
+        try:
+            response = drivefiles.read(kept)
+            result, _ = self._step(response, iteration, f"{kept.name} kept from an "
+                                                        "interrupted run")
+        except (RigdriveError, DriveFileError) as error:
+            raise SessionError(
+                f"{kept}: the response kept from an interrupted run cannot be stepped "
+                f"({error}); delete it to play the drive of iteration {iteration} again"
+            ) from error
+        return result
+
+    def _keep(self, response: TimeHistory, iteration: int, error: BaseException) -> None:
+        """After a failed step: keep the rig's response where the next run finds it, and say
+        so (in the error for input errors, in the log for the rest)."""
+        name = f"{iteration_folder(iteration)}/{RESPONSE_FILE}"
+        kept = self.path / name
+        if not kept.is_file():
+            try:
+                self._write_file(stored_values(response), name)
+            except (OSError, DriveFileError) as failure:
+                logger.error("the rig's response to iteration %d could not be kept: %s",
+                             iteration, failure)
+                return
+        message = (f"the rig's response to iteration {iteration} is kept in {kept}; the next "
+                   "`session run` steps it first")
+        if isinstance(error, RigdriveError | DriveFileError):
+            error.args = (f"{error}; {message}",)
+        else:
+            logger.warning(message)
 
     def export(self, path: str | os.PathLike[str]) -> tuple[Path, int]:
-        """Write the best drive (RPC III for ``.rsp .drv .tim .rpc``, full scale = stroke).
+        """Write the best drive (RPC III for ``.rsp .drv .tim .rpc``, 16 bits, full scale =
+        stroke; CSV for ``.csv``), checked again against the limits of the model the
+        session started with, as the written file reads back.
 
         Returns
         -------
         Path, int
             The written file and the iteration it came from.
+
+        Raises
+        ------
+        InputError
+            If ``path`` lies in a session folder.
+        DriveLimitError
+            If the drive, or the file as written, leaves the rig's limits (nothing is
+            written).
         """
+        target = Path(path)
+        refuse_session_output(target, "the export")
         best = self.best_iteration
         iteration = best if best is not None else self.current.iteration
         drive = self.drive(iteration)
-        target = Path(path)
-        if target.suffix.lower() in (".rsp", ".drv", ".tim", ".rpc"):
-            written = drivefiles.write(drive, target, full_scale=self.model.rig.stroke,
-                                       time_type="DRIVE")
-        else:
-            written = drivefiles.write(drive, target)
-        return written, iteration
+        model = self.model
+        violations = check_limits(drive, model)
+        if violations:
+            raise DriveLimitError(
+                f"{self.path}: the drive of iteration {iteration} exceeds the limits of the "
+                "rig the session started with (edited since?): "
+                + "; ".join(map(str, violations)))
+        return write_drive(drive, target, model), iteration
 
     # -- writing ------------------------------------------------------------------------
 
-    def _write_drive(self, entry: IterationEntry, drive: TimeHistory) -> str:
-        name = f"{iteration_folder(entry.iteration)}/drive.csv"
-        drivefiles.write_csv(drive, self.path / name)
+    @contextlib.contextmanager
+    def _writing(self, lock: SessionLock | None = None) -> Iterator[None]:
+        """Hold the session's lock (re-entrant); the outermost holder checks that the
+        manifest on disk is still the one this object read, and removes stale temporaries.
+        ``lock``: one already acquired by the caller, who releases it."""
+        owned = None
+        if self._lock_depth == 0:
+            if lock is None:
+                lock = owned = SessionLock(self.path)
+                lock.acquire()
+            try:
+                self._check_unchanged()
+                self._remove_stale_temporaries()
+            except BaseException:
+                if owned is not None:
+                    owned.release()
+                raise
+            self._lock = lock
+        self._lock_depth += 1
+        try:
+            yield
+        finally:
+            self._lock_depth -= 1
+            if self._lock_depth == 0:
+                self._lock = None
+                if owned is not None:
+                    owned.release()
+
+    def _check_unchanged(self) -> None:
+        manifest_path = self.path / MANIFEST
+        try:
+            on_disk: bytes | None = manifest_path.read_bytes()
+        except FileNotFoundError:
+            on_disk = None
+        if on_disk != self._on_disk:
+            raise SessionError(f"{self.path}: the session changed on disk since it was opened "
+                               "(another process stepped it?); open it again")
+
+    def _remove_stale_temporaries(self) -> None:
+        """Temporary files of a writer that was killed (no writer is alive: we hold the
+        lock)."""
+        for pattern in (".*.part", "*/.*.part"):
+            for stale in self.path.glob(pattern):
+                with contextlib.suppress(FileNotFoundError):
+                    stale.unlink()
+                    logger.info("removed %s, left by a writer that was killed", stale)
+
+    def _write_file(self, history: TimeHistory, name: str) -> None:
+        """Write ``history`` as float32 RPC III at ``name`` (drives with full scale = stroke)."""
+        is_drive = name.endswith(DRIVE_FILE)
+        drivefiles.write_rpc3(history, self.path / name, floating_point=True,
+                              allow_any_rate=True, time_type="DRIVE" if is_drive else "RESPONSE",
+                              full_scale=self.model.rig.stroke if is_drive else None)
+
+    def _store(self, history: TimeHistory, name: str) -> None:
+        self._write_file(history, name)
         self._register(name)
-        stored = IterationEntry(entry.iteration, name, entry.gain_scale, entry.base, entry.note)
+
+    def _write_drive(self, entry: IterationEntry, drive: TimeHistory) -> str:
+        name = f"{iteration_folder(entry.iteration)}/{DRIVE_FILE}"
+        stored = stored_values(drive)
+        violations = check_limits(stored, self.model)
+        if violations:  # the loop keeps a margin: float32 rounding cannot get here
+            raise DriveLimitError(f"{self.path}: the drive of iteration {entry.iteration} as "
+                                  "stored exceeds the rig's limits: "
+                                  + "; ".join(map(str, violations)))
+        self._store(stored, name)
+        stored_entry = IterationEntry(entry.iteration, name, entry.gain_scale, entry.base,
+                                      entry.note)
         iterations = self._manifest["iterations"]
         if len(iterations) > entry.iteration:
-            iterations[entry.iteration] = stored.as_dict()
+            iterations[entry.iteration] = stored_entry.as_dict()
         else:
-            iterations.append(stored.as_dict())
+            iterations.append(stored_entry.as_dict())
         return name
 
     def _register(self, name: str) -> None:
@@ -435,8 +834,13 @@ class Session:
 
     def _commit(self) -> None:
         self._manifest["updated"] = _now()
-        with atomic_path(self.path / MANIFEST) as temporary:
-            temporary.write_text(json.dumps(self._manifest, indent=1, default=_json_default))
+        self._manifest["version"] = VERSION
+        manifest_path = self.path / MANIFEST
+        _check_json(self._manifest, manifest_path)
+        text = json.dumps(self._manifest, indent=1, default=_json_default, allow_nan=False)
+        with atomic_path(manifest_path) as temporary:
+            temporary.write_text(text)
+        self._on_disk = text.encode()
 
 
 def _json_default(value: Any) -> Any:
@@ -445,3 +849,146 @@ def _json_default(value: Any) -> Any:
     if isinstance(value, np.ndarray):
         return value.tolist()
     raise TypeError(f"not JSON serialisable: {type(value).__name__}")
+
+
+def _check_json(value: Any, where: Path, key: str = "") -> None:
+    """Refuse a number strict JSON cannot hold (``Infinity``, ``NaN``), naming its key."""
+    if isinstance(value, float | np.floating) and not math.isfinite(value):
+        raise SessionError(f"{where}: '{key}' is {value}, which JSON cannot hold")
+    if isinstance(value, dict):
+        for name, item in value.items():
+            _check_json(item, where, f"{key}.{name}" if key else str(name))
+    elif isinstance(value, list | tuple):
+        for index, item in enumerate(value):
+            _check_json(item, where, f"{key}[{index}]")
+
+
+def _refuse_constant(name: str) -> Any:
+    raise ValueError(f"{name} is not a JSON number")
+
+
+def _parse_manifest(raw: bytes, where: Path) -> dict[str, Any]:
+    """The manifest, validated: every key the session uses has the type and range it needs,
+    so that a damaged manifest is one named error and never a traceback later."""
+    try:
+        manifest = json.loads(raw.decode("utf-8"), parse_constant=_refuse_constant)
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise SessionError(f"{where}: corrupt manifest ({exc})") from exc
+    if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
+        raise SessionError(f"{where}: not a rigdrive session manifest")
+    if manifest.get("version") not in READABLE_VERSIONS:
+        raise SessionError(
+            f"{where}: session version {manifest.get('version')!r}, this rigdrive reads "
+            f"versions {', '.join(map(str, READABLE_VERSIONS))}")
+    required = ("model", "settings", "iterations", "files", "state")
+    missing = [key for key in required if key not in manifest]
+    if missing:
+        raise SessionError(f"{where}: corrupt manifest, missing {missing}")
+
+    def corrupt(what: str) -> SessionError:
+        return SessionError(f"{where}: corrupt manifest, {what}")
+
+    files = manifest["files"]
+    if not isinstance(files, dict):
+        raise corrupt("'files' must map file names to sha256 checksums")
+    for name, digest in files.items():
+        if not _relative_name(name):
+            raise corrupt(f"'files' names {name!r}, which lies outside the session folder")
+        if not isinstance(digest, str) or not _SHA256.fullmatch(digest):
+            raise corrupt(f"'files.{name}' is no sha256 checksum")
+    _check_model(manifest["model"], where, corrupt)
+    try:
+        IterationSettings.from_dict(manifest["settings"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise corrupt(f"'settings' are invalid ({exc})") from None
+    target = manifest.get("target")
+    if (not isinstance(target, dict) or target.get("file") not in files
+            or not _positive_number(target.get("fs"))):
+        raise corrupt("'target' must name a registered file and its sample rate")
+    _check_iterations(manifest["iterations"], files, corrupt)
+    iterations = manifest["iterations"]
+    state = manifest["state"]
+    if state not in STATES:
+        raise corrupt(f"'state' is {state!r}, not one of {', '.join(STATES)}")
+    if (state == "awaiting_response") != (iterations[-1].get("response") is None):
+        raise corrupt(f"'state' {state!r} does not fit the last iteration")
+    best = manifest.get("best_iteration")
+    measured = [e["iteration"] for e in iterations if e.get("response") is not None]
+    if best is None and measured:
+        raise corrupt("'best_iteration' is missing although iterations were measured")
+    if best is not None and (not _integer(best) or best not in measured):
+        raise corrupt(f"'best_iteration' is {best!r}, which is no measured iteration "
+                      f"(measured: {measured})")
+    verdict = manifest.get("verdict")
+    if verdict is not None and not isinstance(verdict, str):
+        raise corrupt("'verdict' must be text")
+    return manifest
+
+
+def _check_model(model: Any, where: Path,
+                 corrupt: Callable[[str], SessionError]) -> None:
+    if not isinstance(model, dict) or not isinstance(model.get("data"), dict):
+        raise corrupt("'model' must hold the model's 'data'")
+    digest = model.get("data_sha256")
+    if digest is not None and digest != model_digest(model["data"]):
+        raise SessionError(
+            f"{where}: the model in the manifest is not the one the session started with (its "
+            "sha256 differs): the manifest was edited, so its limits cannot be trusted")
+    model_from_dict(model["data"], f"{where}: model")
+
+
+def _check_iterations(iterations: Any, files: dict[str, Any],
+                      corrupt: Callable[[str], SessionError]) -> None:
+    if not isinstance(iterations, list) or not iterations:
+        raise corrupt("'iterations' must be a non-empty list")
+    for index, entry in enumerate(iterations):
+        where = f"'iterations[{index}]'"
+        if not isinstance(entry, dict):
+            raise corrupt(f"{where} must be an object")
+        unknown = sorted(set(entry) - _ENTRY_KEYS)
+        missing = [key for key in _ENTRY_REQUIRED if key not in entry]
+        if unknown or missing:
+            raise corrupt(f"{where} has unknown keys {unknown} or misses {missing}")
+        if not _integer(entry["iteration"]) or entry["iteration"] != index:
+            raise corrupt(f"{where}.iteration must be {index}")
+        if entry["drive"] not in files:
+            raise corrupt(f"{where}.drive names no registered file")
+        response = entry.get("response")
+        if response is not None and response not in files:
+            raise corrupt(f"{where}.response names no registered file")
+        if response is None and index < len(iterations) - 1:
+            raise corrupt(f"{where} has no response, but later iterations exist")
+        if not _positive_number(entry["gain_scale"]):
+            raise corrupt(f"{where}.gain_scale must be a positive number")
+        base = entry["base"]
+        if base is not None and not (_integer(base) and 0 <= base < index):
+            raise corrupt(f"{where}.base must be an earlier iteration")
+        metrics = entry.get("metrics")
+        if response is not None and not _metrics_valid(metrics):
+            raise corrupt(f"{where}.metrics must hold rms_error and damage_ratio per channel")
+
+
+def _metrics_valid(metrics: Any) -> bool:
+    if not isinstance(metrics, dict) or not all(c in metrics for c in CONTROL_CHANNELS):
+        return False
+    return all(isinstance(m, dict) and set(m) == {"rms_error", "damage_ratio"}
+               and all(_finite_number(v) for v in m.values()) for m in metrics.values())
+
+
+def _relative_name(name: Any) -> bool:
+    if not isinstance(name, str) or not name or "\\" in name:
+        return False
+    path = PurePosixPath(name)
+    return not path.is_absolute() and ".." not in path.parts
+
+
+def _integer(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _finite_number(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def _positive_number(value: Any) -> bool:
+    return _finite_number(value) and value > 0

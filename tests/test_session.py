@@ -16,9 +16,9 @@ import drivefiles
 from drivefiles import TimeHistory
 from rig_models import RigModel
 from rigdrive.errors import InputError, SessionError
-from rigdrive.iteration import IterationSettings
+from rigdrive.iteration import DriveIteration, IterationSettings
 from rigdrive.rigs import SimulatedRig
-from rigdrive.session import MANIFEST, Session
+from rigdrive.session import MANIFEST, Session, model_digest, stored_values
 
 RIG_SEED = 3
 SETTINGS = IterationSettings(max_iterations=2)  # two runs: enough to resume between them
@@ -35,7 +35,7 @@ def manifest_bytes(folder: Path) -> bytes:
 def hand_response(session: Session, truth: RigModel, folder: Path) -> TimeHistory:
     """Play the current drive on the truth rig the way a rig operator would: the drive file
     in, a response file out, read back."""
-    drive = drivefiles.read_csv(session.path / session.current.drive)
+    drive = drivefiles.read(session.path / session.current.drive)
     response = SimulatedRig(truth, seed=RIG_SEED).play(drive)
     path = folder / f"response_{session.current.iteration}.csv"
     drivefiles.write_csv(response, path)
@@ -91,26 +91,47 @@ def test_create_writes_manifest_target_and_first_drive_with_checksums(
         tmp_path: Path, nominal: RigModel, target: TimeHistory) -> None:
     folder = tmp_path / "new"
     session = Session.create(folder, nominal, target, SETTINGS, target_source="field.rsp")
-    assert (folder / MANIFEST).is_file()
-    assert (folder / "target.csv").is_file()
-    assert (folder / "iter_000" / "drive.csv").is_file()
+    assert sorted(str(p.relative_to(folder)) for p in folder.rglob("*")) == [
+        "iter_000", "iter_000/drive.drv", MANIFEST, "target.rsp"]
     manifest = json.loads(manifest_bytes(folder))
-    assert manifest["format"] == "rigdrive-session" and manifest["state"] == "awaiting_response"
-    assert set(manifest["files"]) == {"target.csv", "iter_000/drive.csv"}
+    assert manifest["format"] == "rigdrive-session" and manifest["version"] == 2
+    assert manifest["state"] == "awaiting_response"
+    assert set(manifest["files"]) == {"target.rsp", "iter_000/drive.drv"}
     for name, digest in manifest["files"].items():
         assert digest == file_sha256(folder / name), name
     assert manifest["target"]["source"] == "field.rsp"
     assert manifest["target"]["samples"] == target.n_samples
     assert IterationSettings.from_dict(manifest["settings"]) == SETTINGS
-    # What is stored is what was given: the target exactly, the model by value.
-    stored = drivefiles.read_csv(folder / "target.csv")
-    np.testing.assert_array_equal(stored.values, target.values)
+    assert manifest["model"]["data_sha256"] == model_digest(manifest["model"]["data"])
+    # What is stored is what was given, rounded to float32; the model by value.
+    stored = drivefiles.read(folder / "target.rsp")
+    np.testing.assert_array_equal(stored.values, target.values.astype(np.float32))
     assert stored.names == target.names and stored.fs == target.fs
+    assert session.target().fs == target.fs
     assert session.model == dataclasses.replace(nominal, source=session.model.source)
     drive = session.drive(0)
     assert drive.n_samples == target.n_samples and drive.names[0] == "drive_FL"
     assert [e.iteration for e in session.entries] == [0]
     assert session.current.response is None
+
+
+def test_drives_are_stored_as_the_rig_plays_them(fresh: Path, nominal: RigModel) -> None:
+    header = drivefiles.read_rpc3_header(fresh / "iter_000" / "drive.drv")
+    assert header["TIME_TYPE"] == "DRIVE" and header["DATA_TYPE"] == "FLOATING_POINT"
+    assert float(header["UPPER_LIMIT.CHAN_1"]) == nominal.rig.stroke
+    assert header["DESC.CHAN_1"] == "drive_FL" and header["UNITS.CHAN_1"] == "m"
+
+
+def test_the_first_drive_is_made_from_the_target_as_stored(
+        fresh: Path, nominal: RigModel, target: TimeHistory) -> None:
+    """The loop works on exactly what is stored: the float32 target, and the drive the
+    rig plays is the float32 drive (bit for bit)."""
+    session = Session.open(fresh)
+    loop = DriveIteration(nominal, stored_values(target), SETTINGS)
+    drive, _ = loop.first_drive()
+    np.testing.assert_array_equal(session.drive(0).values,
+                                  drive.values.astype(np.float32).astype(np.float64))
+    np.testing.assert_array_equal(session.target().values, stored_values(target).values)
 
 
 def test_create_refuses_an_existing_session(fresh: Path, nominal: RigModel,
@@ -154,7 +175,7 @@ def test_the_reference_run_improves_and_records_everything(uninterrupted: Sessio
     status = uninterrupted.status()
     assert [s["iteration"] for s in status] == [e.iteration for e in entries]
     assert status[-1]["next_drive"] is None and status[0]["next_drive"].endswith(
-        "iter_001/drive.csv")
+        "iter_001/drive.drv")
     uninterrupted.verify()
 
 
@@ -193,7 +214,7 @@ def test_a_step_killed_before_its_commit_leaves_the_manifest_and_can_be_run_agai
     reopened = Session.open(fresh)
     assert reopened.current.iteration == 0 and reopened.current.response is None
     _, next_drive = reopened.step(response, iteration=0)
-    assert next_drive == "iter_001/drive.csv"
+    assert next_drive == "iter_001/drive.drv"
     np.testing.assert_array_equal(reopened.drive(1).values, uninterrupted.drive(1).values)
     assert reopened.entries[0].metrics == uninterrupted.entries[0].metrics
     Session.open(fresh).verify()
@@ -308,18 +329,17 @@ def test_a_manifest_missing_its_iterations_is_refused_on_open(fresh: Path) -> No
 
 
 def test_a_file_that_differs_from_its_checksum_is_refused_on_open(fresh: Path) -> None:
-    drive = fresh / "iter_000" / "drive.csv"
-    text = drive.read_text()
-    lines = text.splitlines()
-    lines[5] = lines[5][:-1] + ("1" if lines[5][-1] != "1" else "2")
-    drive.write_text("\n".join(lines) + "\n")
-    with pytest.raises(SessionError, match=r"iter_000/drive\.csv differs from its checksum"):
+    drive = fresh / "iter_000" / "drive.drv"
+    raw = bytearray(drive.read_bytes())
+    raw[-100] ^= 0x01
+    drive.write_bytes(bytes(raw))
+    with pytest.raises(SessionError, match=r"iter_000/drive\.drv differs from its checksum"):
         Session.open(fresh)
 
 
 def test_a_missing_file_is_refused_on_open(fresh: Path) -> None:
-    (fresh / "target.csv").unlink()
-    with pytest.raises(SessionError, match=r"target\.csv is missing"):
+    (fresh / "target.rsp").unlink()
+    with pytest.raises(SessionError, match=r"target\.rsp is missing"):
         Session.open(fresh)
 
 

@@ -13,7 +13,7 @@ from typing import Any
 
 import click
 
-from rigdrive.errors import USER_ERRORS
+from rigdrive.errors import USER_ERRORS, describe_error
 
 # name -> (module, attribute, one-line help); imported only when the command runs.
 COMMANDS: dict[str, tuple[str, str, str]] = {
@@ -64,9 +64,20 @@ def main(argv: list[str] | None = None) -> Any:
     except click.exceptions.Abort:
         click.echo("Aborted.", err=True)
         sys.exit(130)
+    except click.UsageError as exc:
+        # One line like every other error (click's own form is usage, hint, blank, error).
+        where = exc.ctx.command_path if exc.ctx is not None else "rigdrive"
+        message = exc.format_message().rstrip(".")
+        click.echo(f"rigdrive: error: {where}: {message} (see '{where} --help')",
+                   err=True)
+        sys.exit(2)
     except click.ClickException as exc:
-        exc.show()
+        click.echo(f"rigdrive: error: {exc.format_message()}", err=True)
         sys.exit(2)
     except USER_ERRORS as exc:
-        click.echo(f"rigdrive: error: {exc}", err=True)
+        click.echo(f"rigdrive: error: {describe_error(exc)}", err=True)
+        sys.exit(2)
+    except MemoryError as exc:
+        # Input that asks for more memory than there is (validation should have refused it).
+        click.echo(f"rigdrive: error: not enough memory ({exc})", err=True)
         sys.exit(2)

@@ -30,7 +30,7 @@ _fd = click.option("--fd", is_flag=True, help="Use the CAN FD frames.")
 @click.option("--record", "record_path", type=click.Path(path_type=Path, dir_okay=False),
               default=None, help="Write the recorded response here.")
 @_fd
-@click.option("--seed", type=int, default=None,
+@click.option("--seed", type=click.IntRange(min=0), default=None,
               help="Seed of the in-process simulated rig (--interface virtual).")
 @click.option("--view", is_flag=True,
               help="Show setpoints, feedback and the rig's buffer live in a window.")
@@ -46,6 +46,7 @@ def stream(drive_path: Path, model_path: str, interface: str | None, channel: st
     from rig_models import load_model
     from rigdrive.can import CanRig
 
+    _check_outputs(drive_path, model_path, log_path, record_path)
     model = load_model(model_path)
     drive = drivefiles.read(drive_path)
     with tqdm(total=drive.n_samples, unit="sample", file=sys.stderr,
@@ -70,13 +71,43 @@ def stream(drive_path: Path, model_path: str, interface: str | None, channel: st
         drivefiles.write(response, record_path)
 
 
+def _check_outputs(drive_path: Path, model_path: str, log_path: Path | None,
+                   record_path: Path | None) -> None:
+    """--log and --record can be written, and overwrite no input: checked before the rig
+    moves, not after the whole drive was streamed."""
+    import tempfile
+
+    import can
+
+    import drivefiles
+    from rigdrive.errors import InputError
+    from rigdrive.guards import check_output_path, refuse_overwrite
+
+    for given, what in ((log_path, "--log"), (record_path, "--record")):
+        if given is not None:
+            refuse_overwrite(given, [drive_path, model_path], what)
+    if record_path is not None:
+        check_output_path(record_path, what="--record", extensions=drivefiles.WRITERS)
+        if log_path is not None and record_path.resolve() == log_path.resolve():
+            raise InputError(f"{record_path}: --record and --log name the same file")
+    if log_path is not None:
+        check_output_path(log_path, what="--log")
+        # python-can picks the writer by the suffixes (.asc, .blf.gz, ...): try one out.
+        with tempfile.TemporaryDirectory() as folder:
+            try:
+                can.Logger(Path(folder) / f"probe{''.join(log_path.suffixes)}").stop()
+            except ValueError as exc:
+                raise InputError(f"{log_path}: --log: {exc}") from None
+
+
 @click.command()
 @_model
 @_interface
 @_channel
 @_bitrate
 @_fd
-@click.option("--seed", type=int, default=None, help="Seed of the simulated rig.")
+@click.option("--seed", type=click.IntRange(min=0), default=None,
+              help="Seed of the simulated rig.")
 def simrig(model_path: str, interface: str | None, channel: str | None, bitrate: int | None,
            fd: bool, seed: int | None) -> None:
     """Run the simulated rig as a CAN node on a wall clock at the rig's rate, until Ctrl-C."""

@@ -27,16 +27,25 @@ def invert(target: Path, model_file: str, output: Path, band: tuple[float, float
     import drivefiles
     from rig_models import load_model
     from rigdrive.cli._common import load_target
+    from rigdrive.guards import (
+        check_output_path,
+        check_target_span,
+        refuse_overwrite,
+        refuse_session_output,
+        write_drive,
+    )
     from rigdrive.inverse import InversionSettings, Inverter
 
+    settings = InversionSettings((band[0], band[1]), taper)
+    refuse_overwrite(output, [target, model_file, channel_map], "drive")
+    check_output_path(output, what="the drive", extensions=drivefiles.WRITERS)
+    refuse_session_output(output, "the drive")
     rig_model = load_model(model_file)
     history, _ = load_target(target, rig_model, channel_map)
-    result = Inverter(rig_model, InversionSettings((band[0], band[1]), taper)).invert(history)
+    check_target_span(history, (band[0], band[1]), taper)
+    result = Inverter(rig_model, settings).invert(history)
     drive = result.require_within_limits()
-    options = {}
-    if output.suffix.lower() in (".rsp", ".drv", ".tim", ".rpc"):
-        options = {"full_scale": rig_model.rig.stroke, "time_type": "DRIVE"}
-    drivefiles.write(drive, output, **options)
+    write_drive(drive, output, rig_model)
     peak = abs(drive.values).max()
     click.echo(f"wrote {output}: {drive.n_channels} drives, {drive.duration:g} s at "
                f"{drive.fs:g} Hz, peak {1e3 * peak:.2f} mm of +-{1e3 * rig_model.rig.stroke:g} mm")

@@ -1,4 +1,8 @@
-"""``rigdrive session start|step|run|status|export``."""
+"""``rigdrive session start|step|run|status|export``.
+
+Every argument is checked before the first file is written or the rig moves; every writing
+command holds the session's lock from before it reads the session until it is done.
+"""
 
 from __future__ import annotations
 
@@ -9,11 +13,22 @@ from typing import Any
 import click
 
 from rigdrive.cli._common import band_option, map_option
+from rigdrive.errors import InputError
 
 
 @click.group()
 def session() -> None:
     """Drive iteration sessions: a folder that keeps every drive and response."""
+
+
+def _refuse_inputs_in_session(directory: Path, *inputs: str | Path | None) -> None:
+    """An input that is (or would be) one of the session's own files would be overwritten."""
+    from rigdrive.session import is_session_file
+
+    for given in inputs:
+        if given is not None and Path(given).exists() and is_session_file(directory, given):
+            raise InputError(f"{given}: the session in {directory} would write over this input; "
+                             "keep inputs outside the session's own files")
 
 
 @session.command()
@@ -25,7 +40,8 @@ def session() -> None:
 @click.option("--method", type=click.Choice(["calibrated", "model"]), default="calibrated",
               show_default=True, help="Learning operator (see rigdrive.iteration).")
 @click.option("--gain", type=float, default=None, help="Gain (default: the method's).")
-@click.option("--max-iter", type=int, default=10, show_default=True, help="Rig runs at most.")
+@click.option("--max-iter", type=click.IntRange(min=1), default=10, show_default=True,
+              help="Rig runs at most.")
 @click.option("--rms-tolerance", type=float, default=0.05, show_default=True)
 @click.option("--damage-band", nargs=2, type=float, default=(0.8, 1.25), show_default=True)
 @click.option("--slope", type=float, default=5.0, show_default=True, help="Basquin exponent.")
@@ -37,12 +53,13 @@ def start(directory: Path, model_file: str, target: Path, channel_map: str | Non
           gain: float | None, max_iter: int, rms_tolerance: float,
           damage_band: tuple[float, float], slope: float, band: tuple[float, float],
           taper: float, first_scale: float) -> None:
-    """Create a session and write the first drive DIR/iter_000/drive.csv."""
+    """Create a session and write the first drive DIR/iter_000/drive.drv."""
     from rig_models import load_model
     from rigdrive.cli._common import load_target
     from rigdrive.iteration import IterationSettings
     from rigdrive.session import Session
 
+    _refuse_inputs_in_session(directory, target, model_file, channel_map)
     rig_model = load_model(model_file)
     settings = IterationSettings(method=method, gain=gain, max_iterations=max_iter,
                                  rms_tolerance=rms_tolerance,
@@ -60,8 +77,8 @@ def start(directory: Path, model_file: str, target: Path, channel_map: str | Non
 @session.command()
 @click.argument("directory", type=click.Path(path_type=Path, file_okay=False))
 @click.option("--response", type=click.Path(path_type=Path, dir_okay=False), required=True,
-              help="The rig's response to the current drive.")
-@click.option("--iteration", type=int, default=None,
+              help="The rig's response to the current drive (any format rigdrive reads).")
+@click.option("--iteration", type=click.IntRange(min=0), default=None,
               help="Iteration whose drive was played (checked against the current one).")
 @map_option
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object instead of a table.")
@@ -71,10 +88,10 @@ def step(directory: Path, response: Path, iteration: int | None, channel_map: st
     from rigdrive.cli._common import load_target, metrics_table
     from rigdrive.session import Session
 
-    opened = Session.open(directory)
-    history, _ = load_target(response, opened.model, channel_map)
-    result, next_drive = opened.step(history, iteration, source=str(response))
-    entry = opened.entries[result.iteration]
+    with Session.open_for_writing(directory) as opened:
+        history, _ = load_target(response, opened.model, channel_map)
+        result, next_drive = opened.step(history, iteration, source=str(response))
+        entry = opened.entries[result.iteration]
     if as_json:
         click.echo(json.dumps(entry.step_json(directory, next_drive)))
         return
@@ -90,11 +107,14 @@ def step(directory: Path, response: Path, iteration: int | None, channel_map: st
               show_default=True)
 @click.option("--sim-model", metavar="MODEL", default=None,
               help="Model file the simulated rig runs (default: the session's model).")
-@click.option("--seed", type=int, default=None, help="Seed of the simulated rig's noise.")
-@click.option("--max-iter", type=int, default=None, help="Change the iteration limit.")
+@click.option("--seed", type=click.IntRange(min=0), default=None,
+              help="Seed of the simulated rig's noise.")
+@click.option("--max-iter", type=click.IntRange(min=1), default=None,
+              help="Change the iteration limit.")
 @click.option("--interface", default=None, help="python-can interface (--rig can).")
 @click.option("--channel", default=None, help="python-can channel (--rig can).")
-@click.option("--bitrate", type=int, default=None, help="CAN bitrate (--rig can).")
+@click.option("--bitrate", type=click.IntRange(min=1), default=None,
+              help="CAN bitrate (--rig can).")
 @click.option("--view", is_flag=True, help="Show the session live in a window.")
 def run(directory: Path, rig_kind: str, sim_model: str | None, seed: int | None,
         max_iter: int | None, interface: str | None, channel: str | None, bitrate: int | None,
@@ -103,27 +123,35 @@ def run(directory: Path, rig_kind: str, sim_model: str | None, seed: int | None,
     from tqdm import tqdm
 
     from rigdrive.cli._common import metrics_table
+    from rigdrive.errors import SessionError
     from rigdrive.session import Session
 
-    opened = Session.open(directory)
-    if max_iter is not None:
-        opened.set_max_iterations(max_iter)
-    rig = _make_rig(opened, rig_kind, sim_model, seed, interface, channel, bitrate)
-    channels = [c for c in opened.target().names if c.startswith("acc_z")]
-    total = opened.settings.max_iterations
-    with tqdm(total=total, initial=opened.current.iteration, desc="iterations", unit="run",
-              leave=False) as bar:
-        def on_step(entry: Any, result: Any) -> None:
-            bar.update(1)
-            bar.write(f"iteration {entry.iteration}: max RMS error "
-                      f"{max(entry.metrics[c]['rms_error'] for c in channels):.2%}")
+    with Session.open_for_writing(directory) as opened:
+        # Everything is checked before the manifest changes or the rig moves.
+        if opened.state != "awaiting_response":
+            raise SessionError(f"{directory}: the session has {opened.state}: "
+                               f"{opened.verdict}")
+        if max_iter is not None and max_iter <= opened.current.iteration:
+            raise InputError(f"--max-iter {max_iter}: {opened.current.iteration} runs are made "
+                             "already; the limit must exceed that")
+        rig = _make_rig(opened, rig_kind, sim_model, seed, interface, channel, bitrate)
+        if max_iter is not None:
+            opened.set_max_iterations(max_iter)
+        channels = [c for c in opened.target().names if c.startswith("acc_z")]
+        total = opened.settings.max_iterations
+        with tqdm(total=total, initial=opened.current.iteration, desc="iterations", unit="run",
+                  leave=False) as bar:
+            def on_step(entry: Any, result: Any) -> None:
+                bar.update(1)
+                bar.write(f"iteration {entry.iteration}: max RMS error "
+                          f"{max(entry.metrics[c]['rms_error'] for c in channels):.2%}")
 
-        if view:
-            from rigdrive.gui import run_with_viewer
-            result = run_with_viewer(opened, rig, on_step)
-        else:
-            result = opened.run(rig, on_step)
-    click.echo(metrics_table(opened.entries, channels))
+            if view:
+                from rigdrive.gui import run_with_viewer
+                result = run_with_viewer(opened, rig, on_step)
+            else:
+                result = opened.run(rig, on_step)
+        click.echo(metrics_table(opened.entries, channels))
     click.echo(result.verdict)
 
 
@@ -132,11 +160,16 @@ def _make_rig(opened: Any, rig_kind: str, sim_model: str | None, seed: int | Non
     from rig_models import load_model
 
     model = load_model(sim_model) if sim_model else opened.model
+    if model.rig.sample_rate != opened.model.rig.sample_rate:
+        raise InputError(f"--sim-model {sim_model}: its rig runs at {model.rig.sample_rate:g} "
+                         f"Hz, the session's drives at {opened.model.rig.sample_rate:g} Hz")
     if rig_kind == "sim":
+        if interface is not None or channel is not None or bitrate is not None:
+            raise InputError("--interface, --channel and --bitrate apply to --rig can only")
         from rigdrive.rigs import SimulatedRig
         return SimulatedRig(model, seed=seed)
     if interface is None:
-        raise click.UsageError("--rig can needs --interface (and --channel)")
+        raise InputError("--rig can needs --interface (and --channel)")
     from rigdrive.can import CanRig
     return CanRig(model, interface=interface, channel=channel or "", bitrate=bitrate,
                   seed=seed)
@@ -161,6 +194,10 @@ def status(directory: Path, as_json: bool) -> None:
                                     f" (drive {directory / opened.current.drive})"))
     if opened.best_iteration is not None:
         click.echo(f"best: iteration {opened.best_iteration}")
+    kept = opened.kept_response
+    if kept is not None:
+        click.echo(f"a response measured but not stepped: {kept} (the next `session run` "
+                   f"steps it; or `session step {directory} --response {kept}`)")
 
 
 @session.command()
@@ -168,9 +205,12 @@ def status(directory: Path, as_json: bool) -> None:
 @click.option("-o", "--output", type=click.Path(path_type=Path, dir_okay=False), required=True,
               help="Drive file (.csv, or RPC III: .drv .rsp .tim .rpc).")
 def export(directory: Path, output: Path) -> None:
-    """Write the session's best drive."""
+    """Write the session's best drive, checked again against the session's rig limits."""
+    import drivefiles
+    from rigdrive.guards import check_output_path
     from rigdrive.session import Session
 
+    check_output_path(output, what="the export", extensions=drivefiles.WRITERS)
     opened = Session.open(directory)
     written, iteration = opened.export(output)
     click.echo(f"wrote {written}: the drive of iteration {iteration}")

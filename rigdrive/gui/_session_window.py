@@ -434,8 +434,8 @@ class SessionWindow(QtWidgets.QMainWindow):
             return self._histories[iteration]
         assert self.folder is not None
         entry = self.entries[iteration]
-        drive = drivefiles.read_csv(self.folder / entry.drive)
-        response = drivefiles.read_csv(self.folder / entry.response) if entry.response else None
+        drive = drivefiles.read(self.folder / entry.drive)
+        response = drivefiles.read(self.folder / entry.response) if entry.response else None
         pair = (drive, response)
         self._remember(iteration, pair)
         return pair

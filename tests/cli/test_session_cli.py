@@ -88,7 +88,7 @@ def test_session_start_step_status_export_end_to_end(
     code, out, err = run_cli(["session", "start", str(folder), "--model", "mid_size_tractor",
                               "--target", str(target_csv), "--max-iter", "3"])
     assert code == 0, err
-    drive = folder / "iter_000" / "drive.csv"
+    drive = folder / "iter_000" / "drive.drv"
     assert drive.is_file() and str(drive) in out
 
     steps = []
@@ -107,7 +107,7 @@ def test_session_start_step_status_export_end_to_end(
         if step["next_drive"] is None:
             break
         drive = Path(step["next_drive"])
-        assert drive == folder / f"iter_{k + 1:03d}" / "drive.csv" and drive.is_file()
+        assert drive == folder / f"iter_{k + 1:03d}" / "drive.drv" and drive.is_file()
     final = steps[-1]
     assert final["next_drive"] is None
     assert final["converged"] or final["verdict"].startswith("iteration limit")
@@ -128,7 +128,7 @@ def test_session_start_step_status_export_end_to_end(
     code, out, err = run_cli(["session", "export", str(folder), "-o", str(exported)])
     assert code == 0, err
     assert f"iteration {best}" in out
-    best_drive = drivefiles.read(folder / f"iter_{best:03d}" / "drive.csv")
+    best_drive = drivefiles.read(folder / f"iter_{best:03d}" / "drive.drv")
     np.testing.assert_allclose(drivefiles.read(exported).values, best_drive.values, rtol=0,
                                atol=0.125 / 32767)
 
@@ -155,7 +155,7 @@ def test_session_step_with_a_short_response_exits_2(run_cli: RunCli, started: Pa
                                                      truth: RigModel, tmp_path: Path) -> None:
     manifest = (started / "manifest.json").read_bytes()
     response = SimulatedRig(truth, seed=RIG_SEED).play(
-        drivefiles.read(started / "iter_000" / "drive.csv"))
+        drivefiles.read(started / "iter_000" / "drive.drv"))
     short = drivefiles.write_csv(response.with_values(response.values[:, :-2048]),
                                  tmp_path / "short.csv")
     code, out, err = run_cli(["session", "step", str(started), "--response", str(short),
@@ -167,7 +167,7 @@ def test_session_step_with_a_short_response_exits_2(run_cli: RunCli, started: Pa
 
 def test_session_step_for_the_wrong_iteration_exits_2(run_cli: RunCli, started: Path,
                                                        truth: RigModel, tmp_path: Path) -> None:
-    response = play_to_file(truth, started / "iter_000" / "drive.csv", tmp_path / "r.csv")
+    response = play_to_file(truth, started / "iter_000" / "drive.drv", tmp_path / "r.csv")
     code, _, err = run_cli(["session", "step", str(started), "--response", str(response),
                             "--iteration", "4"])
     assert_one_error_line(code, err, "iteration 4", "iteration 0")

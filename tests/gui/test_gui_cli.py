@@ -30,11 +30,11 @@ def test_view_screenshot_writes_a_png_of_the_size(run_session: Path, tmp_path: P
 
 
 def test_view_of_a_damaged_session_exits_2_with_one_line(session_copy: Path) -> None:
-    (session_copy / "iter_000" / "drive.csv").write_text("time,drive_FL\n0,0\n")
+    (session_copy / "iter_000" / "drive.drv").write_bytes(b"not a drive any more")
     done = _run(["view", str(session_copy)])
     assert done.returncode == 2
     assert done.stderr.strip().splitlines() == [
-        f"rigdrive: error: {session_copy}: iter_000/drive.csv differs from its checksum "
+        f"rigdrive: error: {session_copy}: iter_000/drive.drv differs from its checksum "
         "(changed or damaged since it was written)"]
 
 

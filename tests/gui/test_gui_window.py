@@ -152,14 +152,16 @@ def _damage_corrupt_manifest(folder: Path) -> str:
 
 
 def _damage_missing_file(folder: Path) -> str:
-    (folder / "iter_001" / "response.csv").unlink()
-    return "iter_001/response.csv is missing"
+    (folder / "iter_001" / "response.rsp").unlink()
+    return "iter_001/response.rsp is missing"
 
 
 def _damage_checksum(folder: Path) -> str:
-    drive = folder / "iter_000" / "drive.csv"
-    drive.write_text(drive.read_text().replace("0.0", "0.1", 1))
-    return "iter_000/drive.csv differs from its checksum"
+    drive = folder / "iter_000" / "drive.drv"
+    raw = bytearray(drive.read_bytes())
+    raw[-1] ^= 0x01
+    drive.write_bytes(bytes(raw))
+    return "iter_000/drive.drv differs from its checksum"
 
 
 def _damage_still_written(folder: Path) -> str:

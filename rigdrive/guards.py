@@ -1,0 +1,184 @@
+"""Checks between a command and the disk or the rig: run before anything is written or
+played, so that bad input costs nothing (DESIGN.md "Errors", issue 11).
+
+- :func:`refuse_overwrite`: an output must not be one of the command's inputs;
+- :func:`check_output_path`: an output can be written (its folder, its format), checked
+  before a long computation or a rig run rather than after it;
+- :func:`refuse_session_output`: exports and reports never go into a session folder;
+- :func:`check_target_span`: a target long enough for its fades and for the metrics;
+- :func:`write_drive`: a drive file written atomically and checked against the rig's limits
+  as it reads back (an RPC III file quantises to 16 bits of its full scale).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterable
+from pathlib import Path
+
+import drivefiles
+from drivefiles import TimeHistory, atomic_path
+from rig_models import RigModel
+from rigdrive.errors import DriveLimitError, InputError
+
+#: Extensions written as RPC III drive files (full scale = the rig's stroke, TIME_TYPE DRIVE).
+RPC3_DRIVE_EXTENSIONS = (".drv", ".rsp", ".tim", ".rpc")
+
+#: Shortest stretch (s) between the fades: the metrics need a few periods of the band's
+#: lowest frequency, and at least this much whatever the band.
+MINIMUM_INNER_SECONDS = 4.0
+
+
+def _same_file(first: Path, second: Path) -> bool:
+    if first.exists() and second.exists():
+        return os.path.samefile(first, second)
+    return first.resolve() == second.resolve()
+
+
+def refuse_overwrite(output: str | os.PathLike[str],
+                     inputs: Iterable[str | os.PathLike[str] | None], what: str = "output"
+                     ) -> None:
+    """Refuse an ``output`` that is one of ``inputs`` (same path, link or hard link).
+
+    Raises
+    ------
+    InputError
+        Naming the file.
+    """
+    target = Path(output)
+    for given in inputs:
+        if given is not None and _same_file(target, Path(given)):
+            raise InputError(f"{target}: the {what} would overwrite the input {given}; "
+                             "write it to another file")
+
+
+def check_output_path(path: str | os.PathLike[str], *, what: str = "output",
+                      extensions: Iterable[str] | None = None) -> Path:
+    """Check, before the work starts, that ``path`` can be written.
+
+    Parameters
+    ----------
+    path
+        The file to be written.
+    what
+        Its role, named in messages (``"--record"``).
+    extensions
+        Extensions that can be written (lower case); ``None``: any.
+
+    Raises
+    ------
+    InputError
+        If the extension is not one of ``extensions``, ``path`` is a folder, a parent is a
+        file, or the folder it goes in (or the nearest existing parent) is not writable.
+    """
+    target = Path(path)
+    allowed = None if extensions is None else tuple(extensions)
+    if allowed is not None and target.suffix.lower() not in allowed:
+        kind = repr(target.suffix) if target.suffix else "a file without extension"
+        raise InputError(f"{target}: {what} cannot be written as {kind}; writable: "
+                         f"{', '.join(sorted(allowed))}")
+    if target.is_dir():
+        raise InputError(f"{target}: {what} is a folder, not a file")
+    parent = target.parent
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir():
+        raise InputError(f"{target}: {what} cannot be written: {parent} is a file, not a folder")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise InputError(f"{target}: {what} cannot be written: no permission to write in "
+                         f"{parent}")
+    return target
+
+
+def enclosing_session(path: str | os.PathLike[str]) -> Path | None:
+    """The session folder that ``path`` lies in (at any depth), if any."""
+    from rigdrive.session import FORMAT, MANIFEST
+
+    folder = Path(path).resolve().parent
+    for candidate in (folder, *folder.parents):
+        manifest = candidate / MANIFEST
+        try:
+            with open(manifest, "rb") as handle:
+                head = handle.read(4096)
+        except OSError:
+            continue
+        if f'"{FORMAT}"'.encode() in head:
+            return candidate
+    return None
+
+
+def refuse_session_output(path: str | os.PathLike[str], what: str = "the output") -> None:
+    """Refuse to write ``path`` into a session folder: only the session writes there (a
+    file in it would break the session, or be taken for one of its own).
+
+    Raises
+    ------
+    InputError
+        Naming the session.
+    """
+    session = enclosing_session(path)
+    if session is not None:
+        raise InputError(f"{path}: {what} would go into the session folder {session}; only "
+                         "the session writes there, write it elsewhere")
+
+
+def minimum_target_seconds(band: tuple[float, float], taper: float) -> float:
+    """Shortest target (s) for a band and fades: both fades plus the stretch between them
+    that the metrics judge (at least :data:`MINIMUM_INNER_SECONDS`, or two periods of the
+    band's lowest frequency)."""
+    return 2 * taper + max(MINIMUM_INNER_SECONDS, 2.0 / band[0])
+
+
+def check_target_span(target: TimeHistory, band: tuple[float, float], taper: float) -> None:
+    """Refuse a target too short for its fades and the metrics.
+
+    Raises
+    ------
+    InputError
+        Naming the target's length and what it needs.
+    """
+    needed = minimum_target_seconds(band, taper)
+    if target.duration < needed:
+        raise InputError(
+            f"the target lasts {target.duration:.4g} s ({target.n_samples} samples); with fades "
+            f"of {taper:g} s at either end it needs at least {needed:.4g} s (the stretch between "
+            f"the fades must hold {needed - 2 * taper:.4g} s: two periods of the band's "
+            f"{band[0]:g} Hz, at least {MINIMUM_INNER_SECONDS:g} s)")
+
+
+def write_drive(drive: TimeHistory, path: str | os.PathLike[str], model: RigModel) -> Path:
+    """Write a drive file and check the file, as it reads back, against the rig's limits.
+
+    RPC III (``.drv .rsp .tim .rpc``) is written as the controller plays it: 16-bit integers
+    with a full scale of the rig's stroke, TIME_TYPE DRIVE. Quantising adds a step of up to
+    half a count, and the limits hold for what the rig plays, so they are checked on the
+    written file before it takes the place of ``path``; other formats likewise.
+
+    Raises
+    ------
+    DriveLimitError
+        If the written file leaves the rig's stroke, velocity or acceleration; nothing is
+        written then.
+    drivefiles.DriveFileError
+        If the format cannot carry the drive.
+    """
+    from rigdrive.inverse import check_limits
+
+    target = Path(path)
+    extension = target.suffix.lower()
+    writer = drivefiles.WRITERS.get(extension)
+    if writer is None:
+        raise InputError(f"{target}: cannot write {target.suffix!r} drive files; writable: "
+                         f"{', '.join(sorted(drivefiles.WRITERS))}")
+    options = {}
+    if extension in RPC3_DRIVE_EXTENSIONS:
+        options = {"full_scale": model.rig.stroke, "time_type": "DRIVE"}
+    with atomic_path(target) as temporary:
+        writer(drive, temporary, **options)
+        stored = drivefiles.READERS[extension](temporary)
+        violations = check_limits(stored, model)
+        if violations:
+            raise DriveLimitError(
+                f"{target}: the drive as written ({target.suffix} quantises it) exceeds the "
+                "rig's limits: " + "; ".join(map(str, violations)))
+    return target
