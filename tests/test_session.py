@@ -6,7 +6,10 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import os
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -14,8 +17,8 @@ import pytest
 
 import drivefiles
 from drivefiles import TimeHistory
-from rig_models import RigModel
-from rigdrive.errors import InputError, SessionError
+from rig_models import ModelFileError, RigModel
+from rigdrive.errors import DriveLimitError, InputError, SessionError, SessionLockedError
 from rigdrive.iteration import DriveIteration, IterationSettings
 from rigdrive.rigs import SimulatedRig
 from rigdrive.session import MANIFEST, Session, model_digest, stored_values
@@ -30,6 +33,12 @@ def file_sha256(path: Path) -> str:
 
 def manifest_bytes(folder: Path) -> bytes:
     return (folder / MANIFEST).read_bytes()
+
+
+def snapshot(folder: Path) -> dict[str, str]:
+    """Every file and folder under ``folder``: relative path -> sha256 (folders: "")."""
+    return {str(p.relative_to(folder)): file_sha256(p) if p.is_file() else ""
+            for p in sorted(folder.rglob("*"))}
 
 
 def hand_response(session: Session, truth: RigModel, folder: Path) -> TimeHistory:
@@ -369,3 +378,383 @@ def test_export_writes_the_best_drive_as_csv_and_rpc(converged_session_folder: P
     step = session.model.rig.stroke / 32767  # 16-bit integers, full scale = stroke
     np.testing.assert_allclose(exported.values, drive.values, rtol=0, atol=step)
     assert np.abs(exported.values - drive.values).max() > 0  # it is quantised
+
+
+def test_export_rechecks_the_limits_of_a_drive_edited_with_its_checksum(
+        converged_session_folder: Path, tmp_path: Path) -> None:
+    folder = tmp_path / "session"
+    shutil.copytree(converged_session_folder, folder)
+    session = Session.open(folder)
+    best = session.best_iteration
+    assert best is not None
+    name = session.entries[best].drive
+    louder = session.drive(best).with_values(session.drive(best).values * 3.0)
+    drivefiles.write_rpc3(louder, folder / name, floating_point=True, time_type="DRIVE",
+                          full_scale=1.0)
+    manifest = json.loads(manifest_bytes(folder))
+    manifest["files"][name] = file_sha256(folder / name)
+    (folder / MANIFEST).write_text(json.dumps(manifest))
+    edited = Session.open(folder)  # the checksum fits: only the limits can tell
+    output = tmp_path / "best.drv"
+    with pytest.raises(DriveLimitError, match=f"iteration {best} exceeds the limits"):
+        edited.export(output)
+    assert not output.exists() and list(tmp_path.iterdir()) == [folder]
+
+
+def test_export_never_writes_into_a_session_folder(converged_session_folder: Path,
+                                                   fresh: Path) -> None:
+    session = Session.open(converged_session_folder)
+    before = snapshot(converged_session_folder), snapshot(fresh)
+    for output in (converged_session_folder / "best.drv",
+                   converged_session_folder / "iter_000" / "drive.csv",
+                   fresh / "target.csv", fresh / "sub" / "best.csv"):
+        with pytest.raises(InputError, match="session folder"):
+            session.export(output)
+    assert (snapshot(converged_session_folder), snapshot(fresh)) == before
+
+
+def test_write_drive_checks_the_limits_on_the_quantised_file(nominal: RigModel,
+                                                             tmp_path: Path) -> None:
+    """Issue 11's stroke typed in mm: with a full scale of +-125 m a count is 3.8 mm, and
+    the quantised drive's pan acceleration is far over the limit although the drive is not."""
+    from rigdrive.guards import write_drive
+    from rigdrive.inverse import check_limits
+
+    wide = dataclasses.replace(nominal, rig=dataclasses.replace(nominal.rig, stroke=125.0))
+    fs = nominal.rig.sample_rate
+    t = np.arange(round(20 * fs)) / fs
+    drive = TimeHistory(np.tile(0.02 * np.sin(2 * np.pi * 0.7 * t), (4, 1)), fs,
+                        ("drive_FL", "drive_FR", "drive_RL", "drive_RR"), ("m",) * 4)
+    assert not check_limits(drive, wide)  # as computed it is inside the limits
+    with pytest.raises(DriveLimitError, match=r"as written .*\|acceleration\|"):
+        write_drive(drive, tmp_path / "drive.drv", wide)
+    assert list(tmp_path.iterdir()) == []
+    write_drive(drive, tmp_path / "drive.drv", nominal)  # +-125 mm: 3.8 um a count is fine
+    assert not check_limits(drivefiles.read(tmp_path / "drive.drv"), nominal)
+
+
+# -- what is stored is what the loop works on ------------------------------------------------
+
+def test_a_response_is_stored_as_float32_and_the_loop_works_on_what_is_stored(
+        fresh_folder: Path, response_zero: TimeHistory, tmp_path: Path) -> None:
+    results = []
+    for name, response in (("as measured", response_zero),
+                           ("as stored", stored_values(response_zero))):
+        folder = tmp_path / name
+        shutil.copytree(fresh_folder, folder)
+        session = Session.open(folder)
+        session.step(response, iteration=0)
+        stored = drivefiles.read(folder / "iter_000" / "response.rsp")
+        np.testing.assert_array_equal(stored.values, response.values.astype(np.float32))
+        results.append((session.drive(1).values, session.entries[0].metrics))
+    np.testing.assert_array_equal(results[0][0], results[1][0])
+    assert results[0][1] == results[1][1]
+
+
+# -- one writer at a time --------------------------------------------------------------------
+
+def test_a_second_writer_is_refused_naming_the_holder(fresh: Path,
+                                                      response_zero: TimeHistory) -> None:
+    before = snapshot(fresh)
+    other = Session.open(fresh)
+    with Session.open_for_writing(fresh) as holder:
+        assert (fresh / ".rigdrive.lock").is_file()
+        for attempt in (lambda: other.step(response_zero, iteration=0),
+                        lambda: other.set_max_iterations(5),
+                        lambda: other.run(SimulatedRig(holder.model, seed=0))):
+            with pytest.raises(SessionLockedError, match=rf"being written by pid {os.getpid()} "):
+                attempt()
+        with pytest.raises(SessionLockedError):
+            with Session.open_for_writing(fresh):
+                pass
+    assert snapshot(fresh) == before  # the lock file goes with its holder
+    other.set_max_iterations(5)  # and the session is free again
+
+
+def test_a_killed_holder_never_blocks_the_next_writer(fresh: Path) -> None:
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import sys, time\n"
+         "from pathlib import Path\n"
+         "from rigdrive.session import SessionLock\n"
+         "SessionLock(Path(sys.argv[1])).acquire()\n"
+         "print('locked', flush=True)\n"
+         "time.sleep(600)\n", str(fresh)],
+        stdout=subprocess.PIPE, text=True, cwd=Path(__file__).resolve().parents[1])
+    try:
+        assert holder.stdout is not None and holder.stdout.readline() == "locked\n"
+        with pytest.raises(SessionLockedError, match=rf"pid {holder.pid} on "):
+            Session.open(fresh).set_max_iterations(5)
+    finally:
+        holder.kill()
+        holder.wait(timeout=30)
+        assert holder.stdout is not None
+        holder.stdout.close()
+    assert (fresh / ".rigdrive.lock").is_file()  # left behind by the killed holder
+    Session.open(fresh).set_max_iterations(5)
+    assert Session.open(fresh).settings.max_iterations == 5
+    assert not (fresh / ".rigdrive.lock").exists()
+
+
+def test_a_writer_whose_session_changed_since_it_opened_is_refused(fresh: Path) -> None:
+    first, second = Session.open(fresh), Session.open(fresh)
+    second.set_max_iterations(5)
+    with pytest.raises(SessionError, match="changed on disk since it was opened"):
+        first.set_max_iterations(6)
+    assert Session.open(fresh).settings.max_iterations == 5
+
+
+def test_stale_temporary_files_are_removed_when_a_writer_opens(fresh: Path) -> None:
+    stale = [fresh / ".manifest.json.x1y2.part", fresh / "iter_000" / ".drive.drv.abc.part"]
+    for file in stale:
+        file.write_bytes(b"half a file")
+    Session.open(fresh)  # a reader leaves them: a writer may be at work
+    assert all(file.exists() for file in stale)
+    with Session.open_for_writing(fresh):
+        pass
+    assert not any(file.exists() for file in stale)
+
+
+# -- responses that say nothing new ----------------------------------------------------------
+
+def test_the_same_response_without_its_pan_channels_is_refused(
+        stepped_once_folder: Path, tmp_path: Path) -> None:
+    folder = tmp_path / "session"
+    shutil.copytree(stepped_once_folder, folder)
+    old = Session.open(folder).response(0)
+    assert old is not None
+    accelerations_only = old.select([n for n in old.names if n.startswith("acc_")])
+    _refused(folder, accelerations_only, SessionError, "the one of iteration 0 again")
+
+
+def test_the_target_as_response_is_refused(fresh: Path, target: TimeHistory) -> None:
+    _refused(fresh, target, SessionError, "control channels are the target's")
+    _refused(fresh, target.select(["acc_z_FL", "acc_z_FR", "acc_z_RL", "acc_z_RR"]),
+             SessionError, "the target's")
+
+
+# -- creating: everything checked before anything is written ---------------------------------
+
+@pytest.mark.parametrize(("what", "match"), [
+    ("5 s target", "needs at least 6 s"),
+    ("taper of half the target", "needs at least"),
+    ("dead control channel", "acc_z_RL"),
+    ("band above the rig's Nyquist", "Nyquist"),
+])
+def test_create_refuses_what_cannot_iterate_and_writes_nothing(
+        tmp_path: Path, nominal: RigModel, target: TimeHistory, what: str, match: str) -> None:
+    settings = SETTINGS
+    given = target
+    if what == "5 s target":
+        given = target.with_values(target.values[:, :round(5 * target.fs)])
+    elif what == "taper of half the target":
+        settings = dataclasses.replace(SETTINGS, taper=target.duration / 2)
+    elif what == "dead control channel":
+        values = np.array(target.values)
+        values[target.index("acc_z_RL")] = 0.3
+        given = target.with_values(values)
+    else:
+        settings = dataclasses.replace(SETTINGS, band=(0.5, 400.0))
+    folder = tmp_path / "new"
+    with pytest.raises(InputError, match=match):
+        Session.create(folder, nominal, given, settings)
+    assert not folder.exists()
+    existing = tmp_path / "existing"
+    existing.mkdir()
+    (existing / "notes.txt").write_text("mine")
+    with pytest.raises(InputError, match=match):
+        Session.create(existing, nominal, given, settings)
+    assert snapshot(existing) == {"notes.txt": file_sha256(existing / "notes.txt")}
+
+
+@pytest.mark.parametrize(("changes", "match"), [
+    ({"basquin_slope": 0.0}, "basquin_slope"),
+    ({"basquin_slope": float("inf")}, "basquin_slope"),
+    ({"taper": float("nan")}, "taper"),
+])
+def test_settings_strict_json_cannot_hold_are_refused(changes: dict[str, float],
+                                                       match: str) -> None:
+    with pytest.raises(InputError, match=match):
+        IterationSettings(**changes)  # type: ignore[arg-type]
+
+
+# -- damaged manifests: one named error, never a traceback -----------------------------------
+
+def _edit(manifest: dict[str, object], path: str, value: object) -> None:
+    keys = path.split(".")
+    node: object = manifest
+    for key in keys[:-1]:
+        node = node[int(key)] if isinstance(node, list) else node[key]  # type: ignore[index]
+    last = keys[-1]
+    if isinstance(node, list):
+        node[int(last)] = value
+    elif value is _DELETE:
+        del node[last]  # type: ignore[attr-defined]
+    else:
+        node[last] = value  # type: ignore[index]
+
+
+_DELETE = object()
+DAMAGED = [
+    ("iterations a string", "iterations", "abc", "'iterations' must be a non-empty list"),
+    ("iterations empty", "iterations", [], "'iterations' must be a non-empty list"),
+    ("an iteration a number", "iterations.0", 3, "'iterations[0]' must be an object"),
+    ("unknown key", "iterations.0.colour", "red", "unknown keys ['colour']"),
+    ("iteration number wrong", "iterations.0.iteration", 4, "iteration must be 0"),
+    ("best iteration 99", "best_iteration", 99, "'best_iteration' is 99"),
+    ("best iteration -1", "best_iteration", -1, "'best_iteration' is -1"),
+    ("best iteration unmeasured", "best_iteration", 1, "no measured iteration"),
+    ("best iteration text", "best_iteration", "0", "'best_iteration' is '0'"),
+    ("state unknown", "state", "done", "'state' is 'done'"),
+    ("state not fitting", "state", "converged", "does not fit the last iteration"),
+    ("file outside", "files.../outside.drv", "0" * 64, "outside the session folder"),
+    ("absolute file", "files./etc/passwd", "0" * 64, "outside the session folder"),
+    ("checksum not hex", "files.target.rsp", "x", "no sha256"),
+    ("drive not registered", "iterations.1.drive", "../../drive.drv", "registered file"),
+    ("metrics missing", "iterations.0.metrics", None, "metrics must hold"),
+    ("metrics text", "iterations.0.metrics.acc_z_FL.rms_error", "0.1", "metrics must hold"),
+    ("settings text", "settings.max_iterations", "ten", "'settings' are invalid"),
+    ("settings missing", "settings.band", _DELETE, "'settings' are invalid"),
+    ("gain scale zero", "iterations.1.gain_scale", 0, "gain_scale"),
+    ("base in the future", "iterations.1.base", 1, "base must be an earlier iteration"),
+    ("target fs", "target.fs", -1, "'target' must name"),
+    ("model raised", "model.data.rig.max_velocity", 2.0, "not the one the session started"),
+    ("model damaged", "model.data.chassis.mass", -1.0, "'chassis.mass'"),
+]
+
+
+@pytest.mark.parametrize(("what", "path", "value", "match"), DAMAGED,
+                         ids=[case[0] for case in DAMAGED])
+def test_a_damaged_manifest_is_one_named_error(stepped_once_folder: Path, tmp_path: Path,
+                                               what: str, path: str, value: object,
+                                               match: str) -> None:
+    folder = tmp_path / "session"
+    shutil.copytree(stepped_once_folder, folder)
+    manifest = json.loads(manifest_bytes(folder))
+    if path.startswith("files."):
+        manifest["files"][path[len("files."):]] = value
+    elif what == "model damaged":
+        manifest["model"]["data"]["chassis"]["mass"] = value
+        manifest["model"]["data_sha256"] = model_digest(manifest["model"]["data"])
+    else:
+        _edit(manifest, path, value)
+    (folder / MANIFEST).write_text(json.dumps(manifest))
+    with pytest.raises((SessionError, ModelFileError)) as caught:
+        Session.open(folder)
+    assert match in str(caught.value) and "\n" not in str(caught.value)
+
+
+def test_infinity_in_a_manifest_is_not_json(fresh: Path) -> None:
+    text = manifest_bytes(fresh).decode().replace('"basquin_slope": 5.0',
+                                                  '"basquin_slope": Infinity')
+    (fresh / MANIFEST).write_text(text)
+    with pytest.raises(SessionError, match="corrupt manifest.*Infinity"):
+        Session.open(fresh)
+
+
+def test_a_file_linked_out_of_the_folder_is_refused(fresh: Path, tmp_path: Path) -> None:
+    drive = fresh / "iter_000" / "drive.drv"
+    outside = tmp_path / "elsewhere.drv"
+    shutil.move(drive, outside)
+    drive.symlink_to(outside)  # same bytes, same checksum: but not the session's file
+    with pytest.raises(SessionError, match="outside the session folder"):
+        Session.open(fresh)
+
+
+# -- a measured response is never thrown away ------------------------------------------------
+
+class CountingRig(SimulatedRig):
+    """The truth rig, counting its runs."""
+
+    plays = 0
+
+    def play(self, drive: TimeHistory) -> TimeHistory:
+        self.plays += 1
+        return super().play(drive)
+
+
+def test_a_response_whose_step_fails_is_kept_and_the_next_run_steps_it(
+        fresh: Path, truth: RigModel, uninterrupted: Session,
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    def interrupted(self: DriveIteration, response: TimeHistory) -> None:
+        raise KeyboardInterrupt("Ctrl-C while the next drive was computed")
+
+    before = manifest_bytes(fresh)
+    monkeypatch.setattr(DriveIteration, "record_response", interrupted)
+    rig = CountingRig(truth, seed=RIG_SEED)
+    with pytest.raises(KeyboardInterrupt):
+        Session.open(fresh).run(rig)
+    monkeypatch.undo()
+    assert rig.plays == 1 and manifest_bytes(fresh) == before
+    session = Session.open(fresh)
+    kept = session.kept_response
+    assert kept == fresh / "iter_000" / "response.rsp"
+    measured = SimulatedRig(truth, seed=RIG_SEED).play(session.drive(0))
+    np.testing.assert_array_equal(drivefiles.read(kept).values,
+                                  measured.values.astype(np.float32))
+    again = CountingRig(truth, seed=RIG_SEED)
+    session.run(again)
+    assert again.plays == len(uninterrupted.entries) - 1  # iteration 0 was not played again
+    drives, metrics = drives_and_metrics(session)
+    expected_drives, expected_metrics = drives_and_metrics(uninterrupted)
+    for got, expected in zip(drives, expected_drives, strict=True):
+        np.testing.assert_array_equal(got, expected)
+    assert metrics == expected_metrics
+
+
+def test_an_input_error_after_a_rig_run_says_where_the_response_is(
+        fresh: Path, truth: RigModel, monkeypatch: pytest.MonkeyPatch) -> None:
+    def refused(self: DriveIteration, response: TimeHistory) -> None:
+        raise InputError("something the step could not take")
+
+    monkeypatch.setattr(DriveIteration, "record_response", refused)
+    with pytest.raises(InputError, match=r"could not take; the rig's response to iteration 0 "
+                                         r"is kept in .*iter_000/response\.rsp"):
+        Session.open(fresh).run(SimulatedRig(truth, seed=RIG_SEED))
+    assert (fresh / "iter_000" / "response.rsp").is_file()
+
+
+# -- sessions written before (version 1, CSV) ------------------------------------------------
+
+def as_version_1(folder: Path) -> None:
+    """Turn a session into what rigdrive wrote before: CSV files, version 1, no hashes."""
+    manifest = json.loads(manifest_bytes(folder))
+    renamed = {}
+    for name in list(manifest["files"]):
+        csv_name = name.replace("target.rsp", "target.csv").replace(
+            "drive.drv", "drive.csv").replace("response.rsp", "response.csv")
+        drivefiles.write_csv(drivefiles.read(folder / name), folder / csv_name)
+        (folder / name).unlink()
+        renamed[name] = csv_name
+    manifest["files"] = {renamed[n]: file_sha256(folder / renamed[n]) for n in renamed}
+    manifest["version"] = 1
+    manifest["target"]["file"] = "target.csv"
+    del manifest["target"]["checksum"], manifest["model"]["data_sha256"]
+    for entry in manifest["iterations"]:
+        entry["drive"] = renamed[entry["drive"]]
+        if entry.get("response"):
+            entry["response"] = renamed[entry["response"]]
+        entry.pop("response_checksum", None)
+    (folder / MANIFEST).write_text(json.dumps(manifest, indent=1))
+
+
+def test_a_csv_session_of_version_1_opens_and_steps_like_a_new_one(
+        stepped_once_folder: Path, tmp_path: Path, truth: RigModel) -> None:
+    old, new = tmp_path / "old", tmp_path / "new"
+    shutil.copytree(stepped_once_folder, old)
+    shutil.copytree(stepped_once_folder, new)
+    as_version_1(old)
+    assert sorted(p.name for p in old.rglob("*.csv")) == [
+        "drive.csv", "drive.csv", "response.csv", "target.csv"]
+    results = []
+    for folder in (old, new):
+        session = Session.open(folder)
+        assert session.current.iteration == 1
+        session.step(hand_response(session, truth, folder.parent), iteration=1)
+        results.append(Session.open(folder))
+    old_session, new_session = results
+    assert old_session.manifest["version"] == 2
+    assert "iter_000/response.csv" in old_session.manifest["files"]  # kept as it was
+    assert "iter_001/response.rsp" in old_session.manifest["files"]  # new files: RPC III
+    for k in range(len(new_session.entries)):
+        np.testing.assert_array_equal(old_session.drive(k).values, new_session.drive(k).values)
+    assert old_session.entries[1].metrics == new_session.entries[1].metrics
