@@ -14,7 +14,7 @@ import click
               help="Length of the merry-go-round target in s.")
 @click.option("--compare/--no-compare", default=True, show_default=True,
               help="Also run the classic FRF method and the paper's loop on the same rig.")
-@click.option("--max-iter", type=int, default=10, show_default=True)
+@click.option("--max-iter", type=click.IntRange(1, 100), default=10, show_default=True)
 def demo(out: Path | None, duration: float, compare: bool, max_iter: int) -> None:
     """Make a merry-go-round target on a rig the model gets 10-20 % wrong, invert it with the
     shipped model and iterate on that rig until it reproduces the target."""
@@ -22,7 +22,15 @@ def demo(out: Path | None, duration: float, compare: bool, max_iter: int) -> Non
 
     from rigdrive.cli._common import metrics_table, table
     from rigdrive.demo import DEFAULT_OUT, RIG_ERRORS, run_demo
+    from rigdrive.guards import minimum_target_seconds
+    from rigdrive.iteration import IterationSettings
 
+    # Checked here: the demo empties its folder before it makes the target.
+    defaults = IterationSettings()
+    shortest = minimum_target_seconds(defaults.band, defaults.taper)
+    if not shortest <= duration <= 3600:
+        raise click.BadParameter(f"{duration:g} s: the demo's target lasts {shortest:g} s to "
+                                 "1 h", param_hint="'--duration'")
     target_dir = out or DEFAULT_OUT
     click.echo("rig the demo iterates on: the shipped model with "
                + ", ".join(f"{k.replace('_', ' ')} x{v:g}" for k, v in RIG_ERRORS.items()))
