@@ -512,8 +512,8 @@ class Session:
             if self.state != "awaiting_response":
                 raise SessionError(f"{self.path}: the session has {self.state}: {self.verdict}")
             if limit <= self.current.iteration:
-                raise SessionError(f"{self.path}: {self.current.iteration} runs are made "
-                                   f"already; the limit must exceed that, got {limit}")
+                raise SessionError(f"{self.path}: runs made so far: {self.current.iteration}; "
+                                   f"the limit must exceed that, got {limit}")
             settings = dict(self._manifest["settings"], max_iterations=limit)
             IterationSettings.from_dict(settings)
             self._manifest["settings"] = settings

@@ -647,7 +647,7 @@ def test_infinity_in_a_manifest_is_not_json(fresh: Path) -> None:
     text = manifest_bytes(fresh).decode().replace('"basquin_slope": 5.0',
                                                   '"basquin_slope": Infinity')
     (fresh / MANIFEST).write_text(text)
-    with pytest.raises(SessionError, match="corrupt manifest.*Infinity"):
+    with pytest.raises(SessionError, match=r"corrupt manifest.*Infinity"):
         Session.open(fresh)
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import click
 
@@ -32,17 +33,23 @@ def demo(out: Path | None, duration: float, compare: bool, max_iter: int) -> Non
         raise click.BadParameter(f"{duration:g} s: the demo's target lasts {shortest:g} s to "
                                  "1 h", param_hint="'--duration'")
     target_dir = out or DEFAULT_OUT
-    click.echo("rig the demo iterates on: the shipped model with "
-               + ", ".join(f"{k.replace('_', ' ')} x{v:g}" for k, v in RIG_ERRORS.items()))
-    bar = tqdm(desc="rig runs", unit="run", leave=False)
+    bars: list[Any] = []  # made at the first rig run: a refused --out prints nothing
 
     def on_step(method: str, iteration: int, error: float) -> None:
-        bar.update(1)
-        bar.write(f"{method:>12}  iteration {iteration}: max RMS error {error:.2%}")
+        if not bars:
+            click.echo("rig the demo iterates on: the shipped model with "
+                       + ", ".join(f"{k.replace('_', ' ')} x{v:g}"
+                                   for k, v in RIG_ERRORS.items()))
+            bars.append(tqdm(desc="rig runs", unit="run", leave=False))
+        bars[0].update(1)
+        bars[0].write(f"{method:>12}  iteration {iteration}: max RMS error {error:.2%}")
 
-    result = run_demo(target_dir, duration=duration, compare=compare, max_iterations=max_iter,
-                      on_step=on_step)
-    bar.close()
+    try:
+        result = run_demo(target_dir, duration=duration, compare=compare,
+                          max_iterations=max_iter, on_step=on_step)
+    finally:
+        for bar in bars:
+            bar.close()
     session = result.session
     channels = [c for c in session.target().names if c.startswith("acc_z")]
     click.echo("\nlift-off in the target: "

@@ -132,8 +132,8 @@ def run(directory: Path, rig_kind: str, sim_model: str | None, seed: int | None,
             raise SessionError(f"{directory}: the session has {opened.state}: "
                                f"{opened.verdict}")
         if max_iter is not None and max_iter <= opened.current.iteration:
-            raise InputError(f"--max-iter {max_iter}: {opened.current.iteration} runs are made "
-                             "already; the limit must exceed that")
+            raise InputError(f"--max-iter {max_iter}: runs made so far: "
+                             f"{opened.current.iteration}; the limit must exceed that")
         rig = _make_rig(opened, rig_kind, sim_model, seed, interface, channel, bitrate)
         if max_iter is not None:
             opened.set_max_iterations(max_iter)
