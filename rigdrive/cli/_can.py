@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 from pathlib import Path
+from typing import Any
 
 import click
 
@@ -68,7 +69,26 @@ def stream(drive_path: Path, model_path: str, interface: str | None, channel: st
                f"underruns {result.underruns}, retries {result.retries}, "
                f"worst lateness {1e3 * result.worst_lateness:.1f} ms", err=True)
     if record_path is not None:
+        _write_record(response, record_path)
+
+
+def _write_record(response: Any, record_path: Path) -> None:
+    """Write the recorded response; if that fails now (a full disk), keep it in the system's
+    temporary folder rather than lose a rig run."""
+    import tempfile
+    import time
+
+    import drivefiles
+    from rigdrive.errors import InputError, describe_error
+
+    try:
         drivefiles.write(response, record_path)
+    except (OSError, drivefiles.DriveFileError) as exc:
+        stamp = time.strftime("%Y%m%dT%H%M%S")
+        kept = Path(tempfile.gettempdir()) / f"rigdrive-response-{stamp}.rsp"
+        drivefiles.write_rpc3(response, kept, floating_point=True, allow_any_rate=True)
+        raise InputError(f"--record: the response could not be written "
+                         f"({describe_error(exc)}); it is kept in {kept}") from exc
 
 
 def _check_outputs(drive_path: Path, model_path: str, log_path: Path | None,

@@ -496,3 +496,38 @@ def test_the_fuzz_source_itself_is_accepted(fuzz_source: Path, run_cli: RunCli) 
     assert code == 0, err
     # The models the cases edit load unedited: the edits are what makes them bad.
     model_from_dict(tomllib.loads(SHIPPED.read_text()), "shipped")
+
+
+# -- a measured response is never thrown away -----------------------------------------------
+
+def test_a_stream_whose_record_cannot_be_written_keeps_the_response(
+        run_cli: RunCli, nominal: RigModel, tmp_path: Path,
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    import tempfile
+
+    fs = nominal.rig.sample_rate
+    t = np.arange(round(0.5 * fs)) / fs
+    values = 0.002 * np.sin(2 * np.pi * 3 * t) * np.sin(np.pi * t / t[-1]) ** 2
+    drive = drivefiles.write_csv(
+        TimeHistory(np.tile(values, (4, 1)), fs, ("drive_FL", "drive_FR", "drive_RL",
+                                                  "drive_RR"), ("m",) * 4),
+        tmp_path / "drive.csv")
+    kept_in = tmp_path / "tmp"
+    kept_in.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(kept_in))
+
+    def full_disk(history: TimeHistory, path: Path, **options: object) -> Path:
+        raise OSError(28, "No space left on device", str(path))
+
+    monkeypatch.setattr(drivefiles, "write", full_disk)
+    code, _, err = run_cli(["stream", str(drive), "--model", "mid_size_tractor",
+                            "--interface", "virtual", "--channel", "bad-input-record",
+                            "--record", str(tmp_path / "response.csv"), "--seed", "1"])
+    assert code == 2 and "Traceback" not in err
+    assert err.rstrip().splitlines()[-1].startswith(
+        f"rigdrive: error: --record: the response could not be written ({tmp_path}/response.csv:"
+        " No space left on device); it is kept in ")
+    (kept,) = kept_in.iterdir()
+    response = drivefiles.read(kept)
+    assert response.n_samples == round(0.5 * fs) and "acc_z_FL" in response.names
+    assert not (tmp_path / "response.csv").exists()
