@@ -198,3 +198,44 @@ def test_rigdrive_help_lists_every_command() -> None:
     listed = {line.split()[0] for line in completed.stdout.splitlines()
               if line.startswith("  ") and line.split()}
     assert set(COMMANDS) <= listed
+
+
+def test_a_run_interrupted_after_the_rig_keeps_the_response_and_the_next_run_steps_it(
+        run_cli: RunCli, started: Path, monkeypatch: pytest.MonkeyPatch,
+        caplog: pytest.LogCaptureFixture) -> None:
+    from rigdrive.iteration import DriveIteration
+
+    def interrupted(self: DriveIteration, response: TimeHistory) -> None:
+        raise KeyboardInterrupt
+
+    manifest = (started / "manifest.json").read_bytes()
+    monkeypatch.setattr(DriveIteration, "record_response", interrupted)
+    code, _, err = run_cli(["session", "run", str(started), "--seed", str(RIG_SEED)])
+    monkeypatch.undo()
+    assert code == 130 and err.rstrip().endswith("Aborted."), err
+    assert (started / "manifest.json").read_bytes() == manifest
+    kept = started / "iter_000" / "response.rsp"
+    assert f"is kept in {kept}" in caplog.text
+    code, out, err = run_cli(["session", "status", str(started)])
+    assert code == 0, err
+    assert f"a response measured but not stepped: {kept}" in out
+    code, out, err = run_cli(["session", "run", str(started), "--seed", str(RIG_SEED)])
+    assert code == 0, err
+    assert "measured before an interruption" in caplog.text
+    status = json.loads(run_cli(["session", "status", str(started), "--json"])[1])
+    assert [s["iteration"] for s in status] == [0, 1]
+    manifest_now = json.loads((started / "manifest.json").read_text())
+    assert "kept from an interrupted run" in manifest_now["iterations"][0]["response_source"]
+
+
+def test_two_writers_at_once_the_second_names_the_first(run_cli: RunCli, started: Path,
+                                                        truth: RigModel,
+                                                        tmp_path: Path) -> None:
+    from rigdrive.session import Session
+
+    response = play_to_file(truth, started / "iter_000" / "drive.drv", tmp_path / "r.csv")
+    with Session.open_for_writing(started):
+        code, _, err = run_cli(["session", "step", str(started), "--response", str(response)])
+        assert_one_error_line(code, err, "being written by pid", "wait until it has finished")
+    code, _, err = run_cli(["session", "step", str(started), "--response", str(response)])
+    assert code == 0, err
