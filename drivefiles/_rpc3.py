@@ -307,7 +307,8 @@ def nice_full_scale(peak: float) -> float:
     """
     if not peak > 0:
         return 1.0
-    decade = 10.0 ** math.floor(math.log10(peak))
+    # A subnormal peak's decade underflows to 0: the smallest normal decade covers it.
+    decade = 10.0 ** max(math.floor(math.log10(peak)), -307)
     # The last mantissa is 10, so a candidate always exists.
     return next(m * decade for m in _NICE_MANTISSAS if m * decade >= peak)
 
