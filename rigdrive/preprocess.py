@@ -14,7 +14,7 @@ from __future__ import annotations
 import math
 import os
 import tomllib
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from fractions import Fraction
 from pathlib import Path
@@ -388,6 +388,9 @@ def resample(history: TimeHistory, fs: float) -> tuple[TimeHistory, str]:
     if fs == history.fs:
         return history, f"kept {history.fs:g} Hz (no resampling needed)"
     ratio = fs / history.fs
+    if not 1 / MAX_DENOMINATOR <= ratio <= MAX_DENOMINATOR:  # a damaged DELTA_T, not a rate
+        raise InputError(f"cannot resample from {history.fs:g} Hz to {fs:g} Hz: a factor of "
+                         f"{ratio:.3g} is no resampling (is the file's sample rate right?)")
     factor = Fraction(ratio).limit_denominator(MAX_DENOMINATOR)
     if abs(float(factor) - ratio) > RATIO_TOLERANCE * ratio:
         raise InputError(
@@ -652,17 +655,77 @@ def load_drive(path: str | os.PathLike[str], *, fs: float | None = None,
             DataReport(tuple(notes), tuple(warnings)))
 
 
+#: Units a drive can be written in, with their factor from m.
+DRIVE_UNITS = {"m": 1.0, "mm": 1e3}
+
+
+def drive_output_paths(path: str | os.PathLike[str], names: Sequence[str]) -> list[Path]:
+    """The files :func:`write_drive` writes for ``path``: one DAC file per channel for a
+    ``.dac`` name, a ``{channel}`` pattern or a folder (:func:`drivefiles.dac_paths`), else
+    ``path`` itself."""
+    target = Path(path)
+    if (target.suffix.lower() == ".dac" or not target.suffix
+            or os.fspath(path).endswith(("/", os.sep)) or target.is_dir()):
+        return drivefiles.dac_paths(path, names)
+    return [target]
+
+
+def check_drive_output(path: str | os.PathLike[str], *, names: Sequence[str] | None = None,
+                       inputs: Iterable[str | os.PathLike[str] | None] = (),
+                       what: str = "the drive") -> list[Path]:
+    """Check, before any work, that a drive can be written at ``path``: every file it makes
+    can be written (format, folder), none is one of ``inputs``, none lies in a session folder.
+
+    Parameters
+    ----------
+    path
+        As :func:`write_drive`.
+    names
+        The drive's channels (they name DAC files); default ``drive_FL`` ... ``drive_RR``.
+    inputs
+        Files the command reads: never written over.
+    what
+        The output's role, named in messages.
+
+    Returns
+    -------
+    list of Path
+        The files the drive will be written to.
+
+    Raises
+    ------
+    InputError
+        Naming the file and what is wrong with it.
+    """
+    from rigdrive.guards import check_output_path, refuse_overwrite, refuse_session_output
+    from rigdrive.inverse import DRIVE_CHANNELS
+
+    inputs = list(inputs)
+    try:
+        paths = drive_output_paths(path, DRIVE_CHANNELS if names is None else names)
+    except drivefiles.DriveFileError as exc:
+        raise InputError(str(exc)) from None
+    for file in paths:
+        refuse_overwrite(file, inputs, what)
+        check_output_path(file, what=what, extensions=drivefiles.WRITERS)
+        refuse_session_output(file, what)
+    return paths
+
+
 def write_drive(drive: TimeHistory, path: str | os.PathLike[str], *,
-                full_scale: float | Sequence[float] | None, model: RigModel | None = None,
-                rate: float | None = None, allow_any_rate: bool = False,
-                unit: str = "m") -> tuple[list[Path], TimeHistory]:
+                full_scale: float | Sequence[float] | None = None,
+                model: RigModel | None = None, rate: float | None = None,
+                allow_any_rate: bool = False, unit: str = "m",
+                inputs: Iterable[str | os.PathLike[str] | None] = ()
+                ) -> tuple[list[Path], TimeHistory]:
     """Write a drive as its controller plays it: the one writer of drives.
 
-    RPC III (``.drv .rsp .tim .rpc``) as TIME_TYPE DRIVE with ``full_scale``; DAC as one
-    file per channel (:func:`drivefiles.write_dac_channels`); CSV as it is. The drive is
-    resampled first when ``rate`` is given, and, with a ``model``, its limits are checked on
-    the samples the file will hold (after resampling and 16-bit quantisation): nothing over
-    a limit is written.
+    RPC III (``.drv .rsp .tim .rpc``) as TIME_TYPE DRIVE, 16 bits of ``full_scale``; DAC as
+    one file per channel (:func:`drive_output_paths`); CSV as it is. The drive is resampled
+    first when ``rate`` is given. Every file is written under a temporary name and read back;
+    with a ``model``, the limits are checked on the drive as read back (resampled, quantised,
+    converted from ``unit``), and only a drive inside them takes the place of ``path``:
+    nothing over a limit, nothing half-way, nothing over an input is written.
 
     Parameters
     ----------
@@ -671,8 +734,8 @@ def write_drive(drive: TimeHistory, path: str | os.PathLike[str], *,
     path
         The file (for DAC a folder, a ``{channel}`` pattern or ``x.dac``).
     full_scale
-        RPC III full scale in m, one or one per channel (the rig's stroke); None: each
-        channel's peak rounded up to a nice number.
+        RPC III full scale in m, one or one per channel; None: the model's stroke, without a
+        model each channel's peak rounded up to a nice number.
     model
         The rig whose limits the written drive must keep; None: not checked.
     rate
@@ -681,11 +744,13 @@ def write_drive(drive: TimeHistory, path: str | os.PathLike[str], *,
         Write RPC III at rates an MTS controller does not play.
     unit
         ``"m"`` or ``"mm"`` (for controllers that want millimetres).
+    inputs
+        Files the command read: refused as outputs.
 
     Returns
     -------
     list of Path, TimeHistory
-        The written files and the drive as written (in m, at its written rate).
+        The written files and the drive as they read back (in m, at the written rate).
 
     Raises
     ------
@@ -693,49 +758,56 @@ def write_drive(drive: TimeHistory, path: str | os.PathLike[str], *,
         If an RPC III drive's rate is not an MTS rate (naming ``--rate`` and
         ``--allow-any-rate``).
     DriveLimitError
-        If the drive as written leaves the rig's limits.
+        If the drive as written leaves the rig's limits (nothing is written).
     InputError
-        If ``unit`` is not m or mm, or the rate cannot be resampled to.
+        If ``unit`` is not m or mm, the rate cannot be resampled to, or ``path`` cannot be
+        written (:func:`check_drive_output`).
     """
+    import contextlib
+
     from rigdrive.errors import DriveLimitError
     from rigdrive.inverse import check_limits
 
-    path = Path(path)
     if unit not in DRIVE_UNITS:
         raise InputError(f"drive unit must be one of {', '.join(DRIVE_UNITS)}, got {unit!r}")
+    paths = check_drive_output(path, names=drive.names, inputs=inputs)
     if rate is not None:
         drive, _ = resample(drive, rate)
-    suffix = path.suffix.lower()
-    rpc3 = suffix in drivefiles.RPC3_EXTENSIONS
-    if rpc3 and not allow_any_rate and not any(
+    suffix = paths[0].suffix.lower()
+    if suffix in drivefiles.RPC3_EXTENSIONS and not allow_any_rate and not any(
             math.isclose(drive.fs, r, rel_tol=1e-9) for r in drivefiles.MTS_SAMPLE_RATES):
         raise drivefiles.SampleRateError(
             f"{path}: {drive.fs:g} Hz is not a rate an MTS controller plays ("
             f"{', '.join(f'{r:g}' for r in drivefiles.MTS_SAMPLE_RATES)} Hz): resample the "
             f"drive (--rate HZ) or write it anyway (--allow-any-rate)"
         )
-    played = drivefiles.rpc3_quantised(drive, full_scale) if rpc3 else drive
-    if model is not None:
-        violations = check_limits(played, model)
-        if violations:
-            raise DriveLimitError(f"{path}: the drive as written exceeds the rig's limits: "
-                                  + "; ".join(str(v) for v in violations))
+    if full_scale is None and model is not None:
+        full_scale = model.rig.stroke
     factor = DRIVE_UNITS[unit]
     written = drive.with_values(drive.values * factor, units=(unit,) * drive.n_channels)
-    if rpc3:
-        scales = [played.meta["full_scale"][n] for n in drive.names]
-        paths = [drivefiles.write_rpc3(written, path,
-                                       full_scale=[float(x) * factor for x in scales],
-                                       time_type="DRIVE", allow_any_rate=True)]
-    elif suffix == ".dac" or not suffix or str(path).endswith(("/", os.sep)) or path.is_dir():
-        paths = drivefiles.write_dac_channels(written, path)
-    else:
-        paths = [drivefiles.write(written, path)]
+    with contextlib.ExitStack() as renames:
+        # Each file goes to a temporary name first and is renamed only when all are checked.
+        temporaries = [renames.enter_context(drivefiles.atomic_path(p)) for p in paths]
+        if suffix in drivefiles.RPC3_EXTENSIONS:
+            scales = None if full_scale is None else np.multiply(full_scale, factor).tolist()
+            drivefiles.write_rpc3(written, temporaries[0], full_scale=scales,
+                                  time_type="DRIVE", allow_any_rate=True)
+        elif suffix == ".dac":
+            for name, temporary in zip(drive.names, temporaries, strict=True):
+                drivefiles.write_dac(written.select([name]), temporary)
+        else:
+            drivefiles.WRITERS[suffix](written, temporaries[0])
+        read_back = np.vstack([drivefiles.READERS[suffix](t).values for t in temporaries])
+        played = TimeHistory(read_back / factor, drive.fs, drive.names,
+                             ("m",) * drive.n_channels, dict(drive.meta))
+        if model is not None:
+            violations = check_limits(played, model)
+            if violations:
+                raise DriveLimitError(
+                    f"{path}: the drive as written exceeds the rig's limits (checked on the "
+                    f"{suffix} file as it reads back): "
+                    + "; ".join(str(v) for v in violations))
     return paths, played
-
-
-#: Units a drive can be written in, with their factor from m.
-DRIVE_UNITS = {"m": 1.0, "mm": 1e3}
 
 
 def read_mapped(path: str | os.PathLike[str], channel_map: MapSource | None,

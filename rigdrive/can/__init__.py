@@ -29,6 +29,7 @@ from rigdrive.can._rig import (
     DEFAULT_VIRTUAL_CHANNEL,
     CanRig,
     bus_config,
+    check_log_path,
     open_bus,
     run_lockstep,
     run_node_wall_clock,
@@ -47,6 +48,7 @@ __all__ = [
     "CLASSIC", "DEFAULT_VIRTUAL_CHANNEL", "FD", "MAX_POSITION", "POSITION_SCALE", "PROFILES",
     "BusLoad", "CanRig", "Fault", "FrameCodec", "Mode", "Profile", "RigNode", "RigState",
     "StreamResult", "StreamSettings", "Streamer", "abort_on_signals", "bus_config", "bus_load",
-    "check_drive_limits", "cosine_ramp", "crc8", "frame_time_worst_case", "load_database",
+    "check_drive_limits", "check_log_path", "cosine_ramp", "crc8", "frame_time_worst_case",
+    "load_database",
     "open_bus", "run_lockstep", "run_node_wall_clock", "run_wall_clock", "simulated_node",
 ]

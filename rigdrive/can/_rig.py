@@ -241,7 +241,7 @@ class CanRig(RigBackend):
         self.bitrate = bitrate
         self.log = Path(log) if log is not None else None
         if self.log is not None:
-            _check_log_path(self.log)
+            check_log_path(self.log)
         self.fd = fd
         self.seed = seed
         base = settings or StreamSettings()
@@ -319,12 +319,19 @@ class CanRig(RigBackend):
         return TimeHistory(response, drive.fs, RESPONSE_NAMES, RESPONSE_UNITS, meta)
 
 
-def _check_log_path(path: Path) -> None:
-    """Refuse a log python-can cannot write before anything moves (not after the stream)."""
+def check_log_path(path: Path, what: str = "log") -> None:
+    """Refuse a CAN log python-can has no writer for, before anything moves (not after the
+    stream); ``what`` names the log in the message (``"--log"``).
+
+    Raises
+    ------
+    InputError
+        Naming the file and the suffixes python-can writes.
+    """
     from can.io.logger import MESSAGE_WRITERS
 
     suffixes = [x.lower() for x in path.suffixes]
     suffix = suffixes[-2] if len(suffixes) >= 2 and suffixes[-1] == ".gz" else path.suffix.lower()
     if suffix not in MESSAGE_WRITERS:
-        raise InputError(f"{path}: python-can writes no {suffix or 'suffix-less'} log; use one "
-                         f"of {', '.join(sorted(MESSAGE_WRITERS))}")
+        raise InputError(f"{path}: {what}: python-can writes no {suffix or 'suffix-less'} log; "
+                         f"use one of {', '.join(sorted(MESSAGE_WRITERS))}")

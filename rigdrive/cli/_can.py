@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 from pathlib import Path
+from typing import Any
 
 import click
 
@@ -60,8 +61,7 @@ def stream(drive_path: Path, model_path: str, interface: str | None, channel: st
     from rigdrive.cli._common import csv_read_options, echo_report
     from rigdrive.preprocess import load_drive
 
-    if record_path is not None:
-        _check_record_path(record_path)
+    _check_outputs(drive_path, model_path, log_path, record_path)
     model = load_model(model_path)
     drive, report = load_drive(drive_path, fs=model.rig.sample_rate, channel_map=channel_map,
                                units=units, **csv_read_options(csv_sep, decimal))
@@ -87,9 +87,47 @@ def stream(drive_path: Path, model_path: str, interface: str | None, channel: st
                f"{result.underruns}, retries {result.retries}, worst lateness "
                f"{1e3 * result.worst_lateness:.1f} ms", err=True)
     if record_path is not None:
-        import drivefiles
+        _write_record(response, record_path)
 
+
+def _write_record(response: Any, record_path: Path) -> None:
+    """Write the recorded response; if that fails now (a full disk), keep it in the system's
+    temporary folder rather than lose a rig run."""
+    import tempfile
+    import time
+
+    import drivefiles
+    from rigdrive.errors import InputError, describe_error
+
+    try:
         drivefiles.write(response, record_path)
+    except (OSError, drivefiles.DriveFileError) as exc:
+        stamp = time.strftime("%Y%m%dT%H%M%S")
+        kept = Path(tempfile.gettempdir()) / f"rigdrive-response-{stamp}.rsp"
+        drivefiles.write_rpc3(response, kept, floating_point=True, allow_any_rate=True)
+        raise InputError(f"--record: the response could not be written "
+                         f"({describe_error(exc)}); it is kept in {kept}") from exc
+
+
+def _check_outputs(drive_path: Path, model_path: str, log_path: Path | None,
+                   record_path: Path | None) -> None:
+    """--log and --record can be written, and overwrite no input: checked before the rig
+    moves, not after the whole drive was streamed."""
+    import drivefiles
+    from rigdrive.can import check_log_path
+    from rigdrive.errors import InputError
+    from rigdrive.guards import check_output_path, refuse_overwrite
+
+    for given, what in ((log_path, "--log"), (record_path, "--record")):
+        if given is not None:
+            refuse_overwrite(given, [drive_path, model_path], what)
+    if record_path is not None:
+        check_output_path(record_path, what="--record", extensions=drivefiles.WRITERS)
+        if log_path is not None and record_path.resolve() == log_path.resolve():
+            raise InputError(f"{record_path}: --record and --log name the same file")
+    if log_path is not None:
+        check_output_path(log_path, what="--log")
+        check_log_path(log_path, "--log")
 
 
 @click.command()
@@ -124,20 +162,3 @@ def simrig(model_path: str, interface: str | None, channel: str | None, bitrate:
                    f"{node.underruns} underruns, {node.rejected_frames} frames rejected", err=True)
     finally:
         bus.shutdown()
-
-
-def _check_record_path(path: Path) -> None:
-    """Refuse a response file that cannot be written before the rig moves, not after."""
-    import os
-
-    import drivefiles
-    from rigdrive.errors import InputError
-
-    if path.suffix.lower() not in drivefiles.WRITERS:
-        raise InputError(f"--record {path}: cannot write {path.suffix!r} files; writable: "
-                         f"{', '.join(sorted(drivefiles.WRITERS))}")
-    folder = path.parent
-    while not folder.exists() and folder != folder.parent:
-        folder = folder.parent
-    if not folder.is_dir() or not os.access(folder, os.W_OK):
-        raise InputError(f"--record {path}: the folder {folder} cannot be written")

@@ -39,16 +39,22 @@ def invert(target: Path, model_file: str, output: Path, band: tuple[float, float
     nothing is written.
     """
     from rig_models import load_model
-    from rigdrive.cli._common import csv_read_options, load_target, write_drive_file
+    from rigdrive.cli._common import csv_read_options, load_target
+    from rigdrive.guards import check_target_span
     from rigdrive.inverse import InversionSettings, Inverter
+    from rigdrive.preprocess import check_drive_output, write_drive
 
+    settings = InversionSettings((band[0], band[1]), taper)
+    inputs: list[str | Path | None] = [target, model_file, channel_map, units]
+    check_drive_output(output, inputs=inputs)
     rig_model = load_model(model_file)
     history, _ = load_target(target, rig_model, channel_map, units,
                              **csv_read_options(csv_sep, decimal))
-    result = Inverter(rig_model, InversionSettings((band[0], band[1]), taper)).invert(history)
-    paths, drive = write_drive_file(result.require_within_limits(), output, rig_model,
-                                    rate=rate, allow_any_rate=allow_any_rate,
-                                    drive_unit=drive_unit)
+    check_target_span(history, settings.band, taper)
+    result = Inverter(rig_model, settings).invert(history)
+    paths, drive = write_drive(result.require_within_limits(), output, model=rig_model,
+                               rate=rate, allow_any_rate=allow_any_rate, unit=drive_unit,
+                               inputs=inputs)
     peak = abs(drive.values).max()
     click.echo(f"wrote {', '.join(map(str, paths))}: {drive.n_channels} drives, "
                f"{drive.duration:g} s at {drive.fs:g} Hz, peak {1e3 * peak:.2f} mm of "

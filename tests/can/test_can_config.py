@@ -143,7 +143,7 @@ def test_a_node_far_behind_drops_the_debt_beyond_half_its_buffer(model, channel)
 
 @pytest.mark.parametrize(("extra", "message"), [
     (["--log", "traffic.xyz"], "python-can writes no .xyz log"),
-    (["--record", "response.xyz"], "cannot write '.xyz' files"),
+    (["--record", "response.xyz"], "cannot be written as '.xyz'"),
     (["--seed", "-1"], "-1 is not in the range"),
 ])
 def test_stream_refuses_bad_outputs_before_the_rig_moves(model, channel, make_drive,
