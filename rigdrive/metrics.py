@@ -209,11 +209,14 @@ def _checked_slope(slope: float) -> float:
     return slope
 
 
-def _rainflow_damage(signal_1d: FloatArray, slope: float) -> float:
-    """Pseudo-damage of one signal with pyLife's four-point rainflow detector."""
-    from pylife.stress.rainflow import FourPointDetector, LoopValueRecorder
+def _rainflow_cycles(signal_1d: FloatArray) -> tuple[FloatArray, FloatArray,
+                                                     npt.NDArray[np.intp], npt.NDArray[np.intp]]:
+    """Rainflow cycles of one signal (pyLife's four-point detector): range, weight (1 for a
+    closed cycle, 0.5 for a residual half cycle) and the sample index of both turning points."""
+    from pylife.stress.rainflow import FourPointDetector
+    from pylife.stress.rainflow.recorders import FullRecorder
 
-    detector = FourPointDetector(recorder=LoopValueRecorder())
+    detector = FourPointDetector(recorder=FullRecorder())
     # flush=True makes the last sample a turning point, so the final half cycle is not lost.
     detector.process(signal_1d, flush=True)
     recorder = detector.recorder
@@ -224,7 +227,19 @@ def _rainflow_damage(signal_1d: FloatArray, slope: float) -> float:
     # residual turning points (first and last sample included) as a half cycle.
     # The residue can repeat its last point; that range is 0 and adds nothing.
     residual_ranges = np.abs(np.diff(detector.residuals))
-    return float(np.sum(full_ranges**slope) + 0.5 * np.sum(residual_ranges**slope))
+    residual_index = detector.residual_index.astype(np.intp)  # pyLife returns it as float
+    return (
+        np.concatenate((full_ranges, residual_ranges)),
+        np.concatenate((np.ones(full_ranges.size), np.full(residual_ranges.size, 0.5))),
+        np.concatenate((recorder.index_from.astype(np.intp), residual_index[:-1])),
+        np.concatenate((recorder.index_to.astype(np.intp), residual_index[1:])),
+    )
+
+
+def _rainflow_damage(signal_1d: FloatArray, slope: float) -> float:
+    """Pseudo-damage of one signal: ``sum(weight * range**k)`` over its rainflow cycles."""
+    ranges, weights, _, _ = _rainflow_cycles(signal_1d)
+    return float(np.sum(weights * ranges**slope))
 
 
 def pseudo_damage(values: npt.ArrayLike, slope: float = 5.0) -> FloatArray:
@@ -272,6 +287,56 @@ def pseudo_damage(values: npt.ArrayLike, slope: float = 5.0) -> FloatArray:
     rows = samples.reshape(-1, samples.shape[-1])
     damage = np.array([_rainflow_damage(np.ascontiguousarray(row), slope) for row in rows])
     return damage.reshape(samples.shape[:-1])
+
+
+def pseudo_damage_by_window(values: npt.ArrayLike, window: int,
+                            slope: float = 5.0) -> FloatArray:
+    """Pseudo-damage of each window of ``window`` samples, per channel, from one rainflow count
+    of the whole signal.
+
+    Each cycle's damage ``weight * range**k`` goes half to the window of each of its two turning
+    points, so a cycle that spans windows is counted once, and the windows of a channel add up
+    to its :func:`pseudo_damage`.
+
+    Parameters
+    ----------
+    values
+        One signal (1-D) or one channel per row (2-D, ``(n_channels, n_samples)``).
+    window
+        Window length in samples; the last window holds the remainder.
+    slope
+        Basquin exponent ``k``.
+
+    Returns
+    -------
+    numpy.ndarray
+        Shape ``(n_channels, n_windows)`` (``(n_windows,)`` for a 1-D signal),
+        ``n_windows = ceil(n_samples / window)``.
+
+    Raises
+    ------
+    InputError
+        As :func:`pseudo_damage`, or if ``window`` is not a positive whole number of samples.
+    """
+    slope = _checked_slope(slope)
+    samples = np.asarray(values, dtype=np.float64)
+    if samples.ndim not in (1, 2) or samples.shape[-1] == 0 or not np.isfinite(samples).all():
+        raise InputError(
+            f"pseudo_damage_by_window needs finite samples, 1-D or (channels, samples), got "
+            f"shape {samples.shape}"
+        )
+    if int(window) != window or window < 1:
+        raise InputError(f"window must be a positive whole number of samples, got {window!r}")
+    window = int(window)
+    rows = samples.reshape(-1, samples.shape[-1])
+    n_windows = -(-rows.shape[1] // window)
+    damage = np.zeros((rows.shape[0], n_windows))
+    for row, signal_1d in enumerate(rows):
+        ranges, weights, index_from, index_to = _rainflow_cycles(np.ascontiguousarray(signal_1d))
+        half = 0.5 * weights * ranges**slope
+        damage[row] = (np.bincount(index_from // window, half, n_windows)
+                       + np.bincount(index_to // window, half, n_windows))
+    return damage.reshape((*samples.shape[:-1], n_windows))
 
 
 def damage_ratio(target: npt.ArrayLike, response: npt.ArrayLike,
