@@ -122,8 +122,10 @@ def render_report(session: Session) -> str:
     drive = session.drive(shown)
     rig = session.model.rig
 
+    editing = manifest["target"].get("editing")
     sections = [
         _heading(session, manifest),
+        *(_editing_sections(editing) if editing else []),
         "<h2>Metrics per iteration and channel</h2>",
         _metrics_tables(entries, series, settings.rms_tolerance, settings.damage_band),
         "<h2>Convergence</h2>",
@@ -284,6 +286,112 @@ def _verdict_class(channel: str, accepted: bool) -> str:
     if channel not in CONTROL_CHANNELS:
         return "info"
     return "pass" if accepted else "fail"
+
+
+# -- the editing summary (a target from ``rigdrive edit``) --------------------------------------
+
+def _editing_sections(summary: dict[str, Any]) -> list[str]:
+    """The report's account of how the target was shortened (rigdrive.editing's summary)."""
+    time = summary["time"]
+    source = summary.get("source") or {}
+    limits = summary["limits"]
+    settings = summary["settings"]
+    if limits["checked"]:
+        usage = limits["edited_usage"]
+        limit_text = (f"within the limits of {limits['model']}; peak use stroke "
+                      f"{usage['stroke']:.0%}, velocity {usage['velocity']:.0%}, "
+                      f"acceleration {usage['acceleration']:.0%}")
+    else:
+        limit_text = limits["note"]
+    joins = summary["joins"]
+    rows: dict[str, Any] = {
+        "edited from": source.get("path", "-"), "source sha256": source.get("sha256"),
+        "what was done": summary["note"],
+        "time kept": f"{time['kept_s']:.6g} s of {time['original_s']:.6g} s "
+                     f"({time['kept_fraction']:.1%})",
+        "stretches kept, joins": f"{len(summary['intervals'])}, {len(joins)}",
+        "damage asked to keep": settings["keep_damage"],
+        "window, blend, shortest cut (s)": [settings["window"], settings["blend"],
+                                            settings["min_cut"]],
+        "Basquin slope, band (Hz)": f"{settings['slope']:g}, {settings['band'][0]:g}-"
+                                    f"{settings['band'][1]:g}",
+        "rig limits": limit_text,
+        "kept intervals": summary.get("intervals_csv", "-"),
+    }
+    if joins:
+        rows["largest change in a join, of the target's own largest"] = (
+            f"{max(j['step_ratio'] for j in joins):.2f} (first difference), "
+            f"{max(j['second_difference_ratio'] for j in joins):.2f} (second)")
+    sections = ["<h2>Target editing</h2>", _key_value_table(rows), _editing_channel_table(summary)]
+    if summary["envelope"]:
+        sections.append(_image(editing_figure(summary),
+                               "original target with the kept stretches marked"))
+    if summary["psd_curves"]["frequencies"]:
+        sections.append(_image(_editing_psd_figure(summary),
+                               "PSD change of the edited target, inside the band"))
+    return sections
+
+
+def _editing_channel_table(summary: dict[str, Any]) -> str:
+    header = ("<tr><th class=\"text\">channel</th><th>damage kept</th><th>RMS ratio</th>"
+              "<th>PSD change min (dB)</th><th>median</th><th>max</th></tr>")
+    rows = []
+    for name in summary["channels"]:
+        change = summary["psd_change_db"].get(name) or {}
+        cells = "".join(f"<td>{change[key]:+.2f}</td>" if key in change else "<td>-</td>"
+                        for key in ("min", "median", "max"))
+        rows.append(f"<tr><th class=\"text\">{html.escape(name)}</th>"
+                    f"<td>{summary['damage_kept'][name]:.4f}</td>"
+                    f"<td>{summary['rms_ratio'][name]:.4f}</td>{cells}</tr>")
+    return "<table>\n" + header + "\n" + "\n".join(rows) + "\n</table>"
+
+
+def editing_figure(summary: dict[str, Any]) -> Figure:
+    """The original target of an edit, one axes per channel, with the kept stretches shaded.
+
+    Parameters
+    ----------
+    summary
+        An editing summary (:func:`rigdrive.editing.load_edit_summary`).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        The figure (no pyplot state).
+    """
+    channels = list(summary["envelope"])
+    figure = _figure(11, 1.5 * len(channels) + 0.7)
+    axes_list = np.atleast_1d(figure.subplots(len(channels), 1, sharex=True, squeeze=False)
+                              .ravel())
+    edges = np.array([[i["start_s"], i["stop_s"]] for i in summary["intervals"]]).ravel()
+    kept = np.zeros(edges.size)  # a step function: 1 from each start to its stop
+    kept[0::2] = 1.0
+    for axes, channel in zip(axes_list, channels, strict=True):
+        curve = summary["envelope"][channel]
+        axes.plot(curve["time"], curve["value"], color="0.35", linewidth=0.6)
+        # One patch collection for all stretches (thousands of axvspan would be slow).
+        axes.fill_between(edges, 0, kept, step="post", color="tab:green", alpha=0.25,
+                          linewidth=0, transform=axes.get_xaxis_transform())
+        axes.set_title(channel, loc="left", fontsize="small")
+        axes.grid(True, alpha=0.3)
+    time = summary["time"]
+    axes_list[0].set_title(f"kept (green): {time['kept_s']:.6g} s of {time['original_s']:.6g} s",
+                           loc="right", fontsize="small")
+    axes_list[-1].set_xlabel("time in the original (s)")
+    return figure
+
+
+def _editing_psd_figure(summary: dict[str, Any]) -> Figure:
+    figure = _figure(11, 3)
+    axes = figure.subplots()
+    curves = summary["psd_curves"]
+    for name, change in curves["channels"].items():
+        axes.semilogx(curves["frequencies"], change, linewidth=0.9, label=name)
+    axes.axhline(0.0, color="k", linewidth=0.8)
+    axes.set(xlabel="frequency (Hz)", ylabel="PSD edited / original (dB)")
+    axes.grid(True, which="both", alpha=0.3)
+    axes.legend(fontsize="small", ncol=4)
+    return figure
 
 
 # -- figures --------------------------------------------------------------------------------

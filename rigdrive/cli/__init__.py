@@ -19,6 +19,7 @@ from rigdrive.errors import USER_ERRORS
 COMMANDS: dict[str, tuple[str, str, str]] = {
     "model": ("rigdrive.cli._model", "model", "Inspect model files."),
     "invert": ("rigdrive.cli._invert", "invert", "Invert target accelerations into a drive."),
+    "edit": ("rigdrive.cli._edit", "edit", "Cut low-damage stretches out of a target."),
     "session": ("rigdrive.cli._session", "session", "Drive iteration sessions."),
     "demo": ("rigdrive.cli._demo", "demo", "Run the embedded merry-go-round demo end to end."),
     "info": ("rigdrive.cli._files", "info", "Show a file's header and channel statistics."),
