@@ -419,16 +419,17 @@ def edit_target(target: TimeHistory, settings: EditSettings | None = None, *,
             f"of {settings.window:g} s"
         )
     channels, limited = _selected_channels(target, settings)
-    original_damage = pseudo_damage(limited, settings.slope)
-    shares = (pseudo_damage_by_window(limited, geometry.window, settings.slope)
-              / original_damage[:, np.newaxis])
-    states = _join_states(limited, fs, geometry.grid)
+    window_damage = pseudo_damage_by_window(limited, geometry.window, settings.slope)
+    original_damage = window_damage.sum(axis=1)  # the whole signal's damage (one count)
+    shares = window_damage / original_damage[:, np.newaxis]
+    states = _join_states(limited, fs, geometry.grid, settings.band)
 
     rows = [target.index(c) for c in channels]
     cut, rounds = _best_cut(target.values, rows, limited, original_damage, shares, states,
                             geometry, settings, report)
     if cut is None:
         edited, edited_limited = target.values, limited
+        damage_kept = np.ones(len(channels))
         intervals: tuple[KeptInterval, ...] = (KeptInterval(0, target.n_samples, 0),)
         joins: list[Join] = []
         note = (f"no low-damage stretch of {settings.min_cut:g} s or more" if rounds <= 1
@@ -436,6 +437,7 @@ def edit_target(target: TimeHistory, settings: EditSettings | None = None, *,
             + ": the target is left as it is"
     else:
         edited, edited_limited, intervals = cut.edited, cut.edited_limited, cut.intervals
+        damage_kept = cut.damage_kept
         joins = _measured_joins(target.values, edited, intervals, cut.exits_entries, states,
                                 geometry)
         note = (f"kept {edited.shape[1] / fs:.6g} s of {target.duration:.6g} s in "
@@ -443,9 +445,8 @@ def edit_target(target: TimeHistory, settings: EditSettings | None = None, *,
                 f"{settings.keep_damage:g} of its damage")
     changed = cut is not None
     edited_history = target.with_values(edited)
-    damage_kept = pseudo_damage(edited_limited, settings.slope) / original_damage
     rms_ratio = _rms(edited_limited) / _rms(limited)
-    frequencies, psd_change = _psd_change(target, edited_history, channels, settings.band)
+    frequencies, psd_change = _psd_change(limited, edited_limited, fs, settings.band)
     limits = None if model is None else _check_limits(target, edited_history, model,
                                                       settings.band, taper)
     return EditResult(
@@ -468,6 +469,7 @@ class _Cut:
     exits_entries: list[tuple[int, int]]
     edited: FloatArray
     edited_limited: FloatArray
+    damage_kept: FloatArray
 
 
 def _best_cut(values: FloatArray, rows: Sequence[int], limited: FloatArray,
@@ -513,7 +515,7 @@ def _best_cut(values: FloatArray, rows: Sequence[int], limited: FloatArray,
             needed[short] = np.minimum(1.0, needed[short] + 1.5 * (keep - ratio[short]) + 1e-3)
             continue
         if best is None or length < best.edited.shape[1]:
-            best = _Cut(intervals, exits_entries, edited, edited_limited)
+            best = _Cut(intervals, exits_entries, edited, edited_limited, ratio)
         surplus = ratio - keep
         if surplus.min() <= _CLOSE_ENOUGH * (1.0 - keep):
             break
@@ -553,31 +555,28 @@ def _selected_channels(target: TimeHistory,
     return tuple(n for n, s in zip(names, silent, strict=True) if not s), limited[~silent]
 
 
-def _join_states(limited: FloatArray, fs: float, grid: int) -> FloatArray:
-    """Band-limited velocity and displacement per channel, each over its own RMS, on the
-    join grid: shape ``(2 n_channels, ceil(n / grid))``.
+def _join_states(limited: FloatArray, fs: float, grid: int,
+                 band: tuple[float, float]) -> FloatArray:
+    """Velocity and displacement in the band per channel, each over its own RMS, on the join
+    grid: shape ``(2 n_channels, ceil(n / grid))``, rows ``v0, d0, v1, d1, ...``.
 
-    Integrated in the frequency domain (the signals are band-limited already, so dividing by
-    ``i omega`` is bounded), and resampled to the grid by dropping bins above its Nyquist
-    frequency (the states live at low frequencies: they weigh by ``1/omega`` and
-    ``1/omega**2``). One channel at a time keeps memory at one channel's spectrum.
+    The band-limited accelerations are taken on the grid (every ``grid``-th sample: the grid
+    rate is about 256 Hz, and what lies above its Nyquist frequency is far outside the band)
+    and integrated in the frequency domain inside the band only: outside it, ``1/omega**2``
+    would raise the filter's residue and the signal's edges above the content.
     """
     from scipy import fft
 
-    n_samples = limited.shape[-1]
-    n_grid = -(-n_samples // grid)
-    omega = 2 * np.pi * fft.rfftfreq(n_samples, 1.0 / fs)
-    kept_bins = n_grid // 2 + 1
-    integrator = np.zeros(omega.size, dtype=np.complex128)
-    integrator[1:] = 1.0 / (1j * omega[1:])
-    states = np.empty((2 * limited.shape[0], n_grid))
-    for row, signal_1d in enumerate(limited):
-        spectrum = fft.rfft(signal_1d)
-        velocity_spectrum = spectrum * integrator
-        for offset, state_spectrum in ((0, velocity_spectrum),
-                                       (1, velocity_spectrum * integrator)):
-            # irfft of the first bins of an n-point spectrum at n_grid points: scale n_grid/n.
-            state = fft.irfft(state_spectrum[:kept_bins], n_grid) * (n_grid / n_samples)
+    on_grid = limited[:, ::grid]
+    frequencies = fft.rfftfreq(on_grid.shape[-1], grid / fs)
+    inside = (frequencies >= band[0]) & (frequencies <= band[1])
+    integrator = np.zeros(frequencies.size, dtype=np.complex128)
+    integrator[inside] = 1.0 / (2j * np.pi * frequencies[inside])
+    states = np.empty((2 * on_grid.shape[0], on_grid.shape[-1]))
+    for row, signal_1d in enumerate(on_grid):
+        velocity_spectrum = fft.rfft(signal_1d) * integrator
+        for offset, spectrum in enumerate((velocity_spectrum, velocity_spectrum * integrator)):
+            state = fft.irfft(spectrum, on_grid.shape[-1])
             states[2 * row + offset] = state / (_rms(state) or 1.0)
     return states
 
@@ -751,19 +750,28 @@ def _measured_joins(original: FloatArray, edited: FloatArray,
     return joins
 
 
-def _psd_change(original: TimeHistory, edited: TimeHistory, channels: Sequence[str],
+def _psd_change(original: FloatArray, edited: FloatArray, fs: float,
                 band: tuple[float, float]) -> tuple[FloatArray, FloatArray]:
-    """``10 log10(PSD_edited / PSD_original)`` at log-spaced Welch frequencies in the band."""
-    segment = max(2, min(round(_PSD_SEGMENT * original.fs), edited.n_samples))
-    frequencies, original_psd = psd(original, channels, nperseg=segment)
-    _, edited_psd = psd(edited, channels, nperseg=segment)
+    """``10 log10(PSD_edited / PSD_original)`` at log-spaced Welch frequencies in the band.
+
+    From the band-limited signals (the band limit is the same on both, so the ratio inside
+    the band is that of the raw signals), taken every ``q``-th sample with ``fs / q`` at least
+    four times the upper band edge: what folds back lies beyond twice the edge, where the
+    band limit has taken it out, and Welch has ``q`` times less to do.
+    """
+    step = max(1, int(fs // (4.0 * band[1])))
+    rate = fs / step
+    segment = max(2, min(round(_PSD_SEGMENT * rate), -(-edited.shape[-1] // step)))
+    spectra = [psd(TimeHistory(values[:, ::step], rate, tuple(map(str, range(len(values))))),
+                   nperseg=segment) for values in (original, edited)]
+    frequencies = spectra[0][0]
     inside = np.flatnonzero((frequencies >= band[0]) & (frequencies <= band[1]))
     if inside.size > _PSD_POINTS:
         wanted = np.geomspace(frequencies[inside[0]], frequencies[inside[-1]], _PSD_POINTS)
         inside = np.unique(inside[np.searchsorted(frequencies[inside], wanted).clip(
             0, inside.size - 1)])
     with np.errstate(divide="ignore", invalid="ignore"):
-        change = 10.0 * np.log10(edited_psd[:, inside] / original_psd[:, inside])
+        change = 10.0 * np.log10(spectra[1][1][:, inside] / spectra[0][1][:, inside])
     return frequencies[inside], np.asarray(np.nan_to_num(change, nan=0.0, posinf=0.0,
                                                          neginf=0.0))
 

@@ -195,10 +195,11 @@ def test_no_join_steps_in_acceleration_velocity_or_displacement(
 
 def spectral_states(values: np.ndarray, fs: float) -> np.ndarray:
     """The join states as documented: band-limited acceleration integrated once and twice in
-    the frequency domain, each row over its RMS; rows v0, d0, v1, d1, ..."""
+    the frequency domain inside the band, each row over its RMS; rows v0, d0, v1, d1, ..."""
     limited = band_limit(values, fs)
     omega = 2 * np.pi * np.fft.rfftfreq(limited.shape[-1], 1 / fs)
-    integrate = np.divide(1.0, 1j * omega, out=np.zeros(omega.size, complex), where=omega > 0)
+    inside = (omega >= 2 * np.pi * 0.5) & (omega <= 2 * np.pi * 50.0)
+    integrate = np.divide(1.0, 1j * omega, out=np.zeros(omega.size, complex), where=inside)
     velocity_spectrum = np.fft.rfft(limited, axis=-1) * integrate
     states = [np.fft.irfft(velocity_spectrum * integrate**power, limited.shape[-1], axis=-1)
               for power in (0, 1)]
