@@ -3,6 +3,7 @@ joins, the summary beside the short target, limits, and the targets left as they
 
 from __future__ import annotations
 
+import itertools
 import json
 from pathlib import Path
 
@@ -225,7 +226,7 @@ def test_joins_meet_where_the_low_frequency_content_agrees() -> None:
         assert join.state_mismatch == pytest.approx(mismatch(join.exit, join.entry), abs=0.02)
     half_blend = round(result.settings.blend * FS / 2)
     edges = [mismatch(round(stop * FS) + half_blend, round(start * FS) - half_blend)
-             for (_, stop), (start, _) in zip(ROUGH[:-1], ROUGH[1:], strict=True)]
+             for (_, stop), (start, _) in itertools.pairwise(ROUGH)]
     chosen = [j.state_mismatch for j in result.joins]
     assert np.mean(chosen) < 0.5 * np.mean(edges), (chosen, edges)
 
@@ -371,7 +372,7 @@ def test_writing_over_the_source_or_an_unknown_format_is_refused(
     before = source.read_bytes()
     with pytest.raises(EditError, match="overwrite its source"):
         write_edited(quiet_edit, tmp_path / "." / "field.csv", source=source)
-    with pytest.raises(EditError, match="cannot write '.mf4'"):
+    with pytest.raises(EditError, match=r"cannot write '\.mf4'"):
         write_edited(quiet_edit, tmp_path / "short.mf4", source=source)
     assert source.read_bytes() == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["field.csv"]
