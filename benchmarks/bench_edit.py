@@ -4,13 +4,15 @@ The target alternates rough and smooth road (stretches of 5-60 s, smooth at 10 %
 level) with body motion all along, so that there is much to cut. Baseline, in the same run:
 one rainflow count of the whole band-limited target (``rigdrive.metrics.pseudo_damage``)
 and the band limit itself, the two passes any damage-based edit needs at least once.
-Prints median-of-3 times, the ratios, the time kept and the damage kept per channel.
+Prints median-of-3 times, the ratios, the time kept, the damage kept per channel and the
+process's peak memory.
 
 Run: ``.venv/bin/python benchmarks/bench_edit.py``
 """
 
 from __future__ import annotations
 
+import resource
 import statistics
 import time
 from collections.abc import Callable
@@ -73,6 +75,9 @@ def main() -> None:
           f"({100 * result.kept_fraction:.1f} %), {len(result.joins)} joins")
     damage = np.array(list(result.damage_kept.values()))
     print(f"  damage kept per channel: {damage.min():.4f} to {damage.max():.4f}")
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB on Linux
+    print(f"  peak resident memory of the process: {peak:.0f} MiB "
+          f"(the target alone is {target.values.nbytes / 2**20:.0f} MiB)")
 
 
 if __name__ == "__main__":

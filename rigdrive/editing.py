@@ -8,21 +8,27 @@ is joined smoothly, so that the rig runs a fraction of the time for the same dam
    selected channel, band-limited as the session judges it (:func:`rigdrive.metrics.band_limit`),
    gives each window its pseudo-damage (:func:`rigdrive.metrics.pseudo_damage_by_window`,
    Basquin slope as in the session settings).
-2. Per channel, windows are kept in order of their damage until the channel holds the asked
-   share; the union over channels is kept, on every channel. A low-damage run shorter than
-   ``min_cut`` is kept too (a join costs more than it saves), and a quiet ``lead`` before the
-   first and after the last kept window, where the inversion's fades act.
+2. Windows are cut in blocks at least ``min_cut`` long (a shorter cut costs a join for
+   little time), the least damaging first: ranked by the largest share of any channel's
+   budget ``1 - keep_damage`` they use, and cut as long as every selected channel keeps its
+   share. Only low-damage blocks are candidates (at most :data:`LOW_DAMAGE_DENSITY` of the
+   mean damage per second on every channel), so a target of even damage is not truncated
+   for the sake of it. A quiet ``lead`` is kept before the first and after the last kept
+   window, where the inversion fades the drive in and out.
 3. Each cut is joined by a short raised-cosine cross-fade between the signal leaving the
    stretch before and the signal entering the stretch after, both taken from the low-damage
    run, at the instants where the low-frequency content agrees best: the band-limited
    velocity and displacement of every channel, matched on both sides and pulled towards zero
    (a common zero crossing where there is one). The weights sum to one and are smooth, so
-   the join makes no step in acceleration, and with matched states none in velocity or
-   displacement either.
-4. The damage kept is then measured on the edited signal itself, joins included (their own
-   cycles count), never assumed from window sums. A channel short of its share gets a higher
-   share and the selection is made again; a target whose damage cannot be kept with a cut
-   is left as it is, and the result says so.
+   the join makes no step in the signal nor in its integrals (velocity, displacement); how
+   far the two sides' low-frequency states still differ is reported per join, since that
+   is what a join leaves as a slow transient in the drive.
+4. The damage kept is then measured on the edited signal itself, band-limited anew, joins
+   included (their own cycles count), never assumed from window sums. A channel short of
+   its share asks for more in the next round (a cut breaks the cycles that spanned it);
+   when every channel has a surplus, all ask for less; the shortest edit that keeps the
+   share on every channel is taken. A target that no cut leaves with its share is left as
+   it is, and the result says so.
 
 With a model, the edited target is inverted (:mod:`rigdrive.inverse`) and checked against
 the rig's limits: a target whose drive would leave them is refused.
@@ -682,15 +688,15 @@ def _place_joins(runs: Sequence[tuple[int, int]], states: FloatArray,
 
 
 def _grid_points(low: int, high: int, grid: int) -> npt.NDArray[np.intp]:
-    """Multiples of ``grid`` in ``[low, high]``; the grid point nearest ``low`` inside it if
-    none (a cut run barely long enough)."""
+    """Multiples of ``grid`` in ``[low, high]``; if there is none (a cut run barely long
+    enough), ``low`` itself, whose state is that of the grid point just below it."""
     points = np.arange(-(-low // grid) * grid, high + 1, grid, dtype=np.intp)
     return points if points.size else np.array([low], dtype=np.intp)
 
 
 def blend_weights(n_samples: int) -> FloatArray:
     """Raised-cosine cross-fade weights rising from near 0 to near 1 over ``n_samples``,
-    symmetric (``w[i] + w[n - 1 - i] == 1``), with zero slope at both ends.
+    symmetric (``w[i] + w[n - 1 - i] == 1``), flat at both ends.
 
     Parameters
     ----------
