@@ -5,16 +5,16 @@ level) with body motion all along, so that there is much to cut. Baseline, in th
 one rainflow count of the whole band-limited target (``rigdrive.metrics.pseudo_damage``)
 and the band limit itself, the two passes any damage-based edit needs at least once.
 Prints median-of-3 times, the ratios, the time kept, the damage kept per channel and the
-process's peak memory.
+memory one edit allocates at its peak (tracemalloc, in a fourth run).
 
 Run: ``.venv/bin/python benchmarks/bench_edit.py``
 """
 
 from __future__ import annotations
 
-import resource
 import statistics
 import time
+import tracemalloc
 from collections.abc import Callable
 from typing import Any
 
@@ -75,9 +75,13 @@ def main() -> None:
           f"({100 * result.kept_fraction:.1f} %), {len(result.joins)} joins")
     damage = np.array(list(result.damage_kept.values()))
     print(f"  damage kept per channel: {damage.min():.4f} to {damage.max():.4f}")
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB on Linux
-    print(f"  peak resident memory of the process: {peak:.0f} MiB "
-          f"(the target alone is {target.values.nbytes / 2**20:.0f} MiB)")
+    del result
+    tracemalloc.start()
+    edit_target(target)
+    peak = tracemalloc.get_traced_memory()[1] / 2**20
+    tracemalloc.stop()
+    print(f"  memory traced during one edit: {peak:.0f} MiB at the peak "
+          f"(the target itself: {target.values.nbytes / 2**20:.0f} MiB)")
 
 
 if __name__ == "__main__":

@@ -497,7 +497,7 @@ def _best_cut(values: FloatArray, rows: Sequence[int], limited: FloatArray,
     tried: set[bytes] = set()
     rounds = 0
     for rounds in range(1, _MAX_ROUNDS + 1):
-        removed = _removed_windows(shares, needed, geometry.block)
+        removed, held_back = _removed_windows(shares, needed, geometry.block)
         runs = _kept_runs(~removed, geometry, n_samples)
         if runs == [(0, n_samples)] or removed.tobytes() in tried:
             break  # nothing to cut, or the shares asked for lead back to a cut already tried
@@ -523,8 +523,8 @@ def _best_cut(values: FloatArray, rows: Sequence[int], limited: FloatArray,
         if best is None or length < best.edited.shape[1]:
             best = _Cut(intervals, exits_entries, edited, edited_limited, ratio)
         surplus = ratio - keep
-        if surplus.min() <= _CLOSE_ENOUGH * (1.0 - keep):
-            break
+        if surplus.min() <= _CLOSE_ENOUGH * (1.0 - keep) or not held_back:
+            break  # near the share, or every low-damage block is cut already
         needed = np.maximum(0.0, needed - 0.8 * surplus)
     return best, rounds
 
@@ -545,7 +545,9 @@ def _selected_channels(target: TimeHistory,
         if len(set(asked)) != len(asked):
             raise EditError(f"channels asked for more than once: {', '.join(asked)}")
     names = tuple(asked) if asked is not None else target.names
-    raw = target.values[[target.index(c) for c in names]]
+    # Every channel, in order: no copy of the whole target.
+    raw = target.values if names == target.names else \
+        target.values[[target.index(c) for c in names]]
     limited = band_limit(raw, target.fs, settings.band)
     silent = _rms(limited) <= _SILENT_FRACTION * _rms(raw)
     if asked is not None and silent.any():
@@ -588,9 +590,10 @@ def _join_states(limited: FloatArray, fs: float, grid: int,
 
 
 def _removed_windows(shares: FloatArray, needed: FloatArray,
-                     block: int) -> npt.NDArray[np.bool_]:
+                     block: int) -> tuple[npt.NDArray[np.bool_], bool]:
     """Windows to cut: blocks of ``block`` consecutive windows (a cut worth a join), the
-    least damaging first, as long as every channel keeps its ``needed`` share.
+    least damaging first, as long as every channel keeps its ``needed`` share; and whether
+    that share held back a low-damage block (if not, asking for less cuts nothing more).
 
     Only low-damage blocks are cut: those that do at most :data:`LOW_DAMAGE_DENSITY` of the
     target's mean damage per second on every channel (cutting a stretch of average damage
@@ -605,13 +608,14 @@ def _removed_windows(shares: FloatArray, needed: FloatArray,
     budget = 1.0 - needed
     removed = np.zeros(n_windows, dtype=bool)
     if n_windows < block or not (budget > 0).all():
-        return removed
+        return removed, True
     cumulative = np.concatenate((np.zeros((shares.shape[0], 1)), np.cumsum(shares, axis=1)),
                                 axis=1)
     block_cost = cumulative[:, block:] - cumulative[:, :-block]
     rank = np.max(block_cost / budget[:, np.newaxis], axis=0)
     low_damage = np.max(block_cost, axis=0) <= LOW_DAMAGE_DENSITY * block / n_windows
     spent = np.zeros_like(budget)
+    held_back = False
     for first in np.argsort(rank, kind="stable").tolist():
         if not low_damage[first]:
             continue
@@ -622,7 +626,9 @@ def _removed_windows(shares: FloatArray, needed: FloatArray,
         if (spent + cost <= budget).all():
             removed[first:first + block] = True
             spent += cost
-    return removed
+        else:
+            held_back = True
+    return removed, held_back
 
 
 def _kept_runs(kept: npt.NDArray[np.bool_], geometry: _Geometry,
