@@ -11,10 +11,10 @@ is joined smoothly, so that the rig runs a fraction of the time for the same dam
 2. Windows are cut in blocks at least ``min_cut`` long (a shorter cut costs a join for
    little time), the least damaging first: ranked by the largest share of any channel's
    budget ``1 - keep_damage`` they use, and cut as long as every selected channel keeps its
-   share. Only low-damage blocks are candidates (at most :data:`LOW_DAMAGE_DENSITY` of the
-   mean damage per second on every channel), so a target of even damage is not truncated
-   for the sake of it. A quiet ``lead`` is kept before the first and after the last kept
-   window, where the inversion fades the drive in and out.
+   share. Only low-damage blocks are candidates (at most ``low_damage`` of the mean damage
+   per second on every channel, :data:`DEFAULT_LOW_DAMAGE`), so a target of even damage is
+   not truncated for the sake of it. A quiet ``lead`` is kept before the first and after
+   the last kept window, where the inversion fades the drive in and out.
 3. Each cut is joined by a short raised-cosine cross-fade between the signal leaving the
    stretch before and the signal entering the stretch after, both taken from the low-damage
    run, at the instants where the low-frequency content agrees best: the band-limited
@@ -79,7 +79,7 @@ DEFAULT_MIN_CUT = 1.0
 DEFAULT_LEAD = 1.0
 #: A stretch is low-damage when, on every selected channel, it does at most this share of the
 #: target's mean damage per second.
-LOW_DAMAGE_DENSITY = 0.5
+DEFAULT_LOW_DAMAGE = 0.5
 #: Basquin exponent, as the session's default (``IterationSettings.basquin_slope``).
 DEFAULT_SLOPE = 5.0
 
@@ -131,6 +131,9 @@ class EditSettings:
         Shortest low-damage run (s) that is cut; at least twice ``blend``.
     lead
         Quiet signal (s) kept before the first and after the last kept window.
+    low_damage
+        A stretch is cut only if it does at most this share of the target's mean damage per
+        second on every selected channel, ``0 < low_damage <= 1``.
     slope
         Basquin exponent ``k`` of the pseudo-damage.
     band
@@ -150,6 +153,7 @@ class EditSettings:
     blend: float = DEFAULT_BLEND
     min_cut: float = DEFAULT_MIN_CUT
     lead: float = DEFAULT_LEAD
+    low_damage: float = DEFAULT_LOW_DAMAGE
     slope: float = DEFAULT_SLOPE
     band: tuple[float, float] = DEFAULT_BAND
     channels: tuple[str, ...] | None = None
@@ -162,6 +166,7 @@ class EditSettings:
             ("min_cut", self.min_cut >= 2 * self.blend,
              f"at least twice the blend ({2 * self.blend:g} s)"),
             ("lead", 0 <= self.lead, "a length in s, not negative"),
+            ("low_damage", 0 < self.low_damage <= 1, "0 < low_damage <= 1"),
             ("slope", 0 < self.slope, "a positive Basquin exponent"),
         )
         for name, ok, expected in checks:
@@ -177,7 +182,8 @@ class EditSettings:
     def as_dict(self) -> dict[str, Any]:
         """JSON-ready form (for the summary)."""
         return {"keep_damage": self.keep_damage, "window": self.window, "blend": self.blend,
-                "min_cut": self.min_cut, "lead": self.lead, "slope": self.slope,
+                "min_cut": self.min_cut, "lead": self.lead, "low_damage": self.low_damage,
+                "slope": self.slope,
                 "band": list(self.band),
                 "channels": None if self.channels is None else list(self.channels)}
 
@@ -497,7 +503,8 @@ def _best_cut(values: FloatArray, rows: Sequence[int], limited: FloatArray,
     tried: set[bytes] = set()
     rounds = 0
     for rounds in range(1, _MAX_ROUNDS + 1):
-        removed, held_back = _removed_windows(shares, needed, geometry.block)
+        removed, held_back = _removed_windows(shares, needed, geometry.block,
+                                              settings.low_damage)
         runs = _kept_runs(~removed, geometry, n_samples)
         if runs == [(0, n_samples)] or removed.tobytes() in tried:
             break  # nothing to cut, or the shares asked for lead back to a cut already tried
@@ -589,15 +596,15 @@ def _join_states(limited: FloatArray, fs: float, grid: int,
     return states
 
 
-def _removed_windows(shares: FloatArray, needed: FloatArray,
-                     block: int) -> tuple[npt.NDArray[np.bool_], bool]:
+def _removed_windows(shares: FloatArray, needed: FloatArray, block: int,
+                     low_damage: float) -> tuple[npt.NDArray[np.bool_], bool]:
     """Windows to cut: blocks of ``block`` consecutive windows (a cut worth a join), the
     least damaging first, as long as every channel keeps its ``needed`` share; and whether
     that share held back a low-damage block (if not, asking for less cuts nothing more).
 
-    Only low-damage blocks are cut: those that do at most :data:`LOW_DAMAGE_DENSITY` of the
-    target's mean damage per second on every channel (cutting a stretch of average damage
-    saves time only in proportion to the damage it loses).
+    Only low-damage blocks are cut: those that do at most ``low_damage`` of the target's
+    mean damage per second on every channel (cutting a stretch of average damage saves time
+    only in proportion to the damage it loses).
 
     A block's rank is the largest share of any channel's budget ``1 - needed`` it would use,
     so the ranking weighs every channel; a block overlapping blocks already cut costs only
@@ -613,11 +620,11 @@ def _removed_windows(shares: FloatArray, needed: FloatArray,
                                 axis=1)
     block_cost = cumulative[:, block:] - cumulative[:, :-block]
     rank = np.max(block_cost / budget[:, np.newaxis], axis=0)
-    low_damage = np.max(block_cost, axis=0) <= LOW_DAMAGE_DENSITY * block / n_windows
+    candidate = np.max(block_cost, axis=0) <= low_damage * block / n_windows
     spent = np.zeros_like(budget)
     held_back = False
     for first in np.argsort(rank, kind="stable").tolist():
-        if not low_damage[first]:
+        if not candidate[first]:
             continue
         new = ~removed[first:first + block]
         if not new.any():

@@ -248,6 +248,10 @@ def test_lower_share_keeps_less_time_and_still_its_share() -> None:
         assert (ratio >= share).all() and (ratio <= 1.02).all(), (share, ratio)
         kept[share] = result.edited.duration
     assert kept[0.7] <= kept[0.9] < kept[0.98] < target.duration, kept
+    # Stretches of up to the mean damage per second may go too: then a lower share cuts more.
+    bolder = edit_target(target, EditSettings(keep_damage=0.7, low_damage=1.0))
+    ratio = rainflow_damage(band_limit(bolder.edited.values, FS)) / original
+    assert bolder.edited.duration < kept[0.7] and (ratio >= 0.7).all(), ratio
 
 
 def test_selected_channels_alone_decide(quiet_target: TimeHistory) -> None:
@@ -295,6 +299,7 @@ def test_keeping_all_damage_cuts_nothing(quiet_target: TimeHistory) -> None:
     ({"window": 0.0}, "window"), ({"blend": -0.1}, "blend"), ({"lead": -1.0}, "lead"),
     ({"min_cut": 0.1, "blend": 0.1}, "min_cut must be at least twice the blend"),
     ({"slope": 0.0}, "slope"), ({"keep_damage": float("nan")}, "keep_damage"),
+    ({"low_damage": 0.0}, "low_damage"), ({"low_damage": 1.5}, "low_damage"),
     ({"channels": ()}, "channels"),
 ])
 def test_bad_settings_are_refused_by_name(settings: dict[str, object], message: str) -> None:

@@ -13,6 +13,7 @@ from rigdrive.editing import (
     DEFAULT_BLEND,
     DEFAULT_KEEP_DAMAGE,
     DEFAULT_LEAD,
+    DEFAULT_LOW_DAMAGE,
     DEFAULT_MIN_CUT,
     DEFAULT_SLOPE,
     DEFAULT_WINDOW,
@@ -38,6 +39,9 @@ from rigdrive.editing import (
               help="Shortest stretch cut out, s.")
 @click.option("--lead", type=float, default=DEFAULT_LEAD, show_default=True,
               help="Quiet signal kept before the first and after the last kept stretch, s.")
+@click.option("--low-damage", type=float, default=DEFAULT_LOW_DAMAGE, show_default=True,
+              help="Cut only stretches doing at most this share of the mean damage per "
+                   "second, on every channel.")
 @click.option("--slope", type=float, default=DEFAULT_SLOPE, show_default=True,
               help="Basquin exponent (as session start --slope).")
 @band_option
@@ -51,8 +55,8 @@ from rigdrive.editing import (
               help="Print the summary as JSON (without the plot data) instead of a table.")
 def edit(target: Path, output: Path, keep_damage: float, channels: str | None,
          channel_map: str | None, window: float, blend: float, min_cut: float, lead: float,
-         slope: float, band: tuple[float, float], model_file: str | None, taper: float,
-         plot: Path | None, as_json: bool) -> None:
+         low_damage: float, slope: float, band: tuple[float, float], model_file: str | None,
+         taper: float, plot: Path | None, as_json: bool) -> None:
     """Cut the low-damage stretches out of TARGET, the same instants on every channel.
 
     Windows are kept in order of their rainflow pseudo-damage until every channel keeps at
@@ -67,7 +71,7 @@ def edit(target: Path, output: Path, keep_damage: float, channels: str | None,
 
     settings = EditSettings(
         keep_damage=keep_damage, window=window, blend=blend, min_cut=min_cut, lead=lead,
-        slope=slope, band=(band[0], band[1]),
+        low_damage=low_damage, slope=slope, band=(band[0], band[1]),
         channels=None if channels is None else tuple(
             name.strip() for name in channels.split(",") if name.strip()),
     )
