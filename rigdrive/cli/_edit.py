@@ -59,11 +59,12 @@ def edit(target: Path, output: Path, keep_damage: float, channels: str | None,
          taper: float, plot: Path | None, as_json: bool) -> None:
     """Cut the low-damage stretches out of TARGET, the same instants on every channel.
 
-    Windows are kept in order of their rainflow pseudo-damage until every channel keeps at
-    least --keep-damage of its damage, measured on the edited signal itself (joins
-    included); the cuts are joined by short cross-fades where the low-frequency content
-    of both sides agrees. Units and sample rate stay those of TARGET. A target with no
-    low-damage stretch is written unchanged, and the summary says so.
+    Stretches of low rainflow pseudo-damage are cut, the least damaging first, as long as
+    every channel keeps at least --keep-damage of its damage, measured on the edited signal
+    itself (joins included); the cuts are joined by short cross-fades where the
+    low-frequency content of both sides agrees. Units and sample rate stay those of
+    TARGET. A target with no low-damage stretch is written unchanged, and the summary
+    says so.
     """
     import drivefiles
     from rigdrive import preprocess
