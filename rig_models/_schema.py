@@ -46,6 +46,7 @@ class Wheel:
     stiffness: float
     damping: float
     lateral_stiffness: float = 0.0
+    radius: float | None = None  # loaded rolling radius, m (needed for field paths)
 
 
 @dataclass(frozen=True)
@@ -213,12 +214,13 @@ def model_from_dict(data: Mapping[str, Any], source: str = "<dict>") -> RigModel
     for wheel_name in WHEELS:
         where = f"wheels.{wheel_name}."
         table = _table(wheels_table, wheel_name, "wheels.", source,
-                       {"position", "stiffness", "damping", "lateral_stiffness"})
+                       {"position", "stiffness", "damping", "lateral_stiffness", "radius"})
         wheels[wheel_name] = Wheel(
             _vector(table, "position", where, source),
             _number(table, "stiffness", where, source, positive=True),
             _number(table, "damping", where, source, positive=True),
             _number(table, "lateral_stiffness", where, source, non_negative=True, default=0.0),
+            _number(table, "radius", where, source, positive=True) if "radius" in table else None,
         )
     _check_geometry(wheels, front_axle, source)
 
@@ -369,7 +371,8 @@ def model_to_dict(model: RigModel) -> dict[str, Any]:
         "chassis": {"mass": model.chassis.mass, "inertia": list(model.chassis.inertia)},
         "front_axle": {**dataclasses.asdict(model.front_axle),
                        "pivot": list(model.front_axle.pivot)},
-        "wheels": {n: {**dataclasses.asdict(w), "position": list(w.position)}
+        "wheels": {n: {**{k: v for k, v in dataclasses.asdict(w).items() if v is not None},
+                       "position": list(w.position)}
                    for n, w in model.wheels.items()},
         "rig": {
             "sample_rate": model.rig.sample_rate,
