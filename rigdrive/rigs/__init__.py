@@ -7,6 +7,14 @@ nothing).
 """
 
 from rigdrive.rigs._base import RigBackend
+from rigdrive.rigs._field import (
+    FieldSimulator,
+    WheelPaths,
+    check_speed,
+    field_model,
+    wheel_offsets,
+    wheel_radii,
+)
 from rigdrive.rigs._simulated import (
     DRIVE_CHANNELS,
     RESPONSE_CHANNELS,
@@ -16,6 +24,7 @@ from rigdrive.rigs._simulated import (
 )
 
 __all__ = [
-    "DRIVE_CHANNELS", "RESPONSE_CHANNELS", "RESPONSE_UNITS", "RigBackend", "RigStep",
-    "SimulatedRig",
+    "DRIVE_CHANNELS", "RESPONSE_CHANNELS", "RESPONSE_UNITS", "FieldSimulator", "RigBackend",
+    "RigStep", "SimulatedRig", "WheelPaths", "check_speed", "field_model", "wheel_offsets",
+    "wheel_radii",
 ]
