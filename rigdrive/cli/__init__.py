@@ -26,6 +26,8 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
     "stream": ("rigdrive.cli._can", "stream", "Stream a drive to a rig over CAN."),
     "simrig": ("rigdrive.cli._can", "simrig", "Run the simulated rig as a CAN node."),
     "view": ("rigdrive.cli._view", "view", "Open the viewer on a session."),
+    "profile": ("rigdrive.cli._profile", "profile", "Identify the road under a tractor."),
+    "retarget": ("rigdrive.cli._profile", "retarget", "Make a drive for another tractor."),
     "report": ("rigdrive.cli._view", "report", "Write a self-contained HTML report of a session."),
 }
 
