@@ -552,6 +552,44 @@ class ProfileResult:
         return max(self.metrics[c].rms_error for c in CONTROL_CHANNELS)
 
 
+def iterate_from(first: TimeHistory, target: TimeHistory, model: RigModel, rig: RigBackend,
+                 settings: IterationSettings,
+                 on_step: Callable[[IterationRecord, StepResult], None] | None = None
+                 ) -> tuple[DriveIteration, StepResult]:
+    """Drive iteration from a given first drive instead of the model's inverse.
+
+    Parameters
+    ----------
+    first
+        The drive of iteration 0 (``drive_*``, m, at the model's rate).
+    target
+        What the rig's response should reproduce.
+    model
+        The model whose inverse makes the steps (and whose limits bound them).
+    rig
+        Plays the drives.
+    settings
+        Iteration settings (method, gain, stop rule).
+    on_step
+        Called after each run with the run's record and the decision.
+
+    Returns
+    -------
+    DriveIteration, StepResult
+        The loop with every run, and its last decision (verdict).
+    """
+    loop = DriveIteration(model, target, settings)
+    loop.restore([IterationRecord(0, first, 1.0, None)])
+    drive = first
+    while True:
+        result = loop.record_response(rig.play(drive))
+        if on_step is not None:
+            on_step(loop.records[result.iteration], result)
+        if result.next_drive is None:
+            return loop, result
+        drive = result.next_drive
+
+
 def iterate_road(paths: TimeHistory, reference: TimeHistory, geometry: RoadGeometry, *,
                  source: str = "", notes: Sequence[str] = (),
                  on_step: Callable[[IterationRecord, StepResult], None] | None = None
@@ -580,35 +618,28 @@ def iterate_road(paths: TimeHistory, reference: TimeHistory, geometry: RoadGeome
     InputError
         If the reference does not fit the paths (rate, length, channels).
     """
-    model = field_model(geometry.model)
-    loop = DriveIteration(model, reference, geometry.settings.iteration)
-    loop.restore([IterationRecord(0, paths, 1.0, None)])
     field_rig = VirtualField(geometry, source)
-    drive = paths
     roads: list[Road] = []  # the road of every iteration, in order
-    while True:
-        response = field_rig.play(drive)
+
+    def keep_road(record: IterationRecord, result: StepResult) -> None:
         assert field_rig.last_road is not None
         roads.append(field_rig.last_road)
-        result = loop.record_response(response)
         if on_step is not None:
-            on_step(loop.records[result.iteration], result)
-        if result.next_drive is None:
-            break
-        drive = result.next_drive
+            on_step(record, result)
+
+    loop, result = iterate_from(paths, reference, field_model(geometry.model), field_rig,
+                                geometry.settings.iteration, keep_road)
     best = loop.best
     assert best.response is not None
     road = roads[best.iteration]
-    evaluation = {
-        "best_iteration": best.iteration, "verdict": result.verdict,
-        "errors": [r.max_rms_error for r in loop.records if r.response is not None],
-        "channels": {n: m.as_dict() for n, m in best.metrics.items()},
-    }
+    errors = tuple(r.max_rms_error for r in loop.records if r.response is not None)
+    evaluation = {"best_iteration": best.iteration, "verdict": result.verdict,
+                  "errors": list(errors),
+                  "channels": {n: m.as_dict() for n, m in best.metrics.items()}}
     all_notes = (*notes, *road.meta["notes"])
     road = Road(road.start, road.step, road.elevation, road.tracks, road.track_y,
                 {**road.meta, "notes": list(all_notes), "evaluation": evaluation})
     predicted = best.response.select([n for n in best.response.names if n.startswith("acc_")])
-    errors = tuple(r.max_rms_error for r in loop.records if r.response is not None)
     return ProfileResult(road, predicted, dict(best.metrics), errors, best.iteration,
                          result.verdict, tuple(all_notes))
 
@@ -681,10 +712,6 @@ def session_paths(session: Any, model: RigModel) -> tuple[TimeHistory, TimeHisto
     SessionError
         If no run was measured yet, or the session's tractor stands elsewhere than ``model``.
     """
-    best = session.best_iteration
-    if best is None:
-        raise SessionError(f"{session.path}: no measured run yet: a profile needs the pans "
-                           "of a run that reproduced the field")
     session_model: RigModel = session.model
     for wheel in WHEELS:
         here = np.array(model.wheels[wheel].position)
@@ -694,6 +721,10 @@ def session_paths(session: Any, model: RigModel) -> tuple[TimeHistory, TimeHisto
                 f"{session.path}: the session's tractor has wheel {wheel} at {tuple(there)}, "
                 f"{model.source} at {tuple(here)}: profile a session with its own tractor"
             )
+    best = session.best_iteration
+    if best is None:
+        raise SessionError(f"{session.path}: no measured run yet: a profile needs the pans "
+                           "of a run that reproduced the field")
     response: TimeHistory = session.response(best)
     drive: TimeHistory = session.drive(best)
     if all(name in response.names for name in PAN_CHANNELS):

@@ -10,10 +10,18 @@ the inverse of that tractor's rig actuators (position loop and delay, as
 its rig's limits like ``invert``'s. The tractor's field run over the road
 (:class:`rigdrive.rigs.FieldSimulator`) gives the accelerations the drive should reproduce:
 the target of a session that starts from the drive.
+
+On a rig the lateral bars hold the tractor where in the field only its tyres do, and that
+changes its roll and so its vertical hub accelerations: the paths alone reproduce the field
+only as far as the bars do not matter. With ``rig_runs`` the drive is iterated virtually on
+the tractor's model rig (:class:`rigdrive.rigs.SimulatedRig` of its model file, the paper's
+operator) until the model reproduces its own predicted field run there: the bars' effect as
+the model sees it.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -29,11 +37,15 @@ from rigdrive.inverse import (
     check_limits,
     cosine_taper,
 )
+from rigdrive.iteration import IterationRecord, StepResult
 from rigdrive.metrics import remove_linear_trend
 from rigdrive.rigs import FieldSimulator, WheelPaths, check_speed, wheel_radii
 from rigdrive.tracks import Road
 
 FloatArray = npt.NDArray[np.float64]
+
+#: The virtual rig runs stop when the model's rig reproduces its field run this closely.
+VIRTUAL_RIG_TOLERANCE = 0.02
 
 
 @dataclass(frozen=True)
@@ -108,8 +120,10 @@ def pan_command(paths: WheelPaths, model: RigModel, speed: float, n_samples: int
 
 
 def retarget(road: Road, model: RigModel, speed: float,
-             settings: InversionSettings | None = None,
-             n_samples: int | None = None) -> RetargetResult:
+             settings: InversionSettings | None = None, n_samples: int | None = None, *,
+             rig_runs: int = 0,
+             on_step: Callable[[IterationRecord, StepResult], None] | None = None
+             ) -> RetargetResult:
     """The rig drive for ``model`` from an identified road, and its field accelerations.
 
     Parameters
@@ -124,6 +138,11 @@ def retarget(road: Road, model: RigModel, speed: float,
         Band and fades of the drive.
     n_samples
         Length; by default until the front wheels, starting at 0, reach the road's end.
+    rig_runs
+        Virtual runs on the model's simulated rig that correct the drive towards the
+        predicted field accelerations (0: the paths through the actuator inverse alone).
+    on_step
+        Progress of those runs: called with each run's record and decision.
 
     Returns
     -------
@@ -156,5 +175,35 @@ def retarget(road: Road, model: RigModel, speed: float,
     for wheel, metres in paths.off_road(speed, (n - 1) / fs).items():
         notes.append(f"{wheel} stands {metres:.2f} m beyond the road's ends: its path holds "
                      "the road's end value there")
+    if rig_runs > 0:
+        drive, note = _towards_field(drive, predicted, model, settings or InversionSettings(),
+                                     rig_runs, on_step)
+        notes.append(note)
     return RetargetResult(InversionResult(drive, check_limits(drive, model)), predicted,
                           tuple(notes))
+
+
+def _towards_field(drive: TimeHistory, predicted: TimeHistory, model: RigModel,
+                   settings: InversionSettings, runs: int,
+                   on_step: Callable[[IterationRecord, StepResult], None] | None
+                   ) -> tuple[TimeHistory, str]:
+    """The drive iterated on the model's own simulated rig towards ``predicted``."""
+    import dataclasses
+
+    from rigdrive.fieldpath import iterate_from
+    from rigdrive.iteration import IterationSettings
+    from rigdrive.rigs import SimulatedRig
+
+    quiet = dataclasses.replace(model, simulation=dataclasses.replace(model.simulation,
+                                                                      sensor_noise=0.0))
+    iteration = IterationSettings(method="model", max_iterations=runs + 1,
+                                  rms_tolerance=VIRTUAL_RIG_TOLERANCE, band=settings.band,
+                                  taper=settings.taper, first_drive_scale=1.0)
+    loop, result = iterate_from(drive, predicted, model, SimulatedRig(quiet), iteration,
+                                on_step)
+    errors = [r.max_rms_error for r in loop.records if r.response is not None]
+    best = loop.best
+    return (drive.with_values(best.drive.values),
+            f"corrected for the rig on the model's simulated rig: the model reproduces its "
+            f"predicted field run within {best.max_rms_error:.1%} (the paths alone "
+            f"{errors[0]:.1%}); {result.verdict}")
