@@ -86,13 +86,9 @@ def main() -> None:
         metrics = against.metrics(b_rig.play(drive))
         return max(metrics[c].rms_error for c in CONTROL_CHANNELS)
 
-    # What the floor would be if the field held B as its rig does: B's truth rig, bars and
-    # all, without actuators, its pans on B's field paths.
-    held = dataclasses.replace(b_truth, rig=dataclasses.replace(b_truth.rig, actuator=None))
-    paths = b_run.select([f"pan_{c[-2:]}" for c in CONTROL_CHANNELS]).renamed(
-        {f"pan_{c[-2:]}": f"drive_{c[-2:]}" for c in CONTROL_CHANNELS})
-    barred_field = DriveIteration(b_file, accelerations(SimulatedRig(held, seed=2).play(paths)),
-                                  IterationSettings())
+    # What the floor would be if the field held B as its rig does (with the rig's bars).
+    barred_run = FieldSimulator(b_truth, seed=2, rig_bars=True).run(road, SPEED, n)
+    barred_field = DriveIteration(b_file, accelerations(barred_run), IterationSettings())
 
     print(f"retargeting on a {seconds:g} s merry-go-round at 7.5 km/h; errors are the max "
           "control-channel RMS error on B's truth rig against B's field run")
@@ -121,8 +117,8 @@ def main() -> None:
     retarget_seconds = time.perf_counter() - start
     rows.append(("B's true road, actuator inverse (floor)", floor, None))
     barred = error(retarget(road, b_file, SPEED, n_samples=n).drive, barred_field)
-    print(f"  the floor against a field with the rig's bars (B's truth rig playing its field "
-          f"paths): {barred:.1%}")
+    print(f"  the floor against a field that held B as its rig does (with its bars): "
+          f"{barred:.1%}")
     rows.append((f"B's true road, + {RIG_RUNS} virtual rig runs",
                  error(retarget(road, b_file, SPEED, n_samples=n, rig_runs=RIG_RUNS).drive),
                  None))

@@ -3,11 +3,12 @@
 The steps of Fuchs et al. 2025, sections 2.2-2.3 (their Fig. 7), with the field model of
 :func:`rigdrive.rigs.field_model` (the tractor without bars and actuators):
 
-1. **Wheel centre paths.** From a target, the linear inverse of the field model
+1. **Wheel centre paths.** From a target, the inverse of the field model
    (:class:`rigdrive.inverse.Inverter`, eqs. 2.6-2.12): the "pan" it finds under each tyre
    spring is the centre path of a rigid wheel, less its radius. From a session, the pans of
    its best run: the rig reproduced the field there, so they are the paths as this tractor's
-   tyres felt them.
+   tyres felt them on the rig (the rig's lateral bars included: for another tractor on such
+   a rig that is what its pans need; as a field path it is off by what the bars change).
 2. **Road points** (eqs. 2.16-2.20): each path sample offset by the radius, perpendicular to
    the path, along the distance ``x = v t`` (front wheels at 0 at the first sample, the rear
    ones a wheelbase behind).
@@ -15,29 +16,35 @@ The steps of Fuchs et al. 2025, sections 2.2-2.3 (their Fig. 7), with the field 
    forces and stiffness are given.
 4. **Sorting by x and peak elimination**: where the path curves more sharply than the wheel
    the offset points overlap; sorted, they leave spikes, removed by keeping from each kept
-   point the first later one reached within :data:`DEFAULT_MAX_GRADIENT`.
+   point the first later one reached within :data:`DEFAULT_MAX_GRADIENT`. Between the
+   points the road is the straight line, capped by the highest road the wheel's path allows
+   (:func:`~rigdrive.tracks.disc_erosion`): across a dip the disc bridged, the line would
+   rise into it.
 5. **Tracks**: a front and a rear wheel whose lateral positions agree within
    :data:`~rigdrive.tracks.TRACK_TOLERANCE` roll on one track, and their two estimates are
-   fused (weighted by the source's fades, where the inverse knows least).
+   fused: brought to one level in the waves longer than the band (which neither knows),
+   then averaged with weights that fall where the source fades and where a wheel's points
+   spread apart (a dip it did not touch, which a smaller wheel may have), and kept below
+   both wheels' caps.
 
 Then the **virtual iteration** (their Fig. 8): the model rolls over the road in the field
 simulator, the error against the source's accelerations is inverted and added to the paths,
 and the road is made again, with the stop rule and verdict of drive iteration
 (:class:`rigdrive.iteration.DriveIteration` on the field model, the paper's operator). The
 road is not unique (their Fig. 14): what is reported is how close the accelerations came,
-never how close the geometry is.
+never how close the geometry is. The first and last seconds of a road are faded with its
+source and the least reliable.
 """
 
 from __future__ import annotations
 
 import json
-import logging
 import math
 import os
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
@@ -65,9 +72,11 @@ from rigdrive.rigs import (
 )
 from rigdrive.tracks import TRACK_TOLERANCE, Road, disc_erosion
 
+if TYPE_CHECKING:
+    from rigdrive.session import Session
+
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
-logger = logging.getLogger(__name__)
 
 #: Steepest road slope (dz/dx) the peak elimination keeps: 45 degrees. The merry-go-round's
 #: obstacles rise at up to about 0.6, field roads rarely steeper than 1; the spikes that
@@ -689,7 +698,7 @@ def profile_from_target(target: TimeHistory, model: RigModel, speed: float,
     return iterate_road(paths, target, geometry, source=source, notes=[note], on_step=on_step)
 
 
-def session_paths(session: Any, model: RigModel) -> tuple[TimeHistory, TimeHistory, str]:
+def session_paths(session: Session, model: RigModel) -> tuple[TimeHistory, TimeHistory, str]:
     """Wheel centre paths and accelerations of a session's best run.
 
     The pan positions the response recorded, or, if it has none, the pan motion the position
@@ -712,7 +721,7 @@ def session_paths(session: Any, model: RigModel) -> tuple[TimeHistory, TimeHisto
     SessionError
         If no run was measured yet, or the session's tractor stands elsewhere than ``model``.
     """
-    session_model: RigModel = session.model
+    session_model = session.model
     for wheel in WHEELS:
         here = np.array(model.wheels[wheel].position)
         there = np.array(session_model.wheels[wheel].position)
@@ -725,8 +734,10 @@ def session_paths(session: Any, model: RigModel) -> tuple[TimeHistory, TimeHisto
     if best is None:
         raise SessionError(f"{session.path}: no measured run yet: a profile needs the pans "
                            "of a run that reproduced the field")
-    response: TimeHistory = session.response(best)
-    drive: TimeHistory = session.drive(best)
+    response = session.response(best)
+    drive = session.drive(best)
+    if response is None:
+        raise SessionError(f"{session.path}: run {best} has no response")
     if all(name in response.names for name in PAN_CHANNELS):
         values = response.select(PAN_CHANNELS).values
         note = f"wheel centre paths: the pan positions of session run {best} (its best)"

@@ -132,10 +132,13 @@ def _longitudinal(target: Any, stiffness: float) -> Any:
               help="Drive file to write (.csv, .rsp/.drv/.tim/.rpc, .dac).")
 @click.option("--target-out", type=click.Path(path_type=Path, dir_okay=False), default=None,
               help="Also write the tractor's predicted field accelerations (a session target).")
+@click.option("--rig-runs", type=click.IntRange(0, 20), default=0, show_default=True,
+              help="Virtual runs on the model's simulated rig that correct the drive for the "
+                   "rig's lateral bars (towards the predicted field accelerations).")
 @band_option
 @taper_option
 def retarget(road: Path, model_file: str, speed: float, output: Path, target_out: Path | None,
-             band: tuple[float, float], taper: float) -> None:
+             rig_runs: int, band: tuple[float, float], taper: float) -> None:
     """Make the rig drive for another tractor from an identified ROAD.
 
     Each wheel rolls on its track with a disc of its own radius, the rear ones a wheelbase
@@ -155,8 +158,13 @@ def retarget(road: Path, model_file: str, speed: float, output: Path, target_out
     if target_out is not None and target_out.resolve() == output.resolve():
         raise click.UsageError("--target-out and -o name the same file")
     rig_model = load_model(model_file)
+    def on_step(record: Any, result: Any) -> None:
+        click.echo(f"virtual rig run {record.iteration}: max RMS error against the predicted "
+                   f"field run {record.max_rms_error:.2%}")
+
     result = make_drive(read_road(road), rig_model, speed / 3.6,
-                        InversionSettings((band[0], band[1]), taper))
+                        InversionSettings((band[0], band[1]), taper), rig_runs=rig_runs,
+                        on_step=on_step)
     drive = result.inversion.require_within_limits()
     for note in result.notes:
         click.echo(f"  {note}")

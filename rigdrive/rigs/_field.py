@@ -156,6 +156,9 @@ class FieldSimulator:
         prediction, the model's for a "measured" field run).
     seed
         Seed of the sensor noise; overrides ``simulation.seed``.
+    rig_bars
+        Keep the rig's lateral bars (``model.rig.lateral_bars``): not the field, but what the
+        field would be if it held the tractor as the rig does (to tell the bars' effect).
 
     Raises
     ------
@@ -166,11 +169,15 @@ class FieldSimulator:
     name = "field"
 
     def __init__(self, model: RigModel, *, sensor_noise: float | None = None,
-                 seed: int | None = None) -> None:
+                 seed: int | None = None, rig_bars: bool = False) -> None:
         wheel_radii(model)
         self.model = model
         simulation = model.simulation
         fine = field_model(model)
+        if rig_bars:
+            bars = (*fine.rig.lateral_bars, *model.rig.lateral_bars)
+            fine = dataclasses.replace(fine, rig=dataclasses.replace(fine.rig,
+                                                                    lateral_bars=bars))
         self._fine = dataclasses.replace(
             fine,
             rig=dataclasses.replace(fine.rig, sample_rate=FIELD_OVERSAMPLING * self.fs),

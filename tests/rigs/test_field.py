@@ -163,3 +163,30 @@ def test_a_wheel_without_a_track_is_refused_naming_it() -> None:
 def test_a_speed_that_is_not_positive_is_refused(speed: float) -> None:
     with pytest.raises(InputError, match="speed must be positive"):
         FieldSimulator(MODEL).run(level_road(), speed, 100)
+
+
+def test_with_the_rigs_bars_the_field_is_the_rig_playing_the_paths() -> None:
+    """``rig_bars`` tells the bars' effect: the field run then is the rig without actuators
+    (pans on the wheel paths), up to the rig's half-sample ramp lag; without them it is not."""
+    from drivefiles import TimeHistory
+    from rigdrive.rigs import SimulatedRig
+
+    model = linear_tyres(MODEL)
+    road = merry_go_round_road(20 * SPEED + 10, obstacle_height=0.02, obstacle_length=1.0)
+    n = round(20 * FS)
+    barred = FieldSimulator(model, rig_bars=True).run(road, SPEED, n)
+    free = FieldSimulator(model).run(road, SPEED, n)
+    paths = TimeHistory(barred.select([f"pan_{w}" for w in ("FL", "FR", "RL", "RR")]).values,
+                        FS, ("drive_FL", "drive_FR", "drive_RL", "drive_RR"))
+    no_actuator = dataclasses.replace(model, rig=dataclasses.replace(model.rig, actuator=None))
+    rig = SimulatedRig(no_actuator).play(paths)
+    channels = ["acc_z_FL", "acc_z_FR", "acc_z_RL", "acc_z_RR"]
+    inner = slice(round(2 * FS), n - round(2 * FS))
+
+    def relative(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        return np.sqrt(np.mean(band(a - b)[:, inner] ** 2, axis=1)
+                       / np.mean(band(b)[:, inner] ** 2, axis=1))
+
+    reference = rig.select(channels).values
+    assert np.all(relative(barred.select(channels).values, reference) < 0.03)
+    assert np.all(relative(free.select(channels).values, reference)[2:] > 0.2)
