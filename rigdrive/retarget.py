@@ -100,6 +100,8 @@ def pan_command(paths: WheelPaths, model: RigModel, speed: float, n_samples: int
     settings = settings or InversionSettings()
     fs = model.rig.sample_rate
     time = np.arange(n_samples) / fs
+    # Inverter takes accelerations, and its step 4 (pan -> command) is not exposed: the same
+    # three terms here, on the paths' exact derivatives instead of filtered ones.
     actuator = model.rig.actuator
     if actuator is None:
         command = paths.at(speed, time)

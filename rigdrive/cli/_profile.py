@@ -79,9 +79,9 @@ def profile(source: Path, model_file: str, speed: float, output: Path,
                    f"{record.max_rms_error:.2%}")
 
     if from_session:
-        if longitudinal_stiffness is not None:
-            raise click.UsageError("--longitudinal-stiffness needs the longitudinal forces of "
-                                   "a target file; a session has none")
+        if longitudinal_stiffness is not None or channel_map:
+            raise click.UsageError("--longitudinal-stiffness and --map are for a target file; "
+                                   f"{source} is a session folder")
         result = profile_from_session(source, rig_model, metres_per_second, settings, on_step)
     else:
         from rigdrive.cli._common import load_target

@@ -229,3 +229,13 @@ def test_a_speed_in_kmh_is_what_the_road_records(run_cli: RunCli, field_target: 
     assert road.start == pytest.approx(-2.6, abs=0.01)
     assert road.end == pytest.approx(SECONDS * 7.5 / 3.6, abs=0.05)
     assert dataclasses.asdict(load_model(str(SHIPPED)).wheels["FL"])["radius"] == 0.59
+
+
+def test_a_session_source_refuses_target_options(run_cli: RunCli,
+                                                 converged_session_folder: Path,
+                                                 tmp_path: Path) -> None:
+    code, _, err = run_cli(["profile", str(converged_session_folder), "--model",
+                            "mid_size_tractor", "--speed", "7.5", "--map", "a=acc_z_FL",
+                            "-o", str(tmp_path / "road.csv")])
+    assert code == 2 and "is a session folder" in err
+    assert not list(tmp_path.iterdir())
