@@ -7,27 +7,16 @@ same process.
 
 from __future__ import annotations
 
-import statistics
 import tempfile
-import time
-from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from _timing import median_seconds
 
 import drivefiles
 
 CHANNELS, SECONDS, FS = 12, 600, 1024.0
-
-
-def _median_seconds(action: Callable[[], object], repeats: int = 3) -> float:
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        action()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
 
 
 def main() -> None:
@@ -38,9 +27,9 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as folder:
         path = drivefiles.write_csv(history, Path(folder) / "field.csv")
         size = path.stat().st_size / 2**20
-        ours = _median_seconds(lambda: drivefiles.read_csv(path))
-        mapped = _median_seconds(lambda: drivefiles.read(path, ["acc_0", "acc_1"]))
-        baseline = _median_seconds(lambda: pd.read_csv(path))
+        ours = median_seconds(lambda: drivefiles.read_csv(path))
+        mapped = median_seconds(lambda: drivefiles.read(path, ["acc_0", "acc_1"]))
+        baseline = median_seconds(lambda: pd.read_csv(path))
     print(f"CSV {CHANNELS} channels x {SECONDS} s at {FS:g} Hz ({size:.0f} MiB):")
     print(f"  drivefiles.read_csv, every channel   {ours:6.2f} s  ({ours / baseline:.2f}x "
           f"pandas.read_csv {baseline:.2f} s)")

@@ -12,13 +12,10 @@ Run: ``.venv/bin/python benchmarks/bench_edit.py``
 
 from __future__ import annotations
 
-import statistics
-import time
 import tracemalloc
-from collections.abc import Callable
-from typing import Any
 
 import numpy as np
+from _timing import REPEATS, median_run
 from scipy import signal
 
 from drivefiles import TimeHistory
@@ -28,16 +25,6 @@ from rigdrive.metrics import band_limit, pseudo_damage
 FS = 1024.0
 DURATION = 3600.0
 N_CHANNELS = 8
-REPEATS = 3
-
-
-def median_time(function: Callable[[], Any]) -> tuple[float, Any]:
-    times, result = [], None
-    for _ in range(REPEATS):
-        start = time.perf_counter()
-        result = function()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times), result
 
 
 def field_like_target(seed: int = 1) -> TimeHistory:
@@ -62,9 +49,9 @@ def main() -> None:
     target = field_like_target()
     print(f"{N_CHANNELS} channels x {DURATION:.0f} s at {FS:.0f} Hz "
           f"({target.n_samples} samples each), median of {REPEATS}")
-    t_band, limited = median_time(lambda: band_limit(target.values, FS))
-    t_count, _ = median_time(lambda: pseudo_damage(limited))
-    t_edit, result = median_time(lambda: edit_target(target))
+    t_band, limited = median_run(lambda: band_limit(target.values, FS))
+    t_count, _ = median_run(lambda: pseudo_damage(limited))
+    t_edit, result = median_run(lambda: edit_target(target))
     baseline = t_band + t_count
     print(f"  edit_target (whole edit, {result.rounds} rounds):   {t_edit:8.2f} s")
     print(f"  baseline band_limit of the target:          {t_band:8.2f} s")

@@ -8,12 +8,9 @@ Run: ``.venv/bin/python benchmarks/bench_metrics.py``
 
 from __future__ import annotations
 
-import statistics
-import time
-from collections.abc import Callable
-
 import numpy as np
 import rainflow
+from _timing import REPEATS, median_seconds
 from scipy import signal
 
 from drivefiles import TimeHistory
@@ -22,17 +19,7 @@ from rigdrive.metrics import DEFAULT_BAND, band_limit, compare, psd_ratio_db, ps
 FS = 1024.0
 DURATION = 600.0
 N_CHANNELS = 8
-REPEATS = 3
 SLOPE = 5.0
-
-
-def median_time(function: Callable[[], object]) -> float:
-    times = []
-    for _ in range(REPEATS):
-        start = time.perf_counter()
-        function()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
 
 
 def field_like_signals(seed: int) -> np.ndarray:
@@ -64,11 +51,12 @@ def main() -> None:
     np.testing.assert_allclose(ours, rainflow_baseline(), rtol=1e-9)
     n_turns = int(np.count_nonzero(np.diff(np.sign(np.diff(limited[0]))))) + 2
 
-    t_compare = median_time(lambda: compare(target, response, slope=SLOPE))
-    t_band = median_time(lambda: band_limit(np.concatenate((target_values, response_values)), FS))
-    t_damage = median_time(lambda: pseudo_damage(limited, SLOPE))
-    t_psd = median_time(lambda: psd_ratio_db(target, response))
-    t_baseline = median_time(rainflow_baseline)
+    t_compare = median_seconds(lambda: compare(target, response, slope=SLOPE))
+    both = np.concatenate((target_values, response_values))
+    t_band = median_seconds(lambda: band_limit(both, FS))
+    t_damage = median_seconds(lambda: pseudo_damage(limited, SLOPE))
+    t_psd = median_seconds(lambda: psd_ratio_db(target, response))
+    t_baseline = median_seconds(rainflow_baseline)
 
     print(f"  turning points per band-limited channel: ~{n_turns}")
     print(f"  compare (band limit + RMS + pyLife damage):  {t_compare:8.3f} s")

@@ -9,29 +9,17 @@ Run: ``.venv/bin/python benchmarks/bench_rpc3.py``
 
 from __future__ import annotations
 
-import statistics
 import tempfile
-import time
-from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
+from _timing import REPEATS, median_seconds
 
 from drivefiles import TimeHistory, read_rpc3, write_rpc3
 
 FS = 1024.0
 SECONDS = 3600
 CHANNELS = 12
-REPEATS = 3
-
-
-def median_seconds(action: Callable[[], object]) -> float:
-    times = []
-    for _ in range(REPEATS):
-        start = time.perf_counter()
-        action()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
 
 
 def main() -> None:

@@ -12,30 +12,19 @@ Run: ``.venv/bin/python benchmarks/bench_session_storage.py`` (``--no-step`` ski
 from __future__ import annotations
 
 import shutil
-import statistics
 import sys
 import tempfile
 import time
-from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
+from _timing import REPEATS, median_seconds
 
 from drivefiles import TimeHistory, read_csv, read_rpc3, write_csv, write_rpc3
 
 FS = 1024.0
 SECONDS = 600
 CHANNELS = 12
-REPEATS = 3
-
-
-def median_seconds(action: Callable[[], object], repeats: int = REPEATS) -> float:
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        action()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
 
 
 def response_like(seconds: float) -> TimeHistory:
