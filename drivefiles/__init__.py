@@ -41,7 +41,6 @@ from drivefiles._rpc3 import (
     nice_full_scale,
     read_rpc3,
     read_rpc3_header,
-    rpc3_quantised,
     write_rpc3,
 )
 from drivefiles._timehistory import (
@@ -92,7 +91,6 @@ __all__ = [
     "read_rpc3",
     "read_rpc3_header",
     "read_tdms",
-    "rpc3_quantised",
     "sample_rate_from_time",
     "time_unit_factor",
     "write",

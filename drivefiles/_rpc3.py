@@ -336,29 +336,6 @@ def write_rpc3(history: TimeHistory, path: str | os.PathLike[str], *,
     return path
 
 
-def rpc3_quantised(history: TimeHistory,
-                   full_scale: float | Sequence[float] | None) -> TimeHistory:
-    """The values a 16-bit RPC III file written with ``full_scale`` holds, as read back.
-
-    What a controller plays of a drive written by :func:`write_rpc3` (integer data): each
-    value rounded to ``full_scale / 32752``; check limits on this, not on the float drive.
-    ``meta["full_scale"]`` of the result holds the full scale used per channel (for None as
-    :func:`write_rpc3` chooses them).
-
-    Raises
-    ------
-    FullScaleError
-        If a full scale is not positive, or their count is not the channels'.
-    """
-    scales = _full_scales(history, full_scale, Path(str(history.meta.get("source", "drive"))))
-    step = (scales / DEFAULT_INT_FULL_SCALE)[:, np.newaxis]
-    quantised = TimeHistory(np.rint(history.values / step) * step, history.fs, history.names,
-                            history.units,
-                            {**history.meta,
-                             "full_scale": dict(zip(history.names, scales.tolist(), strict=True))})
-    return quantised
-
-
 def nice_full_scale(peak: float) -> float:
     """Return the smallest of 1, 1.2, 1.5, 2, 2.5, 3, 4, 5, 6, 8 times a power of ten >= peak.
 

@@ -131,9 +131,9 @@ def run_demo(out: Path = DEFAULT_OUT, *, duration: float = 60.0, compare: bool =
 
     session.run(SimulatedRig(truth, seed=RIG_SEED), session_step)
     result.history["rigdrive"] = errors
-    drive, _ = session.export(out / "final_drive.csv")
-    rpc, _ = session.export(out / "final_drive.drv")
-    result.files += [out / "target.csv", drive, rpc]
+    csv_files, _ = session.export(out / "final_drive.csv")
+    rpc_files, _ = session.export(out / "final_drive.drv")
+    result.files += [out / "target.csv", *csv_files, *rpc_files]
     if compare:
         for method in ("frf", "model"):
             result.history[method] = _compare(model, truth, target, settings, method, on_step)

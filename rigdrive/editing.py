@@ -866,29 +866,34 @@ def intervals_csv(result: EditResult) -> str:
     return "\n".join(lines) + "\n"
 
 
-def check_output(source: str | os.PathLike[str] | None,
-                 output: str | os.PathLike[str]) -> None:
-    """Refuse an output file that cannot be written or would overwrite the source.
+def check_output(source: str | os.PathLike[str] | None, output: str | os.PathLike[str],
+                 inputs: Sequence[str | os.PathLike[str] | None] = ()) -> None:
+    """Check, before the edit, the files it writes: the short target, its kept intervals and
+    its summary can be written, overwrite neither the source nor another input, and do not go
+    into a session folder (:func:`rigdrive.guards.check_output`).
 
     Parameters
     ----------
     source
         The original target (None: not known).
     output
-        The file to write.
+        The short target to write.
+    inputs
+        Other files the command reads (channel map, model file).
 
     Raises
     ------
-    EditError
-        If ``output`` is ``source`` or no writer handles its extension.
+    InputError
+        Naming the file: ``output`` is an input, no writer handles its extension, or a file
+        cannot be written there.
     """
+    from rigdrive.guards import check_output as check_file
+
     target = Path(output)
-    if target.suffix.lower() not in drivefiles.WRITERS:
-        raise EditError(f"{target}: cannot write {target.suffix!r} files; writable: "
-                        f"{', '.join(sorted(drivefiles.WRITERS))}")
-    if source is not None and target.resolve() == Path(source).resolve():
-        raise EditError(f"{target}: the edited target would overwrite its source; write it "
-                        "to another file")
+    read = [source, *inputs]
+    check_file(target, read, what="the edited target", extensions=drivefiles.WRITERS)
+    for companion in (intervals_path(target), summary_path(target)):
+        check_file(companion, read, what="the edit summary")
 
 
 def write_edited(result: EditResult, path: str | os.PathLike[str], *,
@@ -918,8 +923,8 @@ def write_edited(result: EditResult, path: str | os.PathLike[str], *,
 
     Raises
     ------
-    EditError
-        If ``path`` is the source file or its format cannot be written.
+    InputError
+        If ``path`` is the source file or its format cannot be written (:func:`check_output`).
     """
     from rigdrive.session import sha256
 

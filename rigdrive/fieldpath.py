@@ -85,7 +85,6 @@ DEFAULT_MAX_GRADIENT = 1.0
 
 PAN_CHANNELS: tuple[str, ...] = tuple(f"pan_{w}" for w in WHEELS)
 ROAD_FORMAT = "rigdrive-road"
-RPC_SUFFIXES = (".rsp", ".drv", ".tim", ".rpc")
 _SIDE = {"L": "left", "R": "right"}
 _FUSION_FLOOR = 1e-3  # weight of the faded ends of a path, so that one estimate always counts
 
@@ -806,25 +805,26 @@ def sidecar_path(path: str | os.PathLike[str]) -> Path:
     return Path(path).with_suffix(".json")
 
 
-def check_road_output(path: str | os.PathLike[str], inputs: Sequence[str | os.PathLike[str]],
-                      *, road_file: bool = True) -> None:
-    """Refuse an output that would overwrite an input (for a road file, with its sidecar).
+def check_road_output(path: str | os.PathLike[str],
+                      inputs: Sequence[str | os.PathLike[str] | None]) -> None:
+    """Check a road output and its sidecar before the work (:func:`rigdrive.guards.check_output`:
+    writable, none of ``inputs``, not into a session folder).
 
     Raises
     ------
     InputError
-        If the output (or its sidecar) is one of ``inputs``, or a road file has neither a
-        ``.csv`` nor an RPC III suffix.
+        If the road file has neither a ``.csv`` nor an RPC III suffix, or it or its sidecar
+        cannot be written, is an input or lies in a session folder.
     """
+    from rigdrive.guards import check_output
+
     target = Path(path)
-    if road_file and target.suffix.lower() not in (".csv", *RPC_SUFFIXES):
+    if target.suffix.lower() not in (".csv", *drivefiles.RPC3_EXTENSIONS):
         raise InputError(f"{target}: a road is written as .csv or RPC III "
-                         f"({', '.join(RPC_SUFFIXES)}), not {target.suffix or 'no suffix'}")
-    written = [target, sidecar_path(target)] if road_file else [target]
-    sources = {Path(p).resolve() for p in inputs}
-    for file in written:
-        if file.resolve() in sources:
-            raise InputError(f"{file}: is an input of this command; it is never overwritten")
+                         f"({', '.join(drivefiles.RPC3_EXTENSIONS)}), not "
+                         f"{target.suffix or 'no suffix'}")
+    for file in (target, sidecar_path(target)):
+        check_output(file, inputs, what="the road")
 
 
 def write_road(road: Road, path: str | os.PathLike[str]) -> tuple[Path, Path]:
@@ -892,7 +892,7 @@ def read_road(path: str | os.PathLike[str]) -> Road:
             isinstance(t, dict) and isinstance(t.get("y"), int | float) for t in tracks.values()):
         raise InputError(f"{sidecar}: 'tracks' must give every track's lateral position, "
                          "e.g. {\"left\": {\"y\": 0.95}, \"right\": {\"y\": -0.95}}")
-    if source.suffix.lower() in RPC_SUFFIXES:
+    if source.suffix.lower() in drivefiles.RPC3_EXTENSIONS:
         history = drivefiles.read_rpc3(source)
         start, step = float(meta.get("start", 0.0)), 1.0 / history.fs
     else:

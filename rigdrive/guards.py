@@ -5,9 +5,11 @@ played, so that bad input costs nothing (DESIGN.md "Errors", issue 11).
 - :func:`check_output_path`: an output can be written (its folder, its format), checked
   before a long computation or a rig run rather than after it;
 - :func:`refuse_session_output`: exports and reports never go into a session folder;
-- :func:`check_target_span`: a target long enough for its fades and for the metrics;
-- :func:`write_drive`: a drive file written atomically and checked against the rig's limits
-  as it reads back (an RPC III file quantises to 16 bits of its full scale).
+- :func:`check_output`: the three above for one output, as every verb checks its outputs;
+- :func:`check_target_span`: a target long enough for its fades and for the metrics.
+
+Drives are written by :func:`rigdrive.preprocess.write_drive`, which checks the limits on
+the file as it reads back.
 """
 
 from __future__ import annotations
@@ -16,13 +18,8 @@ import os
 from collections.abc import Iterable
 from pathlib import Path
 
-import drivefiles
-from drivefiles import TimeHistory, atomic_path
-from rig_models import RigModel
-from rigdrive.errors import DriveLimitError, InputError
-
-#: Extensions written as RPC III drive files (full scale = the rig's stroke, TIME_TYPE DRIVE).
-RPC3_DRIVE_EXTENSIONS = (".drv", ".rsp", ".tim", ".rpc")
+from drivefiles import TimeHistory
+from rigdrive.errors import InputError
 
 #: Shortest stretch (s) between the fades: the metrics need a few periods of the band's
 #: lowest frequency, and at least this much whatever the band.
@@ -36,7 +33,7 @@ def _same_file(first: Path, second: Path) -> bool:
 
 
 def refuse_overwrite(output: str | os.PathLike[str],
-                     inputs: Iterable[str | os.PathLike[str] | None], what: str = "output"
+                     inputs: Iterable[str | os.PathLike[str] | None], what: str = "the output"
                      ) -> None:
     """Refuse an ``output`` that is one of ``inputs`` (same path, link or hard link).
 
@@ -48,11 +45,11 @@ def refuse_overwrite(output: str | os.PathLike[str],
     target = Path(output)
     for given in inputs:
         if given is not None and _same_file(target, Path(given)):
-            raise InputError(f"{target}: the {what} would overwrite the input {given}; "
+            raise InputError(f"{target}: {what} would overwrite the input {given}; "
                              "write it to another file")
 
 
-def check_output_path(path: str | os.PathLike[str], *, what: str = "output",
+def check_output_path(path: str | os.PathLike[str], *, what: str = "the output",
                       extensions: Iterable[str] | None = None) -> Path:
     """Check, before the work starts, that ``path`` can be written.
 
@@ -122,6 +119,40 @@ def refuse_session_output(path: str | os.PathLike[str], what: str = "the output"
                          "the session writes there, write it elsewhere")
 
 
+def check_output(path: str | os.PathLike[str],
+                 inputs: Iterable[str | os.PathLike[str] | None] = (), *,
+                 what: str = "the output", extensions: Iterable[str] | None = None) -> Path:
+    """Check an output before the work starts: it is none of the command's ``inputs``
+    (:func:`refuse_overwrite`), it can be written (:func:`check_output_path`) and it does not
+    go into a session folder (:func:`refuse_session_output`).
+
+    Parameters
+    ----------
+    path
+        The file to be written.
+    inputs
+        Files the command reads (None entries are skipped).
+    what
+        Its role, named in messages.
+    extensions
+        Extensions that can be written (lower case); ``None``: any.
+
+    Returns
+    -------
+    Path
+        ``path``.
+
+    Raises
+    ------
+    InputError
+        Naming the file and what is wrong with it.
+    """
+    refuse_overwrite(path, inputs, what)
+    target = check_output_path(path, what=what, extensions=extensions)
+    refuse_session_output(target, what)
+    return target
+
+
 def minimum_target_seconds(band: tuple[float, float], taper: float) -> float:
     """Shortest target (s) for a band and fades: both fades plus the stretch between them
     that the metrics judge (at least :data:`MINIMUM_INNER_SECONDS`, or two periods of the
@@ -145,40 +176,3 @@ def check_target_span(target: TimeHistory, band: tuple[float, float], taper: flo
             f"the fades must hold {needed - 2 * taper:.4g} s: two periods of the band's "
             f"{band[0]:g} Hz, at least {MINIMUM_INNER_SECONDS:g} s)")
 
-
-def write_drive(drive: TimeHistory, path: str | os.PathLike[str], model: RigModel) -> Path:
-    """Write a drive file and check the file, as it reads back, against the rig's limits.
-
-    RPC III (``.drv .rsp .tim .rpc``) is written as the controller plays it: 16-bit integers
-    with a full scale of the rig's stroke, TIME_TYPE DRIVE. Quantising adds a step of up to
-    half a count, and the limits hold for what the rig plays, so they are checked on the
-    written file before it takes the place of ``path``; other formats likewise.
-
-    Raises
-    ------
-    DriveLimitError
-        If the written file leaves the rig's stroke, velocity or acceleration; nothing is
-        written then.
-    drivefiles.DriveFileError
-        If the format cannot carry the drive.
-    """
-    from rigdrive.inverse import check_limits
-
-    target = Path(path)
-    extension = target.suffix.lower()
-    writer = drivefiles.WRITERS.get(extension)
-    if writer is None:
-        raise InputError(f"{target}: cannot write {target.suffix!r} drive files; writable: "
-                         f"{', '.join(sorted(drivefiles.WRITERS))}")
-    options = {}
-    if extension in RPC3_DRIVE_EXTENSIONS:
-        options = {"full_scale": model.rig.stroke, "time_type": "DRIVE"}
-    with atomic_path(target) as temporary:
-        writer(drive, temporary, **options)
-        stored = drivefiles.READERS[extension](temporary)
-        violations = check_limits(stored, model)
-        if violations:
-            raise DriveLimitError(
-                f"{target}: the drive as written ({target.suffix} quantises it) exceeds the "
-                "rig's limits: " + "; ".join(map(str, violations)))
-    return target

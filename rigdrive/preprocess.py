@@ -659,10 +659,10 @@ def load_drive(path: str | os.PathLike[str], *, fs: float | None = None,
 DRIVE_UNITS = {"m": 1.0, "mm": 1e3}
 
 
-def drive_output_paths(path: str | os.PathLike[str], names: Sequence[str]) -> list[Path]:
-    """The files :func:`write_drive` writes for ``path``: one DAC file per channel for a
-    ``.dac`` name, a ``{channel}`` pattern or a folder (:func:`drivefiles.dac_paths`), else
-    ``path`` itself."""
+def output_files(path: str | os.PathLike[str], names: Sequence[str]) -> list[Path]:
+    """The files a time history (a drive, a converted file) written at ``path`` makes: one
+    DAC file per channel for a ``.dac`` name, a ``{channel}`` pattern or a folder
+    (:func:`drivefiles.dac_paths`), else ``path`` itself."""
     target = Path(path)
     if (target.suffix.lower() == ".dac" or not target.suffix
             or os.fspath(path).endswith(("/", os.sep)) or target.is_dir()):
@@ -670,18 +670,19 @@ def drive_output_paths(path: str | os.PathLike[str], names: Sequence[str]) -> li
     return [target]
 
 
-def check_drive_output(path: str | os.PathLike[str], *, names: Sequence[str] | None = None,
+def check_output_files(path: str | os.PathLike[str], *, names: Sequence[str] | None = None,
                        inputs: Iterable[str | os.PathLike[str] | None] = (),
                        what: str = "the drive") -> list[Path]:
-    """Check, before any work, that a drive can be written at ``path``: every file it makes
-    can be written (format, folder), none is one of ``inputs``, none lies in a session folder.
+    """Check, before any work, that a drive (or any time history) can be written at
+    ``path``: every file it makes (:func:`output_files`) can be written (format, folder),
+    none is one of ``inputs``, none lies in a session folder.
 
     Parameters
     ----------
     path
         As :func:`write_drive`.
     names
-        The drive's channels (they name DAC files); default ``drive_FL`` ... ``drive_RR``.
+        The channels (they name DAC files); default ``drive_FL`` ... ``drive_RR``.
     inputs
         Files the command reads: never written over.
     what
@@ -697,18 +698,16 @@ def check_drive_output(path: str | os.PathLike[str], *, names: Sequence[str] | N
     InputError
         Naming the file and what is wrong with it.
     """
-    from rigdrive.guards import check_output_path, refuse_overwrite, refuse_session_output
+    from rigdrive.guards import check_output
     from rigdrive.inverse import DRIVE_CHANNELS
 
     inputs = list(inputs)
     try:
-        paths = drive_output_paths(path, DRIVE_CHANNELS if names is None else names)
+        paths = output_files(path, DRIVE_CHANNELS if names is None else names)
     except drivefiles.DriveFileError as exc:
         raise InputError(str(exc)) from None
     for file in paths:
-        refuse_overwrite(file, inputs, what)
-        check_output_path(file, what=what, extensions=drivefiles.WRITERS)
-        refuse_session_output(file, what)
+        check_output(file, inputs, what=what, extensions=drivefiles.WRITERS)
     return paths
 
 
@@ -721,7 +720,7 @@ def write_drive(drive: TimeHistory, path: str | os.PathLike[str], *,
     """Write a drive as its controller plays it: the one writer of drives.
 
     RPC III (``.drv .rsp .tim .rpc``) as TIME_TYPE DRIVE, 16 bits of ``full_scale``; DAC as
-    one file per channel (:func:`drive_output_paths`); CSV as it is. The drive is resampled
+    one file per channel (:func:`output_files`); CSV as it is. The drive is resampled
     first when ``rate`` is given. Every file is written under a temporary name and read back;
     with a ``model``, the limits are checked on the drive as read back (resampled, quantised,
     converted from ``unit``), and only a drive inside them takes the place of ``path``:
@@ -761,7 +760,7 @@ def write_drive(drive: TimeHistory, path: str | os.PathLike[str], *,
         If the drive as written leaves the rig's limits (nothing is written).
     InputError
         If ``unit`` is not m or mm, the rate cannot be resampled to, or ``path`` cannot be
-        written (:func:`check_drive_output`).
+        written (:func:`check_output_files`).
     """
     import contextlib
 
@@ -770,7 +769,7 @@ def write_drive(drive: TimeHistory, path: str | os.PathLike[str], *,
 
     if unit not in DRIVE_UNITS:
         raise InputError(f"drive unit must be one of {', '.join(DRIVE_UNITS)}, got {unit!r}")
-    paths = check_drive_output(path, names=drive.names, inputs=inputs)
+    paths = check_output_files(path, names=drive.names, inputs=inputs)
     if rate is not None:
         drive, _ = resample(drive, rate)
     suffix = paths[0].suffix.lower()

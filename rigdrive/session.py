@@ -52,10 +52,11 @@ import drivefiles
 from drivefiles import DriveFileError, TimeHistory, atomic_path
 from rig_models import RigModel, model_from_dict, model_to_dict
 from rigdrive.errors import DriveLimitError, RigdriveError, SessionError, SessionLockedError
-from rigdrive.guards import check_target_span, refuse_session_output, write_drive
+from rigdrive.guards import check_target_span, refuse_session_output
 from rigdrive.inverse import CONTROL_CHANNELS, DRIVE_CHANNELS, check_limits, predicted_pan
 from rigdrive.iteration import DriveIteration, IterationRecord, IterationSettings, StepResult
 from rigdrive.metrics import ChannelMetrics
+from rigdrive.preprocess import load_drive, write_drive
 from rigdrive.rigs import RigBackend
 
 logger = logging.getLogger(__name__)
@@ -450,8 +451,11 @@ class Session:
         return self.entries[-1]
 
     def _read(self, name: str) -> TimeHistory:
-        """A stored file, on the target's exact time base (RPC III keeps ``1 / fs``)."""
-        history = drivefiles.read(self._file(name))
+        """A stored target or response."""
+        return self._on_time_base(drivefiles.read(self._file(name)))
+
+    def _on_time_base(self, history: TimeHistory) -> TimeHistory:
+        """``history`` on the target's exact time base (RPC III keeps ``1 / fs``)."""
         fs = float(self._manifest["target"]["fs"])
         if history.fs != fs and math.isclose(history.fs, fs, rel_tol=1e-9):
             history = TimeHistory(history.values, fs, history.names, history.units,
@@ -463,8 +467,9 @@ class Session:
         return self._read(self._manifest["target"]["file"])
 
     def drive(self, iteration: int) -> TimeHistory:
-        """The drive of one iteration."""
-        return self._read(self.entries[iteration].drive)
+        """The drive of one iteration, read as every drive is (:func:`load_drive`)."""
+        drive, _ = load_drive(self._file(self.entries[iteration].drive))
+        return self._on_time_base(drive)
 
     def response(self, iteration: int) -> TimeHistory | None:
         """The response of one iteration, if recorded."""
@@ -719,26 +724,40 @@ class Session:
         else:
             logger.warning(message)
 
-    def export(self, path: str | os.PathLike[str]) -> tuple[Path, int]:
-        """Write the best drive (RPC III for ``.rsp .drv .tim .rpc``, 16 bits, full scale =
-        stroke; CSV for ``.csv``), checked again against the limits of the model the
-        session started with, as the written file reads back.
+    def export(self, path: str | os.PathLike[str], *, rate: float | None = None,
+               allow_any_rate: bool = False, unit: str = "m") -> tuple[list[Path], int]:
+        """Write the best drive through the one drive writer (:func:`write_drive`: RPC III
+        16 bits with full scale = stroke, CSV, DAC one file per channel), checked against the
+        limits of the model the session started with, as stored and as the written file
+        reads back (resampled, quantised, in its unit).
+
+        Parameters
+        ----------
+        path
+            The drive file (for DAC a folder, a ``{channel}`` pattern or ``x.dac``).
+        rate
+            Resample to this rate first, Hz.
+        allow_any_rate
+            Write RPC III at rates an MTS controller does not play.
+        unit
+            ``"m"`` or ``"mm"``.
 
         Returns
         -------
-        Path, int
-            The written file and the iteration it came from.
+        list of Path, int
+            The written files and the iteration the drive came from.
 
         Raises
         ------
         InputError
-            If ``path`` lies in a session folder.
+            If ``path`` lies in a session folder or cannot be written.
         DriveLimitError
             If the drive, or the file as written, leaves the rig's limits (nothing is
             written).
+        drivefiles.SampleRateError
+            If an RPC III drive's rate is not an MTS rate and ``allow_any_rate`` is false.
         """
-        target = Path(path)
-        refuse_session_output(target, "the export")
+        refuse_session_output(path, "the export")
         best = self.best_iteration
         iteration = best if best is not None else self.current.iteration
         drive = self.drive(iteration)
@@ -749,7 +768,9 @@ class Session:
                 f"{self.path}: the drive of iteration {iteration} exceeds the limits of the "
                 "rig the session started with (edited since?): "
                 + "; ".join(map(str, violations)))
-        return write_drive(drive, target, model), iteration
+        paths, _ = write_drive(drive, path, model=model, rate=rate,
+                               allow_any_rate=allow_any_rate, unit=unit)
+        return paths, iteration
 
     # -- writing ------------------------------------------------------------------------
 

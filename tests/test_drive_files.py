@@ -194,3 +194,82 @@ def test_invert_rate_allow_any_rate_and_dac_per_channel(target: TimeHistory, tmp
         f"{n}.dac" for n in DRIVE_CHANNELS)
     code, help_text, _ = run_cli(["invert", "--help"])
     assert code == 0 and "DAC, one file per channel" in " ".join(help_text.split())
+
+
+def test_write_drive_over_the_limits_writes_no_dac_file(drive: TimeHistory, nominal: RigModel,
+                                                        tmp_path: Path) -> None:
+    too_big = drive.with_values(drive.values * 100)  # 0.2 m on a 0.125 m stroke
+    with pytest.raises(DriveLimitError, match=r"as written exceeds the rig's limits"):
+        write_drive(too_big, tmp_path / "out" / "", model=nominal)
+    assert [p for p in tmp_path.rglob("*") if p.is_file()] == []
+
+
+def test_write_drive_refuses_an_input_and_a_session_folder(
+        drive: TimeHistory, nominal: RigModel, tmp_path: Path,
+        converged_session_folder: Path) -> None:
+    source = drivefiles.write_csv(drive, tmp_path / "d.csv")
+    before = source.read_bytes()
+    with pytest.raises(InputError, match=r"d.csv: the drive would overwrite the input"):
+        write_drive(drive, tmp_path / "." / "d.csv", model=nominal, inputs=[source])
+    assert source.read_bytes() == before
+    files = sorted(converged_session_folder.rglob("*"))
+    with pytest.raises(InputError, match=r"would go into the session folder"):
+        write_drive(drive, converged_session_folder / "copy.drv", model=nominal)
+    assert sorted(converged_session_folder.rglob("*")) == files
+
+
+@pytest.mark.parametrize("name", ["d.drv", "d.csv", "acc.csv"])
+def test_convert_never_writes_over_its_input(drive: TimeHistory, target: TimeHistory,
+                                             tmp_path: Path, run_cli: RunCli,
+                                             name: str) -> None:
+    history = target.select(["acc_z_FL", "acc_z_FR"]) if name == "acc.csv" else drive
+    source = drivefiles.write(history, tmp_path / name)
+    before = source.read_bytes()
+    code, _, err = run_cli(["convert", str(source), str(tmp_path / "." / name)])
+    errors = [line for line in err.splitlines() if not line.startswith("  ")]
+    assert code == 2 and len(errors) == 1 and "would overwrite the input" in errors[0], err
+    assert source.read_bytes() == before and sorted(tmp_path.iterdir()) == [source]
+
+
+def test_convert_checks_every_output_before_it_writes(target: TimeHistory, tmp_path: Path,
+                                                      run_cli: RunCli,
+                                                      converged_session_folder: Path) -> None:
+    source = drivefiles.write_csv(target.select(["acc_z_FL", "acc_z_FR"]), tmp_path / "a.csv")
+    files = sorted(converged_session_folder.rglob("*"))
+    code, _, err = run_cli(["convert", str(source),
+                            str(converged_session_folder / "iter_000" / "a.csv")])
+    assert code == 2 and "session folder" in err
+    # DAC, one file per channel: the second channel's file is a folder, so nothing is written.
+    (tmp_path / "out" / "acc_z_FR.dac").mkdir(parents=True)
+    code, _, err = run_cli(["convert", str(source), str(tmp_path / "out") + "/"])
+    assert code == 2 and "acc_z_FR.dac" in err and "is a folder" in err
+    assert sorted(converged_session_folder.rglob("*")) == files
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["acc_z_FR.dac"]
+
+
+def test_session_export_reads_and_writes_through_the_one_drive_reader_and_writer(
+        converged_session_folder: Path, tmp_path: Path, run_cli: RunCli) -> None:
+    from rigdrive.preprocess import resample
+    from rigdrive.session import Session
+
+    session = Session.open(converged_session_folder)
+    best = session.best_iteration
+    assert best is not None
+    stored = session.drive(best)
+    assert stored.units == ("m",) * 4 and stored.meta["time_type"] == "DRIVE"
+    exported = tmp_path / "best_mm.drv"
+    code, out, err = run_cli(["session", "export", str(converged_session_folder), "-o",
+                              str(exported), "--rate", "512", "--drive-unit", "mm"])
+    assert code == 0, err
+    assert f"the drive of iteration {best}" in out
+    back, _ = load_drive(exported)
+    assert drivefiles.read(exported).units == ("mm",) * 4 and back.fs == 512.0
+    expected, _ = resample(stored, 512.0)
+    np.testing.assert_allclose(back.values, expected.values,
+                               atol=0.5 * session.model.rig.stroke / 32752 * 1.0001)
+    code, _, err = run_cli(["session", "export", str(converged_session_folder), "-o",
+                            str(tmp_path / "dac") + "/"])
+    assert code == 0, err
+    for name, values in zip(stored.names, stored.values, strict=True):
+        np.testing.assert_array_equal(drivefiles.read(tmp_path / "dac" / f"{name}.dac")
+                                      .values[0], values.astype(np.float32))

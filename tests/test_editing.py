@@ -375,9 +375,9 @@ def test_writing_over_the_source_or_an_unknown_format_is_refused(
         tmp_path: Path, quiet_target: TimeHistory, quiet_edit: EditResult) -> None:
     source = drivefiles.write_csv(quiet_target, tmp_path / "field.csv")
     before = source.read_bytes()
-    with pytest.raises(EditError, match="overwrite its source"):
+    with pytest.raises(InputError, match="would overwrite the input"):
         write_edited(quiet_edit, tmp_path / "." / "field.csv", source=source)
-    with pytest.raises(EditError, match=r"cannot write '\.mf4'"):
+    with pytest.raises(InputError, match=r"cannot be written as '\.mf4'"):
         write_edited(quiet_edit, tmp_path / "short.mf4", source=source)
     assert source.read_bytes() == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["field.csv"]

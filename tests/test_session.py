@@ -365,12 +365,12 @@ def test_export_writes_the_best_drive_as_csv_and_rpc(converged_session_folder: P
     best = session.best_iteration
     assert best is not None
     drive = session.drive(best)
-    written, iteration = session.export(tmp_path / "best.csv")
+    (written,), iteration = session.export(tmp_path / "best.csv")
     assert iteration == best
     exported = drivefiles.read(written)
     np.testing.assert_array_equal(exported.values, drive.values)
     assert exported.names == drive.names and exported.fs == drive.fs
-    written, iteration = session.export(tmp_path / "best.drv")
+    (written,), iteration = session.export(tmp_path / "best.drv")
     assert iteration == best and written.suffix == ".drv"
     exported = drivefiles.read(written)
     assert exported.names == drive.names and exported.fs == pytest.approx(drive.fs)
@@ -417,8 +417,8 @@ def test_write_drive_checks_the_limits_on_the_quantised_file(nominal: RigModel,
                                                              tmp_path: Path) -> None:
     """Issue 11's stroke typed in mm: with a full scale of +-125 m a count is 3.8 mm, and
     the quantised drive's pan acceleration is far over the limit although the drive is not."""
-    from rigdrive.guards import write_drive
     from rigdrive.inverse import check_limits
+    from rigdrive.preprocess import write_drive
 
     wide = dataclasses.replace(nominal, rig=dataclasses.replace(nominal.rig, stroke=125.0))
     fs = nominal.rig.sample_rate
@@ -427,9 +427,9 @@ def test_write_drive_checks_the_limits_on_the_quantised_file(nominal: RigModel,
                         ("drive_FL", "drive_FR", "drive_RL", "drive_RR"), ("m",) * 4)
     assert not check_limits(drive, wide)  # as computed it is inside the limits
     with pytest.raises(DriveLimitError, match=r"as written .*\|acceleration\|"):
-        write_drive(drive, tmp_path / "drive.drv", wide)
+        write_drive(drive, tmp_path / "drive.drv", model=wide)
     assert list(tmp_path.iterdir()) == []
-    write_drive(drive, tmp_path / "drive.drv", nominal)  # +-125 mm: 3.8 um a count is fine
+    write_drive(drive, tmp_path / "drive.drv", model=nominal)  # +-125 mm: 3.8 um a count is fine
     assert not check_limits(drivefiles.read(tmp_path / "drive.drv"), nominal)
 
 

@@ -116,17 +116,15 @@ def _check_outputs(drive_path: Path, model_path: str, log_path: Path | None,
     import drivefiles
     from rigdrive.can import check_log_path
     from rigdrive.errors import InputError
-    from rigdrive.guards import check_output_path, refuse_overwrite
+    from rigdrive.guards import check_output
 
-    for given, what in ((log_path, "--log"), (record_path, "--record")):
-        if given is not None:
-            refuse_overwrite(given, [drive_path, model_path], what)
+    inputs: list[str | Path] = [drive_path, model_path]
     if record_path is not None:
-        check_output_path(record_path, what="--record", extensions=drivefiles.WRITERS)
+        check_output(record_path, inputs, what="--record", extensions=drivefiles.WRITERS)
         if log_path is not None and record_path.resolve() == log_path.resolve():
             raise InputError(f"{record_path}: --record and --log name the same file")
     if log_path is not None:
-        check_output_path(log_path, what="--log")
+        check_output(log_path, inputs, what="--log")
         check_log_path(log_path, "--log")
 
 

@@ -73,15 +73,6 @@ def load_target(path: Path, model: Any, channel_map: str | None, units: str | No
     return history, report
 
 
-def write_drive_file(drive: Any, output: Path, model: Any, *, rate: float | None,
-                     allow_any_rate: bool, drive_unit: str) -> tuple[list[Path], Any]:
-    """Write a drive for ``model``'s rig (full scale = stroke), limits checked as written."""
-    from rigdrive.preprocess import write_drive
-
-    return write_drive(drive, output, full_scale=model.rig.stroke, model=model, rate=rate,
-                       allow_any_rate=allow_any_rate, unit=drive_unit)
-
-
 def table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
     """A plain text table, columns right-aligned but the first."""
     cells = [[str(h) for h in header]] + [[_cell(v) for v in row] for row in rows]

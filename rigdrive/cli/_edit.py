@@ -76,7 +76,11 @@ def edit(target: Path, output: Path, keep_damage: float, channels: str | None,
         channels=None if channels is None else tuple(
             name.strip() for name in channels.split(",") if name.strip()),
     )
-    check_output(target, output)
+    check_output(target, output, [channel_map, model_file])
+    if plot is not None:
+        from rigdrive.guards import check_output as check_file
+
+        check_file(plot, [target, output, channel_map, model_file], what="--plot")
     rig_model = None
     if model_file is not None:
         from rig_models import load_model

@@ -7,7 +7,7 @@ from typing import Any
 
 import click
 
-from rigdrive.cli._common import csv_options, map_option, units_option, with_options
+from rigdrive.cli._common import csv_options, echo_report, map_option, units_option, with_options
 from rigdrive.errors import InputError
 
 _HEADER_KEYS = ("TIME_TYPE", "DATA_TYPE", "FORMAT", "DATE", "OPERATION")
@@ -120,7 +120,9 @@ def convert(source: Path, target: Path, channel_map: str | None, units: str | No
     """Convert SOURCE to TARGET, the formats chosen by extension.
 
     A drive stays a drive: TIME_TYPE DRIVE, its full scale, lengths in m (or --drive-unit
-    mm). A DAC TARGET gets one file per channel (DIR/ or stem_{channel}.dac).
+    mm). A DAC TARGET gets one file per channel (DIR/ or stem_{channel}.dac). Nothing is
+    written over an input or into a session folder; everything is checked before the first
+    file is written.
     """
     import drivefiles
     from rigdrive import preprocess
@@ -136,43 +138,43 @@ def convert(source: Path, target: Path, channel_map: str | None, units: str | No
                          f"(.rsp .drv .tim .rpc), not {target.suffix!r}")
     scales = _parse_full_scale(full_scale) if full_scale is not None else None
     options = csv_read_options(csv_sep, decimal)
+    inputs: list[str | Path | None] = [source, channel_map, units]
     if channel_map is not None:
         history, mapping, report = preprocess.read_mapped(source, channel_map, options)
         history = history.renamed(mapping)
-        for note in report.notes:
-            click.echo(note, err=True)
-        for warning in report.warnings:
-            click.echo(f"warning: {warning}", err=True)
+        echo_report(report)
     else:
         history = drivefiles.read(source, **options)
     if _is_drive(history) and (time_type or "DRIVE").upper() == "DRIVE":
         _convert_drive(source, target, channel_map, units, options, scales, rate,
-                       allow_any_rate, drive_unit or "m")
+                       allow_any_rate, drive_unit or "m", inputs)
         return
     if drive_unit is not None:
         raise InputError(f"{source}: --drive-unit applies to drives (TIME_TYPE DRIVE or "
                          f"drive_* channels); this file holds {', '.join(history.names)}")
+    written = preprocess.check_output_files(target, names=history.names, inputs=inputs,
+                                            what="the converted file")
     declared = {**preprocess.map_file_units(channel_map),
                 **(preprocess.parse_units(units) if units else {})}
     if declared:
         history, notes = preprocess.declare_units(history, declared)
         for note in notes:
-            click.echo(note, err=True)
+            click.echo(f"  {note}", err=True)
     if to_si:
         history, notes = preprocess.to_si(history)
         for note in notes:
-            click.echo(note, err=True)
+            click.echo(f"  {note}", err=True)
     if rate is not None:
         history, note = preprocess.resample(history, rate)
-        click.echo(note, err=True)
+        click.echo(f"  {note}", err=True)
     write_options: dict[str, Any] = {}
     if rpc3_target:
         write_options = {"full_scale": scales, "time_type": (time_type or "RESPONSE").upper(),
                          "allow_any_rate": allow_any_rate}
-    if suffix == ".dac":
-        written = drivefiles.write_dac_channels(history, target)
+    if written[0].suffix.lower() == ".dac":
+        drivefiles.write_dac_channels(history, target)
     else:
-        written = [drivefiles.write(history, target, **write_options)]
+        drivefiles.write(history, target, **write_options)
     _echo_written(written, history)
 
 
@@ -186,7 +188,8 @@ def _is_drive(history: Any) -> bool:
 def _convert_drive(source: Path, target: Path, channel_map: str | None,
                    units: str | None, options: dict[str, str | None],
                    scales: float | list[float] | None, rate: float | None,
-                   allow_any_rate: bool, drive_unit: str) -> None:
+                   allow_any_rate: bool, drive_unit: str,
+                   inputs: list[str | Path | None]) -> None:
     """A drive read as drives are read (lengths to m) and written as drives are written."""
     import numpy as np
 
@@ -194,8 +197,7 @@ def _convert_drive(source: Path, target: Path, channel_map: str | None,
 
     drive, report = load_drive(source, channel_map=channel_map, units=units,
                                delimiter=options["delimiter"], decimal=options["decimal"])
-    for note in report.notes:
-        click.echo(note, err=True)
+    echo_report(report)
     if scales is not None:
         full_scale: Any = np.divide(scales, DRIVE_UNITS[drive_unit])
     else:
@@ -203,7 +205,7 @@ def _convert_drive(source: Path, target: Path, channel_map: str | None,
         full_scale = [own[n] for n in drive.names] if all(n in own for n in drive.names) \
             else None
     written, _ = write_drive(drive, target, full_scale=full_scale, rate=rate,
-                             allow_any_rate=allow_any_rate, unit=drive_unit)
+                             allow_any_rate=allow_any_rate, unit=drive_unit, inputs=inputs)
     _echo_written(written, drive)
 
 

@@ -42,11 +42,11 @@ def invert(target: Path, model_file: str, output: Path, band: tuple[float, float
     from rigdrive.cli._common import csv_read_options, load_target
     from rigdrive.guards import check_target_span
     from rigdrive.inverse import InversionSettings, Inverter
-    from rigdrive.preprocess import check_drive_output, write_drive
+    from rigdrive.preprocess import check_output_files, write_drive
 
     settings = InversionSettings((band[0], band[1]), taper)
     inputs: list[str | Path | None] = [target, model_file, channel_map, units]
-    check_drive_output(output, inputs=inputs)
+    check_output_files(output, inputs=inputs)
     rig_model = load_model(model_file)
     history, _ = load_target(target, rig_model, channel_map, units,
                              **csv_read_options(csv_sep, decimal))

@@ -8,7 +8,7 @@ from typing import Any
 
 import click
 
-from rigdrive.cli._common import band_option, map_option
+from rigdrive.cli._common import band_option, map_option, rate_options, with_options
 
 #: Virtual iterations when ``--max-iter`` is not given: a target's open-loop road is iterated
 #: (Fuchs et al. 2025, Fig. 8); a session's pans are measured, and only evaluated.
@@ -64,7 +64,7 @@ def profile(source: Path, model_file: str, speed: float, output: Path,
     )
 
     rig_model = load_model(model_file)
-    check_road_output(output, [source])
+    check_road_output(output, [source, channel_map, model_file])
     from_session = source.is_dir()
     settings = ProfileSettings(
         band=(band[0], band[1]), taper=taper,
@@ -128,8 +128,9 @@ def _longitudinal(target: Any, stiffness: float) -> Any:
 @click.option("--model", "model_file", required=True, metavar="OTHER",
               help="Model file of the tractor to drive (with wheel radii).")
 @speed_option
-@click.option("-o", "--output", type=click.Path(path_type=Path, dir_okay=False), required=True,
-              help="Drive file to write (.csv, .rsp/.drv/.tim/.rpc, .dac).")
+@click.option("-o", "--output", type=click.Path(path_type=Path), required=True,
+              help="Drive file to write: RPC III (.drv .rsp .tim .rpc, full scale = stroke), "
+                   ".csv, or DAC, one file per channel (DIR/ or drive_{channel}.dac).")
 @click.option("--target-out", type=click.Path(path_type=Path, dir_okay=False), default=None,
               help="Also write the tractor's predicted field accelerations (a session target).")
 @click.option("--rig-runs", type=click.IntRange(0, 20), default=0, show_default=True,
@@ -137,27 +138,34 @@ def _longitudinal(target: Any, stiffness: float) -> Any:
                    "rig's lateral bars (towards the predicted field accelerations).")
 @band_option
 @taper_option
+@with_options(*rate_options)
 def retarget(road: Path, model_file: str, speed: float, output: Path, target_out: Path | None,
-             rig_runs: int, band: tuple[float, float], taper: float) -> None:
+             rig_runs: int, band: tuple[float, float], taper: float, rate: float | None,
+             allow_any_rate: bool, drive_unit: str) -> None:
     """Make the rig drive for another tractor from an identified ROAD.
 
     Each wheel rolls on its track with a disc of its own radius, the rear ones a wheelbase
     of their own behind; the pans follow those paths through the rig's actuator inverse.
-    Nothing is written unless the drive stays inside the rig's limits.
+    Nothing is written unless the drive, as written (resampled, quantised), stays inside
+    the rig's limits.
     """
     import drivefiles
     from rig_models import load_model
-    from rigdrive.fieldpath import check_road_output, read_road, sidecar_path
+    from rigdrive.errors import InputError
+    from rigdrive.fieldpath import read_road, sidecar_path
+    from rigdrive.guards import check_output
     from rigdrive.inverse import InversionSettings
+    from rigdrive.preprocess import check_output_files, write_drive
     from rigdrive.retarget import retarget as make_drive
 
-    inputs = [road, sidecar_path(road)]
-    for written in (output, target_out):
-        if written is not None:
-            check_road_output(written, inputs, road_file=False)
-    if target_out is not None and target_out.resolve() == output.resolve():
-        raise click.UsageError("--target-out and -o name the same file")
+    inputs: list[str | Path | None] = [road, sidecar_path(road), model_file]
+    drive_files = check_output_files(output, inputs=inputs)
+    if target_out is not None:
+        check_output(target_out, inputs, what="--target-out", extensions=drivefiles.WRITERS)
+        if target_out.resolve() in [p.resolve() for p in drive_files]:
+            raise InputError(f"{target_out}: --target-out and -o name the same file")
     rig_model = load_model(model_file)
+
     def on_step(record: Any, result: Any) -> None:
         click.echo(f"virtual rig run {record.iteration}: max RMS error against the predicted "
                    f"field run {record.max_rms_error:.2%}")
@@ -165,16 +173,15 @@ def retarget(road: Path, model_file: str, speed: float, output: Path, target_out
     result = make_drive(read_road(road), rig_model, speed / 3.6,
                         InversionSettings((band[0], band[1]), taper), rig_runs=rig_runs,
                         on_step=on_step)
-    drive = result.inversion.require_within_limits()
     for note in result.notes:
         click.echo(f"  {note}")
-    options = {}
-    if output.suffix.lower() in (".rsp", ".drv", ".tim", ".rpc"):
-        options = {"full_scale": rig_model.rig.stroke, "time_type": "DRIVE"}
-    drivefiles.write(drive, output, **options)
+    paths, drive = write_drive(result.inversion.require_within_limits(), output,
+                               model=rig_model, rate=rate, allow_any_rate=allow_any_rate,
+                               unit=drive_unit, inputs=inputs)
     peak = abs(drive.values).max()
-    click.echo(f"wrote {output}: {drive.n_channels} drives, {drive.duration:g} s at "
-               f"{drive.fs:g} Hz, peak {1e3 * peak:.2f} mm of +-{1e3 * rig_model.rig.stroke:g} mm")
+    click.echo(f"wrote {', '.join(map(str, paths))}: {drive.n_channels} drives, "
+               f"{drive.duration:g} s at {drive.fs:g} Hz, peak {1e3 * peak:.2f} mm of "
+               f"+-{1e3 * rig_model.rig.stroke:g} mm")
     if target_out is not None:
         drivefiles.write(result.predicted, target_out)
         click.echo(f"wrote {target_out}: the predicted field accelerations "

@@ -204,28 +204,19 @@ def status(directory: Path, as_json: bool) -> None:
 
 @session.command()
 @click.argument("directory", type=click.Path(path_type=Path, file_okay=False))
-@click.option("-o", "--output", type=click.Path(path_type=Path, dir_okay=False), required=True,
-              help="Drive file (.csv, or RPC III: .drv .rsp .tim .rpc).")
+@click.option("-o", "--output", type=click.Path(path_type=Path), required=True,
+              help="Drive file to write: RPC III (.drv .rsp .tim .rpc, full scale = stroke), "
+                   ".csv, or DAC, one file per channel (DIR/ or drive_{channel}.dac).")
 @with_options(*rate_options)
 def export(directory: Path, output: Path, rate: float | None, allow_any_rate: bool,
            drive_unit: str) -> None:
     """Write the session's best drive, checked again against the session's rig limits as
     written (resampled, quantised, in its unit)."""
-    import drivefiles
-    from rigdrive.guards import check_output_path
+    from rigdrive.preprocess import check_output_files
     from rigdrive.session import Session
 
-    check_output_path(output, what="the export", extensions=drivefiles.WRITERS)
+    check_output_files(output, what="the export")
     opened = Session.open(directory)
-    if rate is None and not allow_any_rate and drive_unit == "m":
-        written, iteration = opened.export(output)
-        click.echo(f"wrote {written}: the drive of iteration {iteration}")
-        return
-    # Resampled, any rate or mm: the session's drive through the one drive writer.
-    from rigdrive.cli._common import write_drive_file
-
-    best = opened.best_iteration
-    iteration = best if best is not None else opened.current.iteration
-    paths, _ = write_drive_file(opened.drive(iteration), output, opened.model, rate=rate,
-                                allow_any_rate=allow_any_rate, drive_unit=drive_unit)
+    paths, iteration = opened.export(output, rate=rate, allow_any_rate=allow_any_rate,
+                                     unit=drive_unit)
     click.echo(f"wrote {', '.join(map(str, paths))}: the drive of iteration {iteration}")

@@ -17,12 +17,11 @@ def view(directory: Path, screenshot: Path | None, size: tuple[int, int]) -> Non
     """Open the viewer on the session in DIRECTORY (a damaged session is an error, exit 2)."""
     import os
 
-    from rigdrive.guards import check_output_path, refuse_session_output
+    from rigdrive.guards import check_output
     from rigdrive.session import Session
 
     if screenshot is not None:
-        check_output_path(screenshot, what="the screenshot")
-        refuse_session_output(screenshot, "the screenshot")
+        check_output(screenshot, what="the screenshot")
     opened = Session.open(directory)
     if screenshot is not None:
         # Rendering to a file needs no display; an explicit platform choice is kept.
@@ -40,11 +39,10 @@ def view(directory: Path, screenshot: Path | None, size: tuple[int, int]) -> Non
               help="The HTML file to write (self-contained: images embedded).")
 def report(directory: Path, output: Path) -> None:
     """Write a self-contained HTML report of the session in DIRECTORY."""
-    from rigdrive.guards import check_output_path, refuse_session_output
+    from rigdrive.guards import check_output
     from rigdrive.report import write_report
     from rigdrive.session import Session
 
-    check_output_path(output, what="the report")
-    refuse_session_output(output, "the report")
+    check_output(output, what="the report")
     written = write_report(Session.open(directory), output)
     click.echo(f"wrote {written}")

@@ -252,6 +252,20 @@ CASES = [
     Case("info a folder", lambda w: ["info", w["adir"]], "adir"),
     Case("convert missing", lambda w: ["convert", "missing.csv", "out.rsp"], "missing.csv"),
     Case("convert .xyz", lambda w: ["convert", w["target"], "out.xyz"], "'.xyz'"),
+    Case("convert X X", lambda w: ["convert", w["target"], w["target"]],
+         "would overwrite the input"),
+    Case("convert a drive over itself", lambda w: ["convert", w["drive"], w["drive"]],
+         "would overwrite the input"),
+    Case("convert into a session", lambda w: ["convert", w["target"],
+                                              str(w.paths["S"] / "copy.csv")], "session folder"),
+    # edit, profile
+    Case("edit X -o X", lambda w: ["edit", w["target"], "-o", w["target"]],
+         "would overwrite the input"),
+    Case("edit into a session", lambda w: ["edit", w["target"], "-o",
+                                           str(w.paths["S"] / "short.csv")], "session folder"),
+    Case("profile into a session", lambda w: [
+        "profile", w["target"], "--model", "mid_size_tractor", "--speed", "7.5", "-o",
+        str(w.paths["S"] / "road.csv")], "session folder"),
     # session start
     *[start_case(name, extra, fragment) for name, extra, fragment in [
         ("slope 0", ["--slope", "0"], "basquin_slope"),

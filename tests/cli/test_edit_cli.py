@@ -117,9 +117,9 @@ def test_output_over_the_source_or_of_unknown_format_is_refused(tmp_path: Path, 
                                                                  run_cli: RunCli) -> None:
     before = field.read_bytes()
     code, _, err = run_cli(["edit", str(field), "-o", str(tmp_path / "." / "field.csv")])
-    assert code == 2 and "would overwrite its source" in err
+    assert code == 2 and "would overwrite the input" in err
     code, _, err = run_cli(["edit", str(field), "-o", str(tmp_path / "short.mf4")])
-    assert code == 2 and "cannot write '.mf4' files" in err
+    assert code == 2 and "cannot be written as '.mf4'" in err
     code, _, err = run_cli(["edit", str(tmp_path / "missing.csv"), "-o",
                             str(tmp_path / "short.csv")])
     assert code == 2 and "missing.csv" in err

@@ -119,6 +119,14 @@ def test_retarget_exports_an_rpc_drive_scaled_to_the_stroke(run_cli: RunCli, roa
     assert code == 0, err
     header = drivefiles.read_rpc3_header(drive_file)
     assert header["TIME_TYPE"] == "DRIVE" and float(header["UPPER_LIMIT.CHAN_1"]) == 0.125
+    # Written by the one drive writer: in mm and resampled on request, limits as written.
+    code, _, err = run_cli(["retarget", str(road_csv), "--model", "mid_size_tractor",
+                            "--speed", str(SPEED_KMH), "-o", str(tmp_path / "mm.drv"),
+                            "--drive-unit", "mm", "--rate", "512"])
+    assert code == 0, err
+    in_mm = drivefiles.read(tmp_path / "mm.drv")
+    assert in_mm.units == ("mm",) * 4 and in_mm.fs == 512.0
+    assert float(in_mm.meta["header"]["UPPER_LIMIT.CHAN_1"]) == 125.0
 
 
 # -- refusals: one line, exit 2, nothing written ---------------------------------------------
@@ -168,7 +176,7 @@ def test_retarget_never_overwrites_its_road(run_cli: RunCli, road_csv: Path, tmp
     before = (tmp_path / victim).read_bytes()
     code, _, err = run_cli(["retarget", str(road_file), "--model", "mid_size_tractor",
                             "--speed", "7.5", "-o", str(tmp_path / victim)])
-    assert_one_error_line(code, err, victim, "never overwritten")
+    assert_one_error_line(code, err, victim, "would overwrite the input")
     assert (tmp_path / victim).read_bytes() == before
 
 
@@ -194,7 +202,7 @@ def test_profile_never_overwrites_its_source(run_cli: RunCli, field_target: Path
     source.write_bytes(field_target.read_bytes())
     code, _, err = run_cli(["profile", str(source), "--model", "mid_size_tractor", "--speed",
                             "7.5", "-o", str(source)])
-    assert_one_error_line(code, err, "field.csv", "never overwritten")
+    assert_one_error_line(code, err, "field.csv", "would overwrite the input")
     assert source.read_bytes() == field_target.read_bytes()
 
 
