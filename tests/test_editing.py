@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import itertools
 import json
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -30,10 +31,7 @@ from rigdrive.editing import (
 from rigdrive.errors import DriveLimitError, InputError
 from rigdrive.metrics import band_limit, pseudo_damage, pseudo_damage_by_window
 
-INTEROP = Path(__file__).resolve().parents[1] / ".." / "shared" / "interop"
-BELGIAN_BLOCK = INTEROP / "kevin0jung_acc_Belgium_road_half_20Kph_Pass02_DATA7.rsp"
-needs_shared = pytest.mark.skipif(not BELGIAN_BLOCK.is_file(),
-                                  reason="needs ../shared/interop (the Belgian-block recording)")
+BELGIAN_BLOCK = "kevin0jung_acc_Belgium_road_half_20Kph_Pass02_DATA7.rsp"
 
 FS = 1024.0
 WHEELS = ("FL", "FR", "RL", "RR")
@@ -406,9 +404,9 @@ def test_limits_are_checked_on_the_inverted_edited_target(model: RigModel) -> No
 
 # -- the Belgian-block recording ------------------------------------------------------------------
 
-@needs_shared
-def test_belgian_block_keeps_its_damage_in_less_time() -> None:
-    recording = drivefiles.read(BELGIAN_BLOCK)
+def test_belgian_block_keeps_its_damage_in_less_time(
+        interop: Callable[[str], Path]) -> None:
+    recording = drivefiles.read(interop(BELGIAN_BLOCK))
     result = edit_target(recording)
     assert result.changed, result.note
     assert result.kept_fraction < 0.9, result.kept_fraction

@@ -18,8 +18,7 @@ from drivefiles import TimeHistory
 from rigdrive.editing import load_edit_summary
 from rigdrive.metrics import band_limit
 
-INTEROP = Path(__file__).resolve().parents[2] / ".." / "shared" / "interop"
-BELGIAN_BLOCK = INTEROP / "kevin0jung_acc_Belgium_road_half_20Kph_Pass02_DATA7.rsp"
+BELGIAN_BLOCK = "kevin0jung_acc_Belgium_road_half_20Kph_Pass02_DATA7.rsp"
 
 RunCli = Callable[[list[str]], tuple[int, str, str]]
 FS = 1024.0
@@ -176,13 +175,13 @@ def test_help_lists_edit(run_cli: RunCli) -> None:
     assert code == 0 and "edit" in out and "Cut low-damage stretches" in out
 
 
-@pytest.mark.skipif(not BELGIAN_BLOCK.is_file(),
-                    reason="needs ../shared/interop (the Belgian-block recording)")
-def test_belgian_block_edited_to_rpc3_keeps_its_damage(tmp_path: Path, run_cli: RunCli) -> None:
+def test_belgian_block_edited_to_rpc3_keeps_its_damage(tmp_path: Path, run_cli: RunCli,
+                                                       interop: Callable[[str], Path]) -> None:
+    recording = interop(BELGIAN_BLOCK)
     short = tmp_path / "belgian_short.rsp"
-    code, _, err = run_cli(["edit", str(BELGIAN_BLOCK), "-o", str(short)])
+    code, _, err = run_cli(["edit", str(recording), "-o", str(short)])
     assert code == 0, err
-    original = drivefiles.read(BELGIAN_BLOCK)
+    original = drivefiles.read(recording)
     edited = drivefiles.read(short)   # as written: 16-bit integers, like the original
     assert edited.names == original.names and edited.fs == original.fs
     assert edited.duration < 0.9 * original.duration
@@ -191,4 +190,5 @@ def test_belgian_block_edited_to_rpc3_keeps_its_damage(tmp_path: Path, run_cli: 
     assert ((0.98 <= ratio) & (ratio <= 1.02)).all(), ratio
     summary = load_edit_summary(short)
     assert summary is not None and len(summary["channels"]) == 6
-    assert summary["source"]["path"] == str(BELGIAN_BLOCK)
+    assert summary["source"]["path"] == str(recording)
+
