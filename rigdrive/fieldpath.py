@@ -61,7 +61,7 @@ from rigdrive.inverse import (
     cosine_taper,
     predicted_pan,
 )
-from rigdrive.iteration import DriveIteration, IterationRecord, IterationSettings, StepResult
+from rigdrive.iteration import IterationRecord, IterationSettings, StepResult, run_iteration
 from rigdrive.metrics import ChannelMetrics
 from rigdrive.rigs import (
     FieldSimulator,
@@ -560,44 +560,6 @@ class ProfileResult:
         return max(self.metrics[c].rms_error for c in CONTROL_CHANNELS)
 
 
-def iterate_from(first: TimeHistory, target: TimeHistory, model: RigModel, rig: RigBackend,
-                 settings: IterationSettings,
-                 on_step: Callable[[IterationRecord, StepResult], None] | None = None
-                 ) -> tuple[DriveIteration, StepResult]:
-    """Drive iteration from a given first drive instead of the model's inverse.
-
-    Parameters
-    ----------
-    first
-        The drive of iteration 0 (``drive_*``, m, at the model's rate).
-    target
-        What the rig's response should reproduce.
-    model
-        The model whose inverse makes the steps (and whose limits bound them).
-    rig
-        Plays the drives.
-    settings
-        Iteration settings (method, gain, stop rule).
-    on_step
-        Called after each run with the run's record and the decision.
-
-    Returns
-    -------
-    DriveIteration, StepResult
-        The loop with every run, and its last decision (verdict).
-    """
-    loop = DriveIteration(model, target, settings)
-    loop.restore([IterationRecord(0, first, 1.0, None)])
-    drive = first
-    while True:
-        result = loop.record_response(rig.play(drive))
-        if on_step is not None:
-            on_step(loop.records[result.iteration], result)
-        if result.next_drive is None:
-            return loop, result
-        drive = result.next_drive
-
-
 def iterate_road(paths: TimeHistory, reference: TimeHistory, geometry: RoadGeometry, *,
                  source: str = "", notes: Sequence[str] = (),
                  on_step: Callable[[IterationRecord, StepResult], None] | None = None
@@ -635,8 +597,8 @@ def iterate_road(paths: TimeHistory, reference: TimeHistory, geometry: RoadGeome
         if on_step is not None:
             on_step(record, result)
 
-    loop, result = iterate_from(paths, reference, field_model(geometry.model), field_rig,
-                                geometry.settings.iteration, keep_road)
+    loop, result = run_iteration(field_model(geometry.model), reference, field_rig,
+                                 geometry.settings.iteration, keep_road, first_drive=paths)
     best = loop.best
     assert best.response is not None
     road = roads[best.iteration]

@@ -6,7 +6,8 @@ played, so that bad input costs nothing (DESIGN.md "Errors", issue 11).
   before a long computation or a rig run rather than after it;
 - :func:`refuse_session_output`: exports and reports never go into a session folder;
 - :func:`check_output`: the three above for one output, as every verb checks its outputs;
-- :func:`check_target_span`: a target long enough for its fades and for the metrics.
+- :func:`check_target_span`: a target long enough for its fades and for the metrics;
+- :func:`check_first_drive`: a first drive given from outside fits the target and the rig.
 
 Drives are written by :func:`rigdrive.preprocess.write_drive`, which checks the limits on
 the file as it reads back.
@@ -17,9 +18,13 @@ from __future__ import annotations
 import os
 from collections.abc import Iterable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from drivefiles import TimeHistory
-from rigdrive.errors import InputError
+from rigdrive.errors import DriveLimitError, InputError
+
+if TYPE_CHECKING:
+    from rig_models import RigModel
 
 #: Shortest stretch (s) between the fades: the metrics need a few periods of the band's
 #: lowest frequency, and at least this much whatever the band.
@@ -176,3 +181,57 @@ def check_target_span(target: TimeHistory, band: tuple[float, float], taper: flo
             f"the fades must hold {needed - 2 * taper:.4g} s: two periods of the band's "
             f"{band[0]:g} Hz, at least {MINIMUM_INNER_SECONDS:g} s)")
 
+
+def check_first_drive(drive: TimeHistory, target: TimeHistory, model: RigModel) -> TimeHistory:
+    """A first drive given from outside (``session start --first-drive``, a retargeted
+    drive) checked against the target and the model's rig before the rig plays it.
+
+    Parameters
+    ----------
+    drive
+        ``drive_FL`` ... ``drive_RR`` in m (other channels are left out).
+    target
+        The target it is to reproduce: the drive covers it sample by sample.
+    model
+        The rig whose limits it must keep.
+
+    Returns
+    -------
+    TimeHistory
+        The four drive channels on the target's exact time base.
+
+    Raises
+    ------
+    InputError
+        If a drive channel is missing or not in m, or the rate or length differs from the
+        target's (named with the drive's source).
+    DriveLimitError
+        If the drive leaves the rig's stroke, velocity or acceleration.
+    """
+    import math
+
+    from rigdrive.inverse import DRIVE_CHANNELS, check_limits
+
+    source = drive.meta.get("source") or "the first drive"
+    missing = [name for name in DRIVE_CHANNELS if name not in drive.names]
+    if missing:
+        raise InputError(f"{source}: not a drive: missing channels {', '.join(missing)}; "
+                         f"it holds {', '.join(drive.names)}")
+    selected = drive.select(DRIVE_CHANNELS)
+    if any(unit != "m" for unit in selected.units):
+        raise InputError(f"{source}: drive channels in {', '.join(selected.units)}, expected m")
+    if not math.isclose(drive.fs, target.fs, rel_tol=1e-9):
+        raise InputError(f"{source}: the drive is at {drive.fs:g} Hz, the target and the rig "
+                         f"at {target.fs:g} Hz")
+    if drive.n_samples != target.n_samples:
+        raise InputError(f"{source}: the drive has {drive.n_samples} samples "
+                         f"({drive.duration:g} s), the target {target.n_samples} "
+                         f"({target.duration:g} s): a first drive covers the target sample "
+                         "by sample")
+    first = TimeHistory(selected.values, target.fs, selected.names, selected.units,
+                        selected.meta)
+    violations = check_limits(first, model)
+    if violations:
+        raise DriveLimitError(f"{source}: the first drive exceeds the rig's limits: "
+                              + "; ".join(map(str, violations)))
+    return first

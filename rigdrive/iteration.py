@@ -36,6 +36,7 @@ from drivefiles import TimeHistory
 from rig_models import RigModel
 from rigdrive.calibration import CalibrationResult, PairSpectra, calibrate
 from rigdrive.errors import DriveLimitError, InputError
+from rigdrive.guards import check_first_drive
 from rigdrive.inverse import (
     CONTROL_CHANNELS,
     DRIVE_CHANNELS,
@@ -463,19 +464,28 @@ class DriveIteration:
 
     # -- drives ---------------------------------------------------------------------------
 
-    def first_drive(self) -> tuple[TimeHistory, str]:
-        """``d0 = Inv(target)``, recorded as iteration 0, and a note on what was done.
+    def first_drive(self, drive: TimeHistory | None = None) -> tuple[TimeHistory, str]:
+        """``d0 = Inv(target)``, or ``drive`` where one is given (a retargeted drive),
+        recorded as iteration 0, and a note on what was done.
 
         Where the first drive would leave the rig's limits it is cut back locally
-        (:func:`~rigdrive.inverse.step_within_limits`; the note says how much of it).
+        (:func:`~rigdrive.inverse.step_within_limits`; the note says how much of it). A
+        given drive is taken as it is (no scale, no cut-back), once
+        :func:`~rigdrive.guards.check_first_drive` accepts it.
 
         Raises
         ------
+        InputError
+            If ``drive`` does not cover the target (channels, rate, length).
         DriveLimitError
-            If it cannot be brought inside the limits.
+            If it cannot be brought inside the limits (``drive``: if it leaves them).
         """
         if self.records:
             raise InputError("the first drive exists already")
+        if drive is not None:
+            given = check_first_drive(drive, self.target, self.model)
+            self.records.append(IterationRecord(0, given, 1.0, None))
+            return given, f"first drive given: {given.meta.get('source') or 'by the caller'}"
         values = self.operator.first_drive(self._target_control)
         values *= self.settings.first_drive_scale
         zero = self._drive_history(np.zeros_like(values), 0)
@@ -644,7 +654,8 @@ def _damage_span(metrics: dict[str, ChannelMetrics]) -> str:
 def run_iteration(model: RigModel, target: TimeHistory, rig: RigBackend,
                   settings: IterationSettings,
                   on_step: Callable[[IterationRecord, StepResult], None] | None = None,
-                  frf: tuple[FloatArray, npt.NDArray[np.complex128]] | None = None
+                  frf: tuple[FloatArray, npt.NDArray[np.complex128]] | None = None,
+                  first_drive: TimeHistory | None = None
                   ) -> tuple[DriveIteration, StepResult]:
     """The whole loop against a rig backend, in memory.
 
@@ -652,6 +663,8 @@ def run_iteration(model: RigModel, target: TimeHistory, rig: RigBackend,
     ----------
     on_step
         Called after each rig run with the run's record and the decision (progress).
+    first_drive
+        Start from this drive instead of the model's inverse (:meth:`DriveIteration.first_drive`).
 
     Raises
     ------
@@ -659,7 +672,7 @@ def run_iteration(model: RigModel, target: TimeHistory, rig: RigBackend,
         If the first drive cannot be brought inside the rig's limits.
     """
     iteration = DriveIteration(model, target, settings, frf)
-    drive, _ = iteration.first_drive()
+    drive, _ = iteration.first_drive(first_drive)
     while True:
         result = iteration.record_response(rig.play(drive))
         if on_step is not None:

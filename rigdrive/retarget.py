@@ -192,8 +192,7 @@ def _towards_field(drive: TimeHistory, predicted: TimeHistory, model: RigModel,
     """The drive iterated on the model's own simulated rig towards ``predicted``."""
     import dataclasses
 
-    from rigdrive.fieldpath import iterate_from
-    from rigdrive.iteration import IterationSettings
+    from rigdrive.iteration import IterationSettings, run_iteration
     from rigdrive.rigs import SimulatedRig
 
     quiet = dataclasses.replace(model, simulation=dataclasses.replace(model.simulation,
@@ -201,8 +200,8 @@ def _towards_field(drive: TimeHistory, predicted: TimeHistory, model: RigModel,
     iteration = IterationSettings(method="model", max_iterations=runs + 1,
                                   rms_tolerance=VIRTUAL_RIG_TOLERANCE, band=settings.band,
                                   taper=settings.taper, first_drive_scale=1.0)
-    loop, result = iterate_from(drive, predicted, model, SimulatedRig(quiet), iteration,
-                                on_step)
+    loop, result = run_iteration(model, predicted, SimulatedRig(quiet), iteration, on_step,
+                                 first_drive=drive)
     errors = [r.max_rms_error for r in loop.records if r.response is not None]
     best = loop.best
     return (drive.with_values(best.drive.values),

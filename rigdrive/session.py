@@ -333,12 +333,30 @@ class Session:
     def create(cls, path: str | os.PathLike[str], model: RigModel, target: TimeHistory,
                settings: IterationSettings, *, target_source: str = "",
                target_report: dict[str, list[str]] | None = None,
-               model_file: str | os.PathLike[str] | None = None) -> Session:
+               model_file: str | os.PathLike[str] | None = None,
+               first_drive: TimeHistory | None = None,
+               target_editing: dict[str, Any] | None = None) -> Session:
         """Create a session and write its first drive ``iter_000/drive.drv``.
 
         Everything is checked before anything is written: the target's length against the
         fades and the band, its control channels (a dead sensor is refused), the first drive
         against the rig's limits.
+
+        Parameters
+        ----------
+        path
+            The session folder (new, or empty of a session).
+        model, target, settings
+            The rig model, the prepared target (SI, the rig's rate) and the loop's settings.
+        target_source, target_report, model_file
+            Where target and model came from and what was done to the target (manifest).
+        first_drive
+            Start from this drive (a retargeted one, read by
+            :func:`~rigdrive.preprocess.load_drive`) instead of the model's inverse; checked
+            against the target's rate and length and the rig's limits, stored as it is.
+        target_editing
+            The target's editing summary (:func:`~rigdrive.editing.load_edit_summary`), kept
+            under ``manifest["target"]["editing"]`` for the report.
 
         Raises
         ------
@@ -359,7 +377,7 @@ class Session:
         check_target_span(stored_target, settings.band, settings.taper)
         iteration = DriveIteration(model, stored_target, settings)
         iteration.metrics(stored_target)  # the metrics refuse a dead control channel
-        drive, note = iteration.first_drive()
+        drive, note = iteration.first_drive(first_drive)
         model_data = model_to_dict(model)
         manifest: dict[str, Any] = {
             "format": FORMAT, "version": VERSION, "created": _now(), "updated": _now(),
@@ -372,7 +390,8 @@ class Session:
                        "report": target_report or {"notes": [], "warnings": []},
                        "channels": list(target.names), "fs": target.fs,
                        "samples": target.n_samples,
-                       "checksum": control_checksum(stored_target)},
+                       "checksum": control_checksum(stored_target),
+                       **({"editing": target_editing} if target_editing else {})},
             "settings": settings.as_dict(),
             "iterations": [], "files": {}, "state": "awaiting_response",
             "verdict": None, "best_iteration": None,
@@ -926,6 +945,8 @@ def _parse_manifest(raw: bytes, where: Path) -> dict[str, Any]:
     if (not isinstance(target, dict) or target.get("file") not in files
             or not _positive_number(target.get("fs"))):
         raise corrupt("'target' must name a registered file and its sample rate")
+    if not isinstance(target.get("editing", {}), dict):
+        raise corrupt("'target.editing' must be an editing summary (an object)")
     _check_iterations(manifest["iterations"], files, corrupt)
     iterations = manifest["iterations"]
     state = manifest["state"]

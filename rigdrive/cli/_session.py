@@ -50,18 +50,34 @@ def _refuse_inputs_in_session(directory: Path, *inputs: str | Path | None) -> No
 @click.option("--taper", type=float, default=1.0, show_default=True, help="Fades in s.")
 @click.option("--first-scale", type=float, default=0.5, show_default=True,
               help="Scale of the first drive (the first run on an uncalibrated model).")
-def start(directory: Path, model_file: str, target: Path, channel_map: str | None,
-          units: str | None, method: str,
+@click.option("--first-drive", type=click.Path(path_type=Path, dir_okay=False), default=None,
+              help="Start from this drive (e.g. from `rigdrive retarget`) instead of the "
+                   "model's inverse: at the rig's rate, the target's length, inside the "
+                   "rig's limits; played as it is (--first-scale does not apply).")
+@click.pass_context
+def start(context: click.Context, directory: Path, model_file: str, target: Path,
+          channel_map: str | None, units: str | None, method: str,
           gain: float | None, max_iter: int, rms_tolerance: float,
           damage_band: tuple[float, float], slope: float, band: tuple[float, float],
-          taper: float, first_scale: float) -> None:
-    """Create a session and write the first drive DIR/iter_000/drive.drv."""
+          taper: float, first_scale: float, first_drive: Path | None) -> None:
+    """Create a session and write the first drive DIR/iter_000/drive.drv.
+
+    A target from `rigdrive edit` brings its editing summary along (shown by `rigdrive
+    report`).
+    """
     from rig_models import load_model
-    from rigdrive.cli._common import load_target
+    from rigdrive.cli._common import echo_report, load_target
+    from rigdrive.editing import load_edit_summary
     from rigdrive.iteration import IterationSettings
+    from rigdrive.preprocess import load_drive
     from rigdrive.session import Session
 
-    _refuse_inputs_in_session(directory, target, model_file, channel_map)
+    given_scale = context.get_parameter_source("first_scale")
+    if first_drive is not None and given_scale is click.core.ParameterSource.COMMANDLINE:
+        raise InputError("--first-scale applies to the model's first drive, not to "
+                         "--first-drive (which is played as it is)")
+    _refuse_inputs_in_session(directory, target, model_file, channel_map, first_drive)
+    editing = load_edit_summary(target)
     rig_model = load_model(model_file)
     settings = IterationSettings(method=method, gain=gain, max_iterations=max_iter,
                                  rms_tolerance=rms_tolerance,
@@ -69,9 +85,14 @@ def start(directory: Path, model_file: str, target: Path, channel_map: str | Non
                                  basquin_slope=slope, band=(band[0], band[1]), taper=taper,
                                  first_drive_scale=first_scale)
     history, report = load_target(target, rig_model, channel_map, units)
+    given = None
+    if first_drive is not None:
+        given, drive_report = load_drive(first_drive, fs=rig_model.rig.sample_rate)
+        echo_report(drive_report)
     created = Session.create(directory, rig_model, history, settings,
                              target_source=str(target), target_report=report.as_dict(),
-                             model_file=rig_model.source)
+                             model_file=rig_model.source, first_drive=given,
+                             target_editing=editing)
     click.echo(created.current.note)
     click.echo(f"session {directory}: first drive {directory / created.current.drive}")
 

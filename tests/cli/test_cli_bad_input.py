@@ -294,6 +294,12 @@ CASES = [
     Case("start in a file", lambda w: ["session", "start", w["a_file"], "--model",
                                        "mid_size_tractor", "--target", w["target"]],
          "is a file"),
+    Case("start from a response as first drive", lambda w: [
+        "session", "start", "NEW", "--model", "mid_size_tractor", "--target", w["target"],
+        "--first-drive", w["r0"]], "missing channels drive_FL"),
+    Case("start from a missing first drive", lambda w: [
+        "session", "start", "NEW", "--model", "mid_size_tractor", "--target", w["target"],
+        "--first-drive", "missing.drv"], "missing.drv"),
     # session step
     Case("step missing response", lambda w: ["session", "step", w["S"], "--response",
                                              "missing.csv"], "missing.csv"),

@@ -192,3 +192,40 @@ def test_belgian_block_edited_to_rpc3_keeps_its_damage(tmp_path: Path, run_cli: 
     assert summary is not None and len(summary["channels"]) == 6
     assert summary["source"]["path"] == str(recording)
 
+
+def test_edit_then_session_start_then_report_shows_the_editing(tmp_path: Path,
+                                                               run_cli: RunCli) -> None:
+    gentle = field_csv(tmp_path / "gentle.csv", scale=0.02)
+    short = tmp_path / "short.rsp"
+    code, _, err = run_cli(["edit", str(gentle), "-o", str(short), "--map", MAP])
+    assert code == 0, err
+    summary = load_edit_summary(short)
+    assert summary is not None and summary["changed"]
+    folder = tmp_path / "session"
+    code, _, err = run_cli(["session", "start", str(folder), "--model", "mid_size_tractor",
+                            "--target", str(short)])
+    assert code == 0, err
+    manifest = json.loads((folder / "manifest.json").read_text())
+    stored = manifest["target"]["editing"]
+    assert stored["output"]["sha256"] == summary["output"]["sha256"]
+    assert stored["damage_kept"] == summary["damage_kept"]
+    report = tmp_path / "report.html"
+    code, _, err = run_cli(["report", str(folder), "-o", str(report)])
+    assert code == 0, err
+    document = report.read_text()
+    assert "<h2>Target editing</h2>" in document and summary["note"] in document
+    time = summary["time"]
+    assert f"{time['kept_s']:.6g} s of {time['original_s']:.6g} s" in document
+
+
+def test_session_start_refuses_an_edited_target_changed_since(tmp_path: Path,
+                                                               run_cli: RunCli) -> None:
+    gentle = field_csv(tmp_path / "gentle.csv", scale=0.02)
+    short = tmp_path / "short.csv"
+    code, _, err = run_cli(["edit", str(gentle), "-o", str(short), "--map", MAP])
+    assert code == 0, err
+    short.write_text(short.read_text() + "\n")  # changed after the edit
+    code, _, err = run_cli(["session", "start", str(tmp_path / "session"), "--model",
+                            "mid_size_tractor", "--target", str(short)])
+    assert code == 2 and "describes another file" in err and "Traceback" not in err
+    assert not (tmp_path / "session").exists()

@@ -247,3 +247,53 @@ def test_a_session_source_refuses_target_options(run_cli: RunCli,
                             "-o", str(tmp_path / "road.csv")])
     assert code == 2 and "is a session folder" in err
     assert not list(tmp_path.iterdir())
+
+
+def test_a_session_starts_from_the_retargeted_drive(run_cli: RunCli, road_csv: Path,
+                                                    tmp_path: Path) -> None:
+    from rigdrive.preprocess import load_drive
+    from rigdrive.session import Session
+
+    drive_file, target_file = tmp_path / "drive.drv", tmp_path / "acc.csv"
+    code, _, err = run_cli(["retarget", str(road_csv), "--model",
+                            "mid_size_tractor_front_ballast", "--speed", str(SPEED_KMH),
+                            "-o", str(drive_file), "--target-out", str(target_file)])
+    assert code == 0, err
+    folder = tmp_path / "session"
+    start = ["session", "start", str(folder), "--model", "mid_size_tractor_front_ballast",
+             "--target", str(target_file)]
+    code, out, err = run_cli([*start, "--first-drive", str(drive_file)])
+    assert code == 0, err
+    assert f"first drive given: {drive_file}" in out
+    session = Session.open(folder)
+    given, _ = load_drive(drive_file)
+    stored = session.drive(0)
+    assert stored.names == given.names and stored.fs == session.target().fs
+    np.testing.assert_array_equal(stored.values, given.values.astype(np.float32))
+
+
+def test_session_start_refuses_a_first_drive_that_does_not_fit(
+        run_cli: RunCli, road_csv: Path, tmp_path: Path) -> None:
+    drive_file, target_file = tmp_path / "drive.drv", tmp_path / "acc.csv"
+    code, _, err = run_cli(["retarget", str(road_csv), "--model", "mid_size_tractor",
+                            "--speed", str(SPEED_KMH), "-o", str(drive_file), "--target-out",
+                            str(target_file)])
+    assert code == 0, err
+    target = drivefiles.read(target_file)
+    shorter = drivefiles.write_csv(target.with_values(target.values[:, :-1024]),
+                                   tmp_path / "shorter.csv")
+    drive = drivefiles.read(drive_file)
+    over = drivefiles.write_csv(drive.with_values(drive.values * 3.0), tmp_path / "loud.csv")
+    fast = drivefiles.write_csv(TimeHistory(drive.values, 2048.0, drive.names, drive.units),
+                                tmp_path / "fast.csv")
+    before = sorted(tmp_path.iterdir())
+    for target_path, first, extra, fragments in (
+            (shorter, drive_file, [], ("drive.drv", "samples", "sample by sample")),
+            (target_file, over, [], ("loud.csv", "exceeds the rig's limits")),
+            (target_file, fast, [], ("fast.csv", "2048 Hz", "the rig plays 1024 Hz")),
+            (target_file, drive_file, ["--first-scale", "0.3"], ("--first-scale",))):
+        code, _, err = run_cli(["session", "start", str(tmp_path / "session"), "--model",
+                                "mid_size_tractor", "--target", str(target_path),
+                                "--first-drive", str(first), *extra])
+        assert_one_error_line(code, err, *fragments)
+    assert sorted(tmp_path.iterdir()) == before
