@@ -31,6 +31,8 @@ from rigdrive.iteration import IterationSettings
 from rigdrive.rigs import SimulatedRig
 from rigdrive.session import MANIFEST, Session
 
+from .test_session_cli import assert_one_error_line
+
 RunCli = Callable[[list[str]], tuple[int, str, str]]
 SHIPPED = Path(__file__).resolve().parents[2] / "rig_models" / "mid_size_tractor.toml"
 RIG_SEED = 3
@@ -50,16 +52,6 @@ def snapshot(*folders: Path) -> dict[str, str]:
     """Every file and folder: path -> sha256 of the content ("" for folders)."""
     return {str(p): hashlib.sha256(p.read_bytes()).hexdigest() if p.is_file() else ""
             for folder in folders for p in sorted(folder.rglob("*"))}
-
-
-def assert_one_error_line(code: int, err: str, fragment: str) -> None:
-    assert "Traceback" not in err, err
-    assert code == 2, err
-    lines = [line for line in err.splitlines() if line and not line.startswith("  ")]
-    assert len(lines) == 1, err
-    assert err.rstrip().splitlines()[-1] == lines[0], "the error line must end the output"
-    assert lines[0].startswith("rigdrive: error: "), lines[0]
-    assert fragment in lines[0], lines[0]
 
 
 def edited_manifest(folder: Path, change: Callable[[dict[str, object]], None]) -> None:

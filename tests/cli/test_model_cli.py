@@ -9,17 +9,10 @@ import pytest
 
 from rig_models import GRAVITY, WHEELS, load_model, rig_modes, static_wheel_loads
 
+from .test_session_cli import assert_one_error_line
+
 RunCli = Callable[[list[str]], tuple[int, str, str]]
 SHIPPED = Path(__file__).resolve().parents[2] / "rig_models" / "mid_size_tractor.toml"
-
-
-def assert_one_error_line(code: int, err: str, *fragments: str) -> None:
-    assert code == 2
-    assert "Traceback" not in err
-    lines = [line for line in err.splitlines() if line and not line.startswith("  ")]
-    assert len(lines) == 1, err
-    for fragment in fragments:
-        assert fragment in lines[0], lines[0]
 
 
 @pytest.mark.parametrize("name", ["mid_size_tractor", "mid_size_tractor_front_ballast"])

@@ -24,11 +24,14 @@ RIG_SEED = 3
 
 
 def assert_one_error_line(code: int, err: str, *fragments: str) -> None:
-    """Exit 2, no traceback, and exactly one line besides the indented loading notes."""
+    """Exit 2, no traceback, and exactly one line besides the indented loading notes: the
+    last, ``rigdrive: error: ...``, holding every fragment (the CLI tests' one check)."""
+    assert "Traceback" not in err, err
     assert code == 2, err
-    assert "Traceback" not in err
     lines = [line for line in err.splitlines() if line and not line.startswith("  ")]
     assert len(lines) == 1, err
+    assert err.rstrip().splitlines()[-1] == lines[0], "the error line must end the output"
+    assert lines[0].startswith("rigdrive: error: "), lines[0]
     for fragment in fragments:
         assert fragment in lines[0], lines[0]
 
