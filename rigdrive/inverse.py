@@ -20,8 +20,11 @@ that hold every filter's transient (overlap-save): memory stays bounded for hour
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Sequence
+import os
+from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from typing import Any, NamedTuple, TypeVar
 
 import numpy as np
 import numpy.typing as npt
@@ -30,7 +33,6 @@ from scipy import signal
 from drivefiles import TimeHistory
 from rig_models import WHEELS, RigModel, linear_rig, static_wheel_loads
 from rigdrive.errors import DriveLimitError, InputError
-from rigdrive.metrics import remove_linear_trend
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -40,6 +42,7 @@ ACCELERATION_UNIT = "m/s^2"
 
 _VERTICAL = [0, 2, 3, 5]  # Z, phi, theta, alpha: what the four vertical hub channels see
 _LATERAL = [1, 4]  # Y, psi: restrained by the bars, seen by no vertical channel
+_Result = TypeVar("_Result")
 
 
 @dataclass(frozen=True)
@@ -224,11 +227,115 @@ def cosine_taper(n_samples: int, fs: float, duration: float) -> FloatArray:
     return window
 
 
+_Lanes = tuple[float, float, float, float]
+"""One value per lane of a kernel (vertical coordinate or wheel)."""
+_Section = tuple[float, float, float, float, float, float]
+"""A second-order section ``b0, b1, b2, a0, a1, a2`` (scipy's sos row, ``a0 = 1``)."""
+_Pair = tuple[_Section, _Section]
+"""Two sections in series: the kernels' unit of a cascade."""
+
+
+class _IntegratorStage(NamedTuple):
+    """One pole pair of the band's high-pass as a trapezoidal state-space section.
+
+    States ``x0, x1`` (a value and its derivative); per sample
+    ``x <- transition x + input_gain (u_prev + u)`` and the output is
+    ``u + feedback0 x0 + feedback1 x1`` (the second derivative).
+    """
+
+    transition: tuple[float, float, float, float]  # row-major 2 x 2
+    input_gain: tuple[float, float]
+    feedback: tuple[float, float]
+
+
+class _ChainCoefficients(NamedTuple):
+    """Steps 1-4 of the inversion discretised by the trapezoidal rule (the bilinear transform).
+
+    Columns are 4-tuples over the wheels unless named otherwise; ``q``, ``qd``, ``qdd`` are
+    the vertical coordinates Z, phi, theta, alpha and their derivatives.
+    """
+
+    shaping: _IntegratorStage
+    """``s^2 / B2(s)`` on the vertical accelerations (lanes: coordinates)."""
+    integrating: _IntegratorStage
+    """``1 / B1(s)`` on the shaped ones: ``q``, ``qd`` as states, ``qdd`` as output."""
+    lateral_load: tuple[tuple[float, ...], tuple[float, ...]]
+    """Two rows of twelve: the bars' load on Y, psi from ``q``, ``qd``, ``qdd``."""
+    lateral_transition: tuple[_Lanes, _Lanes, _Lanes, _Lanes]
+    """Columns of the trapezoidal transition of ``[Y, psi, Y', psi']``."""
+    lateral_input: tuple[_Lanes, _Lanes]
+    """Columns of its input gain (times the sum of this and the previous load)."""
+    force_vertical: tuple[_Lanes, ...]
+    """Twelve columns: tyre force from ``q``, ``qd``, ``qdd`` (lateral response folded in)."""
+    force_lateral: tuple[_Lanes, _Lanes, _Lanes, _Lanes]
+    """Four columns: tyre force from the lateral state."""
+    tyre_transition: _Lanes
+    tyre_input: _Lanes
+    tyre_rate: tuple[_Lanes, _Lanes]
+    """Deflection rate ``= tyre_rate[0] * force + tyre_rate[1] * deflection``."""
+    hub: tuple[_Lanes, _Lanes, _Lanes, _Lanes]
+    """Columns: hub height over each wheel from the vertical coordinates."""
+    command_weights: tuple[float, float]
+    """The position loop inverted: ``command = pan + w0 pan' + w1 pan''``."""
+    command_from_rate: _Lanes
+    """``w0 + w1 * (-k / c)``: the deflection rate's share of the command."""
+    command_from_force_rate: _Lanes
+    """``w1 / c``: the force derivative's share of the command, per unit of ``du/dt``."""
+    flight_floor: _Lanes
+    """A dynamic tyre force below this (N, negative) is a wheel in flight."""
+    sample_rate: float
+
+
 def _bilinear_sos(zeros: Sequence[complex], poles: Sequence[complex], gain: float,
                   fs: float) -> FloatArray:
     """Bilinear transform of an analog zpk to second-order sections."""
     z, p, k = signal.bilinear_zpk(np.asarray(zeros), np.asarray(poles), gain, fs)
     return np.asarray(signal.zpk2sos(z, p, k), dtype=np.float64)
+
+
+def _trapezoidal(a: FloatArray, b: FloatArray, step: float) -> tuple[FloatArray, FloatArray]:
+    """``x' = A x + B u`` by the trapezoidal rule (the bilinear transform in state space):
+    ``x[n] = transition x[n-1] + input_gain (u[n-1] + u[n])``."""
+    half = 0.5 * step * a
+    left = np.eye(a.shape[0]) - half
+    transition = np.linalg.solve(left, np.eye(a.shape[0]) + half)
+    return (np.asarray(transition, dtype=np.float64),
+            np.asarray(np.linalg.solve(left, 0.5 * step * b), dtype=np.float64))
+
+
+def _integrator_stage(pole: complex, step: float) -> _IntegratorStage:
+    """``1 / (s^2 + b1 s + b0)`` of one pole pair, states ``x, x'``, output ``x''``."""
+    b1, b0 = -2.0 * pole.real, abs(pole) ** 2
+    transition, gain = _trapezoidal(np.array([[0.0, 1.0], [-b0, -b1]]), np.array([0.0, 1.0]),
+                                    step)
+    return _IntegratorStage(_floats(transition.ravel()), _floats(gain), (-b0, -b1))
+
+
+def _floats(values: npt.ArrayLike) -> Any:
+    """A tuple of Python floats (what the kernels take their constants as)."""
+    return tuple(float(v) for v in np.asarray(values, dtype=np.float64).ravel())
+
+
+def _columns(matrix: FloatArray) -> Any:
+    """The columns of a (4, k) matrix as a tuple of 4-tuples."""
+    return tuple(_floats(column) for column in np.asarray(matrix).T)
+
+
+def _pairs(sos: FloatArray) -> Any:
+    """Second-order sections as the kernels take them: a tuple of pairs of 6-tuples."""
+    rows = [_floats(row) for row in sos]
+    return tuple((rows[i], rows[i + 1]) for i in range(0, len(rows), 2))
+
+
+@dataclass(frozen=True, eq=False)
+class _Prepared:
+    """A target ready for the blocks: values (4, n), per row the least-squares line's mean
+    and slope (per sample, about the middle), and the fade (n,)."""
+
+    values: FloatArray
+    mean: FloatArray
+    slope: FloatArray
+    window: FloatArray
 
 
 class Inverter:
@@ -246,11 +353,16 @@ class Inverter:
     Signals arrive at the rig's rate. The LTI core runs at an internal rate of
     ``fs / decimation``, twenty times the band's upper edge or more: a controller much faster
     than the band is decimated (``resample_poly``'s linear-phase filters, flat over the band),
-    which divides the work.
+    which divides the work. The signal is cut into blocks of at most :attr:`block_seconds`,
+    run on up to :attr:`workers` cores; compiled kernels (numba, cached on disk) do the work
+    of each, loaded at the first inversion.
     """
 
-    block_seconds = 256.0
-    """Length of one processing block; each is padded by :attr:`margin` on either side."""
+    block_seconds = 512.0
+    """Longest processing block; each is padded by :attr:`margin` on either side."""
+    workers = min(2, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
+                  else os.cpu_count() or 1)
+    """Blocks processed at once (threads: the kernels release the GIL)."""
 
     def __init__(self, model: RigModel, settings: InversionSettings | None = None) -> None:
         self.model = model
@@ -268,207 +380,234 @@ class Inverter:
         self.decimation = max(1, int(self.fs // (20 * high)))
         fs_core = self.fs / self.decimation
         self._fs_core = fs_core
+        step = 1.0 / fs_core
         rig = linear_rig(model)
-        self._rig = rig
         # Step 1: kinematic map from the four vertical hub accelerations onto Z, phi, theta, alpha.
-        self._accel_to_vertical = np.linalg.inv(rig.hub_z[:, _VERTICAL])
-        # Integration through the band's high-pass H (4th-order Butterworth): x'' = H a gives
-        # x, x', x'' = (H / s^2) a, (H / s) a, H a, all proper and consistent; the backward pass
-        # of H at the end makes the band limit zero-phase.
+        self._accel_to_vertical = np.asarray(np.linalg.inv(rig.hub_z[:, _VERTICAL]),
+                                             dtype=np.float64)
+        # Integration through the band's high-pass H = s^4 / (B1(s) B2(s)) (4th-order
+        # Butterworth): x'' = H a gives x, x', x'' = (H / s^2) a, (H / s) a, H a, all proper
+        # and consistent. One section shapes, s^2 / B2; the other, 1 / B1, integrates with
+        # x and x' as its states. The backward pass of H before them makes the band limit
+        # zero-phase.
         poles = signal.buttap(4)[1] * 2 * np.pi * self.settings.highpass_corner
-        self._integrate_sos = tuple(
-            _bilinear_sos([0.0] * order, poles, 1.0, fs_core) for order in (2, 3, 4)
-        )
-        self._highpass_sos = self._integrate_sos[2]
-        self._lowpass_sos = signal.butter(8, self.settings.lowpass_corner, fs=fs_core,
-                                          output="sos")
-        self._lateral = _LateralDynamics(rig.mass, rig.damping, rig.stiffness, fs_core)
+        upper = sorted((p for p in poles if p.imag > 0), key=lambda p: p.real)
+        shaping = _integrator_stage(upper[0], step)
+        integrating = _integrator_stage(upper[1], step)
+        (self._highpass,) = _pairs(_bilinear_sos([0.0] * 4, poles, 1.0, fs_core))
+        lowpass = signal.butter(8, self.settings.lowpass_corner, fs=fs_core, output="sos")
+        self._lowpass = _pairs(lowpass)
+        self._lowpass_steady = tuple(_floats(row) for row in signal.sosfilt_zi(lowpass))
+        # The lateral and yaw motion the bars allow, driven through the coupling terms:
+        # M_ll q_l'' + D_ll q_l' + K_ll q_l = f_l = -(M_lv q_v'' + D_lv q_v' + K_lv q_v).
+        ll, lv = np.ix_(_LATERAL, _LATERAL), np.ix_(_LATERAL, _VERTICAL)
+        inverse_mass = np.linalg.inv(rig.mass[ll])
+        n_lat = len(_LATERAL)
+        lateral_a = np.block([[np.zeros((n_lat, n_lat)), np.eye(n_lat)],
+                              [-inverse_mass @ rig.stiffness[ll], -inverse_mass @ rig.damping[ll]]])
+        lateral_b = np.vstack([np.zeros((n_lat, n_lat)), inverse_mass])
+        lateral_transition, lateral_input = _trapezoidal(lateral_a, lateral_b, step)
+        lateral_load = -np.hstack([rig.stiffness[lv], rig.damping[lv], rig.mass[lv]])
         # Step 2 (eq. 2.10 with C = I): u = S^-1 B^T (x' - A x), B = [0; M^-1 Jz^T],
         # i.e. u = P (M q'' + D q' + K q) on the stacked [q; q'; q''].
         b_lower = np.linalg.solve(rig.mass, rig.hub_z.T)
         projection = np.linalg.solve(b_lower.T @ b_lower, b_lower.T) @ np.linalg.inv(rig.mass)
-        self._force_map = projection @ np.hstack([rig.stiffness, rig.damping, rig.mass])
+        force_map = projection @ np.hstack([rig.stiffness, rig.damping, rig.mass])
+        # With q_l'' = M_ll^-1 (f_l - D_ll q_l' - K_ll q_l) the force is linear in the
+        # vertical q, q', q'' and the lateral state [q_l; q_l'].
+        vertical = [order * 6 + i for order in range(3) for i in _VERTICAL]
+        lateral = [order * 6 + i for order in range(2) for i in _LATERAL]
+        through_lateral = force_map[:, [12 + i for i in _LATERAL]] @ inverse_mass
+        force_vertical = force_map[:, vertical] + through_lateral @ lateral_load
+        force_lateral = force_map[:, lateral] - through_lateral @ np.hstack(
+            [rig.stiffness[ll], rig.damping[ll]])
         # A tyre cannot pull: the dynamic force is bounded below by minus the static load.
         loads = np.array([static_wheel_loads(model)[w] for w in WHEELS])
-        self._force_floor = -loads[:, None]
+        flight_floor = -(1.0 - self.flight_threshold) * loads
+        self._flight_gap = round(self.flight_gap * fs_core)
         # Step 3: tyre deflection e = w - z from u = k e + c e' (eq. 2.12), per wheel.
-        self._tyre_sos = [
-            _bilinear_sos([], [-k / c], 1.0 / c, fs_core)
-            for k, c in zip(rig.tyre_stiffness, rig.tyre_damping, strict=True)
-        ]
+        k, c = rig.tyre_stiffness, rig.tyre_damping
+        # The trapezoidal rule on e' = (u - k e) / c, wheel by wheel.
+        tyre_transition = (1 - 0.5 * step * k / c) / (1 + 0.5 * step * k / c)
+        tyre_input = 0.5 * step / c / (1 + 0.5 * step * k / c)
         # Step 4: command = w + a w' + b w'' (the position loop inverted).
         actuator = model.rig.actuator
         if actuator is None:
-            a_coef, b_coef, self._advance = 0.0, 0.0, 0.0
+            a_coef, b_coef, advance = 0.0, 0.0, 0.0
         else:
             wn = 2 * np.pi * actuator.natural_frequency
             a_coef, b_coef = 2 * actuator.damping_ratio / wn, 1 / wn**2
-            self._advance = actuator.delay * self.fs
-        self._actuator_terms = (a_coef, b_coef)
+            advance = actuator.delay * self.fs
+        self._command_weights = (a_coef, b_coef)
+        self._chain = _ChainCoefficients(
+            shaping=shaping, integrating=integrating,
+            lateral_load=(_floats(lateral_load[0]), _floats(lateral_load[1])),
+            lateral_transition=_columns(lateral_transition),
+            lateral_input=_columns(lateral_input),
+            force_vertical=_columns(force_vertical), force_lateral=_columns(force_lateral),
+            tyre_transition=_floats(tyre_transition), tyre_input=_floats(tyre_input),
+            tyre_rate=(_floats(1.0 / c), _floats(-k / c)),
+            hub=_columns(rig.hub_z[:, _VERTICAL]),
+            command_weights=(a_coef, b_coef),
+            command_from_rate=_floats(a_coef - b_coef * k / c),
+            command_from_force_rate=_floats(b_coef / c),
+            flight_floor=_floats(flight_floor),
+            sample_rate=fs_core,
+        )
+        # The delay as an advance by cubic Lagrange taps on x[m-1], x[m], x[m+1], x[m+2]
+        # at m + frac (exact to 1e-4 inside the band; ndimage.shift would prefilter the
+        # whole signal for a shift of two samples).
+        self._advance_whole = int(np.floor(advance))
+        frac = advance - self._advance_whole
+        self._advance_taps = (
+            -frac * (frac - 1) * (frac - 2) / 6, (frac + 1) * (frac - 1) * (frac - 2) / 2,
+            -(frac + 1) * frac * (frac - 2) / 2, (frac + 1) * frac * (frac - 1) / 6)
         # Enough for every transient to decay below 1e-7 of its start (the slowest pole);
         # an undamped lateral mode (no bars, no damping) would ring forever: capped.
-        slowest = min(self.settings.highpass_corner * 0.38, *self._lateral.decay_rates_hz)
+        lateral_decay = -np.linalg.eigvals(lateral_a).real / (2 * np.pi)
+        slowest = min(self.settings.highpass_corner * 0.38, *lateral_decay)
         self.margin = min(16.0 / (2 * np.pi * max(slowest, 1e-3)), 60.0)
-
-    # -- the LTI core ---------------------------------------------------------------------
-
-    def _states_and_force(self, accelerations: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """Steps 1-2 at the internal rate: ``[q; q'; q'']`` (18, n) and tyre forces (4, n).
-
-        ``accelerations`` have been through the backward pass of the band's high-pass already,
-        so the forward integration completes a zero-phase band limit and the forces are in
-        phase with the target where flights are judged.
-        """
-        vertical = self._accel_to_vertical @ accelerations
-        n = vertical.shape[1]
-        states = np.empty((18, n))  # [q; q'; q''], six coordinates each
-        for order, sos in enumerate(self._integrate_sos):
-            states[[6 * order + i for i in _VERTICAL]] = signal.sosfilt(sos, vertical)
-        q, qd, qdd = states[:6], states[6:12], states[12:]
-        q[_LATERAL], qd[_LATERAL], qdd[_LATERAL] = self._lateral.respond(q, qd, qdd)
-        force: FloatArray = self._force_map @ states
-        return states, force
-
-    def _command_from_block(self, accelerations: FloatArray,
-                            airborne: npt.NDArray[np.bool_] | None,
-                            find_flights: bool = False) -> FloatArray:
-        """Steps 1-4 at the internal rate: (4, n) accelerations -> (4, n) command, the pans
-        taking their flight paths where ``airborne`` (or, with ``find_flights``, where these
-        accelerations' own forces say; neither: the linear inverse throughout)."""
-        states, force = self._states_and_force(accelerations)
-        if find_flights:
-            airborne = self._flights(force)
-        q, qd, qdd = states[:6], states[6:12], states[12:]
-        rig = self._rig
-        k, c = rig.tyre_stiffness[:, None], rig.tyre_damping[:, None]
-        deflection = np.vstack([
-            signal.sosfilt(sos, force[i]) for i, sos in enumerate(self._tyre_sos)
-        ])
-        deflection_rate = (force - k * deflection) / c
-        # The one derivative no filter output provides: u' by a fourth-order central
-        # difference (error (w T)^4 / 30: 3e-4 at 50 Hz and 1024 Hz).
-        deflection_accel = (_derivative(force, self._fs_core) - k * deflection_rate) / c
-        pan = rig.hub_z @ q + deflection
-        pan_rate = rig.hub_z @ qd + deflection_rate
-        pan_accel = rig.hub_z @ qdd + deflection_accel
-        if airborne is not None and airborne.any():
-            self._pan_in_flight(pan, pan_rate, pan_accel, airborne)
-        a_coef, b_coef = self._actuator_terms
-        command: FloatArray = pan + a_coef * pan_rate + b_coef * pan_accel
-        return command
 
     flight_threshold = 0.1
     """A tyre whose total force falls below this fraction of its static load is in flight."""
     flight_gap = 0.015
     """Contact shorter than this (s) between two flights is one flight (no chattering)."""
 
-    def _flights(self, force: FloatArray) -> npt.NDArray[np.bool_]:
-        """Where each wheel is off its pan, (4, n) bool, from the dynamic tyre forces."""
-        flying = force < (1.0 - self.flight_threshold) * self._force_floor
-        gap = round(self.flight_gap * self._fs_core)
-        for row in np.nonzero(flying.any(axis=1))[0]:
-            starts, stops = _intervals(flying[row])
-            for stop, start in zip(stops[:-1], starts[1:], strict=True):
-                if start - stop <= gap:
-                    flying[row, stop:start] = True
-        return flying
+    # -- blocks -----------------------------------------------------------------------------
 
-    def _pan_in_flight(self, pan: FloatArray, pan_rate: FloatArray, pan_accel: FloatArray,
-                       airborne: npt.NDArray[np.bool_]) -> None:
-        """Choose the pans' paths while their wheels are off (in place).
-
-        Where the target leaves a tyre unloaded, the linear inverse keeps the pan just under
-        it, chasing the flying wheel up and back, which costs stroke and velocity and gains
-        nothing: any pan below the tyre gives the same flight. The pan takes instead the
-        smooth cubic from take-off to landing (position and velocity matched at both), kept
-        below the linear path so it never pushes the tyre.
-        """
-        step = 1.0 / self._fs_core
-        n = pan.shape[1]
-        for row in np.nonzero(airborne.any(axis=1))[0]:
-            for start, stop in zip(*_intervals(airborne[row]), strict=True):
-                before, after = max(start - 1, 0), min(stop, n - 1)
-                duration = (after - before) * step
-                if duration <= 0:
-                    continue
-                t = (np.arange(before, after + 1) - before) * step / duration
-                p0, p1 = pan[row, before], pan[row, after]
-                m0, m1 = pan_rate[row, before] * duration, pan_rate[row, after] * duration
-                cubic = ((2 * t**3 - 3 * t**2 + 1) * p0 + (t**3 - 2 * t**2 + t) * m0
-                         + (-2 * t**3 + 3 * t**2) * p1 + (t**3 - t**2) * m1)
-                path = np.minimum(cubic, pan[row, before:after + 1])
-                pan[row, before:after + 1] = path
-                rate = np.gradient(path, step)
-                pan_rate[row, before:after + 1] = rate
-                pan_accel[row, before:after + 1] = np.gradient(rate, step)
-
-    def _core_blocks(self, accelerations: FloatArray
-                     ) -> Iterator[tuple[int, int, int, FloatArray]]:
-        """Blocks of the signal at the internal rate, each padded by the margin and through
-        the backward pass of the high-pass: ``(start, stop, pad, core)``."""
-        n = accelerations.shape[1]
+    def _blocks(self, n: int) -> tuple[int, list[tuple[int, int]]]:
+        """The padding and the ``(start, stop)`` of each block of a signal of ``n`` samples:
+        equal blocks, as many as the workers where each stays long against its padding."""
         r = self.decimation
         pad = r * int(np.ceil(self.margin * self.fs / r))
-        block = r * int(self.block_seconds * self.fs / r)
-        padded = np.zeros((accelerations.shape[0], block + 2 * pad))
-        for start in range(0, n, block):
-            stop = min(start + block, n)
-            lo, hi = max(0, start - pad), min(n, stop + pad)
-            length = stop - start + 2 * pad
-            length += -length % r
-            buffer = padded[:, :length]
-            buffer[:] = 0.0  # the tapered target is at rest outside its span
-            offset = pad - (start - lo)
-            buffer[:, offset:offset + hi - lo] = accelerations[:, lo:hi]
-            core = buffer if r == 1 else signal.resample_poly(buffer, 1, r, axis=-1)
-            yield start, stop, pad, signal.sosfilt(self._highpass_sos, core[:, ::-1])[:, ::-1]
+        longest = r * int(self.block_seconds * self.fs / r)
+        count = -(-n // longest)
+        if count % self.workers and n >= 4 * pad * self.workers:
+            count += self.workers - count % self.workers
+        length = r * -(-n // (count * r))
+        return pad, [(start, min(start + length, n)) for start in range(0, n, length)]
 
-    def _band_limited_inverse(self, accelerations: FloatArray,
+    def _map_blocks(self, task: Callable[[int, int], _Result], n: int) -> list[_Result]:
+        """``task(start, stop)`` for every block, on up to :attr:`workers` threads."""
+        _pad, blocks = self._blocks(n)
+        if len(blocks) == 1 or self.workers == 1:
+            return [task(start, stop) for start, stop in blocks]
+        with ThreadPoolExecutor(max_workers=self.workers) as pool:
+            return list(pool.map(lambda block: task(*block), blocks))
+
+    def _core(self, prepared: _Prepared, start: int, stop: int) -> tuple[int, FloatArray]:
+        """The padding and one block of the target at the internal rate, time-major
+        ``(n, 4)``, mapped onto the vertical coordinates and through the backward pass of the
+        high-pass (outside the signal's span the tapered target is at rest)."""
+        from rigdrive import _inverse_kernels as kernels
+
+        n = prepared.values.shape[1]
+        r = self.decimation
+        pad, _blocks = self._blocks(n)
+        lo, hi = max(0, start - pad), min(n, stop + pad)
+        length = stop - start + 2 * pad
+        length += -length % r
+        block = np.empty((length, len(_VERTICAL)))
+        kernels.fill_block(prepared.values, lo, hi - lo, pad - (start - lo), prepared.mean,
+                           prepared.slope, prepared.window, self._accel_to_vertical, block,
+                           self._highpass, r == 1)
+        if r > 1:
+            block = np.ascontiguousarray(signal.resample_poly(block, 1, r, axis=0))
+            kernels.backward_from_rest(block, self._highpass)
+        return pad, block
+
+    def _inverse_block(self, prepared: _Prepared, flights: npt.NDArray[np.bool_] | None,
+                       unilateral: bool, out: FloatArray, start: int, stop: int) -> FloatArray:
+        """One block of the faded drive into ``out[:, start:stop]``; its sums for the trend."""
+        from rigdrive import _inverse_kernels as kernels
+
+        n = out.shape[1]
+        r = self.decimation
+        pad, core = self._core(prepared, start, stop)
+        command = np.empty_like(core)
+        airborne = np.zeros(core.shape if unilateral else (0, 4), dtype=np.bool_)
+        mode = kernels.FLIGHTS_NONE
+        if unilateral and flights is None:
+            mode = kernels.FLIGHTS_FIND
+        elif unilateral and flights is not None:
+            mode = kernels.FLIGHTS_GIVEN
+            full = np.zeros((core.shape[0] * r, len(WHEELS)), dtype=np.bool_)
+            lo, hi = max(0, start - pad), min(n, stop + pad)
+            offset = pad - (start - lo)
+            full[offset:offset + hi - lo] = flights[:, lo:hi].T
+            airborne[:] = full[::r]
+        # Written only around flights: untouched pages of the two cost nothing.
+        pan, pan_rate = np.empty_like(core), np.empty_like(core)
+        kernels.causal_chain(core, self._chain, command, mode, airborne, pan, pan_rate,
+                             self._flight_gap)
+        if mode == kernels.FLIGHTS_FIND:
+            kernels.join_flights(airborne, self._flight_gap)
+        if unilateral and airborne.any():
+            kernels.fly_pans(command, pan, pan_rate, airborne, self._command_weights,
+                             1.0 / self._fs_core)
+        kernels.zero_phase_lowpass(command, self._lowpass, self._lowpass_steady)
+        if r > 1:
+            command = np.ascontiguousarray(signal.resample_poly(command, r, 1, axis=0))
+        return kernels.advance_and_fade(command, pad + self._advance_whole, self._advance_taps,
+                                        prepared.window, out, start, stop - start)
+
+    def _band_limited_inverse(self, prepared: _Prepared,
                               flights: npt.NDArray[np.bool_] | None,
                               unilateral: bool) -> FloatArray:
-        """Steps 1-4 and the zero-phase band limit over a whole signal, block by block."""
-        n = accelerations.shape[1]
-        r = self.decimation
+        """Steps 1-4, the zero-phase band limit, the advance and the fades over a whole
+        signal, block by block; mean and drift of the faded drive removed."""
+        from rigdrive import _inverse_kernels as kernels
+
+        n = prepared.values.shape[1]
         out = np.empty((len(DRIVE_CHANNELS), n))
-        for start, stop, pad, core in self._core_blocks(accelerations):
-            airborne = None
-            if unilateral and flights is not None:
-                full = np.zeros((flights.shape[0], core.shape[1] * r), dtype=bool)
-                lo, hi = max(0, start - pad), min(n, stop + pad)
-                offset = pad - (start - lo)
-                full[:, offset:offset + hi - lo] = flights[:, lo:hi]
-                airborne = full[:, ::r]
-            command = self._command_from_block(core, airborne,
-                                               find_flights=unilateral and flights is None)
-            command = signal.sosfiltfilt(self._lowpass_sos, command, padtype=None)
-            if r > 1:
-                command = signal.resample_poly(command, r, 1, axis=-1)
-            out[:, start:stop] = _advanced(command, self._advance)[:, pad:pad + stop - start]
+        sums = sum(self._map_blocks(
+            lambda start, stop: self._inverse_block(prepared, flights, unilateral, out,
+                                                    start, stop), n))
+        # window * (drive - a - b t) with a, b such that the faded result has zero mean and
+        # no linear trend (and, by the window, rests at both ends).
+        m0, m1, m2 = kernels.window_moments(prepared.window)
+        offset, slope = np.linalg.solve(np.array([[m0, m1], [m1, m2]]), sums)
+        self._map_blocks(lambda start, stop: kernels.remove_faded_line(
+            out, prepared.window, offset, slope, start, stop), n)
         return out
 
     # -- public ---------------------------------------------------------------------------
 
-    def _prepared(self, accelerations: npt.ArrayLike) -> tuple[FloatArray, FloatArray]:
-        """Validated (4, n) accelerations without offset and drift, faded; and the fade."""
-        values = np.asarray(accelerations, dtype=np.float64)
-        if values.ndim != 2 or values.shape[0] != len(CONTROL_CHANNELS):
+    def _prepared(self, accelerations: npt.ArrayLike) -> _Prepared:
+        """Validated (4, n) accelerations, their straight line and the fade."""
+        from rigdrive import _inverse_kernels as kernels
+
+        values = np.ascontiguousarray(accelerations, dtype=np.float64)
+        if values.ndim != 2 or values.shape[0] != len(CONTROL_CHANNELS) or values.shape[1] < 2:
             raise InputError(
-                f"expected accelerations of shape (4, n) for {CONTROL_CHANNELS}, got {values.shape}"
+                f"expected accelerations of shape (4, n >= 2) for {CONTROL_CHANNELS}, got "
+                f"{values.shape}"
             )
-        window = cosine_taper(values.shape[1], self.fs, self.settings.taper)
         # An offset or drift of the sensors must not become a pulse at the fades.
-        return remove_linear_trend(values) * window, window
+        mean, slope = kernels.linear_trend(values)
+        return _Prepared(values, mean, slope,
+                         cosine_taper(values.shape[1], self.fs, self.settings.taper))
 
     def flights(self, accelerations: npt.ArrayLike) -> npt.NDArray[np.bool_]:
         """Where the target ``accelerations`` leave each tyre unloaded, (4, n) bool: what
         :meth:`inverse` gives its flight paths."""
-        prepared, _ = self._prepared(accelerations)
-        n = prepared.shape[1]
-        out = np.zeros((len(CONTROL_CHANNELS), n), dtype=bool)
-        for start, stop, pad, core in self._core_blocks(prepared):
-            mask = np.repeat(self._flights(self._states_and_force(core)[1]), self.decimation,
-                             axis=1)
-            out[:, start:stop] = mask[:, pad:pad + stop - start]
+        from rigdrive import _inverse_kernels as kernels
+
+        prepared = self._prepared(accelerations)
+        n = prepared.values.shape[1]
+        out = np.empty((len(CONTROL_CHANNELS), n), dtype=bool)
+
+        def block_flights(start: int, stop: int) -> None:
+            pad, core = self._core(prepared, start, stop)
+            airborne = np.empty(core.shape, dtype=np.bool_)
+            kernels.causal_chain(core, self._chain, np.empty_like(core), kernels.FLIGHTS_FIND,
+                                 airborne, np.empty_like(core), np.empty_like(core),
+                                 self._flight_gap)
+            kernels.join_flights(airborne, self._flight_gap)
+            mask = np.repeat(airborne, self.decimation, axis=0)
+            out[:, start:stop] = mask[pad:pad + stop - start].T
+
+        self._map_blocks(block_flights, n)
         return out
 
     def inverse(self, accelerations: npt.ArrayLike, unilateral: bool = True,
@@ -488,13 +627,18 @@ class Inverter:
         flights
             Where the wheels are in flight, (4, n) bool (:meth:`flights` of some target);
             by default found from ``accelerations`` themselves.
+
+        Raises
+        ------
+        InputError
+            If ``accelerations`` are not (4, n) with ``n >= 2``, or ``flights`` is not of
+            their shape.
         """
-        prepared, window = self._prepared(accelerations)
-        if flights is not None and flights.shape != prepared.shape:
+        prepared = self._prepared(accelerations)
+        if flights is not None and flights.shape != prepared.values.shape:
             raise InputError(f"flights of shape {flights.shape} for accelerations of shape "
-                             f"{prepared.shape}")
-        drive = self._band_limited_inverse(prepared, flights, unilateral)
-        return _faded_without_trend(drive, window)
+                             f"{prepared.values.shape}")
+        return self._band_limited_inverse(prepared, flights, unilateral)
 
     def invert(self, target: TimeHistory,
                control_channels: Sequence[str] = CONTROL_CHANNELS) -> InversionResult:
@@ -549,103 +693,6 @@ class Inverter:
                     f"channel {name!r} is in {unit!r}; the inversion needs {ACCELERATION_UNIT}"
                 )
         return history.select(control_channels).values
-
-
-def _intervals(mask: npt.NDArray[np.bool_]) -> tuple[npt.NDArray[np.intp], npt.NDArray[np.intp]]:
-    """Starts and stops (exclusive) of the runs of True in a 1-D mask."""
-    edges = np.diff(np.concatenate(([0], mask.astype(np.int8), [0])))
-    return np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0]
-
-
-def _faded_without_trend(values: FloatArray, window: FloatArray) -> FloatArray:
-    """``window * (values - a - b t)`` per row, with ``a, b`` chosen so that the faded result
-    has zero mean and no linear trend (and, by the window, rests at both ends)."""
-    n = values.shape[-1]
-    t = np.arange(n, dtype=np.float64) - (n - 1) / 2
-    faded = values * window
-    basis = np.vstack([window, window * t])  # what a and b add to the faded signal
-    gram = np.array([[basis[0].sum(), basis[1].sum()], [basis[0] @ t, basis[1] @ t]])
-    moments = np.vstack([faded.sum(axis=-1), faded @ t])  # (2, rows)
-    coefficients = np.linalg.solve(gram, moments)  # (2, rows)
-    result: FloatArray = faded - coefficients.T @ basis
-    return result
-
-
-def _advanced(values: FloatArray, samples: float) -> FloatArray:
-    """``values`` advanced in time by a fractional number of samples (cubic Lagrange).
-
-    Hand-written because ``ndimage.shift`` costs a spline prefilter over the whole signal
-    for a shift of two samples; four taps are exact to 1e-4 inside the band.
-    """
-    if samples == 0:
-        return values
-    whole = int(np.floor(samples))
-    frac = samples - whole
-    # Lagrange weights for points x[m-1], x[m], x[m+1], x[m+2] evaluated at m + frac.
-    taps = (-frac * (frac - 1) * (frac - 2) / 6, (frac + 1) * (frac - 1) * (frac - 2) / 2,
-            -(frac + 1) * frac * (frac - 2) / 2, (frac + 1) * frac * (frac - 1) / 6)
-    padded = np.pad(values, ((0, 0), (1, whole + 2)), mode="edge")
-    n = values.shape[1]
-    out = np.zeros_like(values)
-    for i, tap in enumerate(taps):
-        out += tap * padded[:, whole + i:whole + i + n]
-    return out
-
-
-def _derivative(values: FloatArray, fs: float) -> FloatArray:
-    """Fourth-order central difference along the last axis (second order at the two ends)."""
-    out = np.gradient(values, 1.0 / fs, axis=-1)
-    if values.shape[-1] >= 5:
-        out[..., 2:-2] = (values[..., :-4] - 8 * values[..., 1:-3] + 8 * values[..., 3:-1]
-                          - values[..., 4:]) * (fs / 12.0)
-    return out
-
-
-class _LateralDynamics:
-    """Lateral and yaw motion driven by the vertical coordinates through the rig's bars.
-
-    ``M_ll q_l'' + D_ll q_l' + K_ll q_l = -(M_lv q_v'' + D_lv q_v' + K_lv q_v)``, simulated in
-    modal coordinates: one complex first-order recursion per mode pair (bilinear, like the
-    integrators), so the cost is a handful of ``lfilter`` passes however stiff the bars are.
-    """
-
-    def __init__(self, mass: FloatArray, damping: FloatArray, stiffness: FloatArray,
-                 fs: float) -> None:
-        ll = np.ix_(_LATERAL, _LATERAL)
-        lv = np.ix_(_LATERAL, _VERTICAL)
-        self._coupling = (mass[lv], damping[lv], stiffness[lv])
-        self._mass, self._damping, self._stiffness = mass[ll], damping[ll], stiffness[ll]
-        n = len(_LATERAL)
-        inverse_mass = np.linalg.inv(self._mass)
-        a = np.block([[np.zeros((n, n)), np.eye(n)],
-                      [-inverse_mass @ self._stiffness, -inverse_mass @ self._damping]])
-        b = np.vstack([np.zeros((n, n)), inverse_mass])
-        eigenvalues, vectors = np.linalg.eig(a)
-        keep = eigenvalues.imag >= 0  # one of each conjugate pair (real ones kept once)
-        self._weights = np.where(eigenvalues[keep].imag > 0, 2.0, 1.0)
-        self._modes = vectors[:, keep]
-        self._modal_input = np.linalg.solve(vectors, b)[keep]
-        step = 1.0 / fs
-        lam = eigenvalues[keep]
-        self._pole = (1 + lam * step / 2) / (1 - lam * step / 2)
-        self._gain = (step / 2) / (1 - lam * step / 2)
-        self.decay_rates_hz = tuple(float(-x.real / (2 * np.pi)) for x in lam)
-
-    def respond(self, q: FloatArray, qd: FloatArray, qdd: FloatArray
-                ) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """Lateral coordinates (q_l, q_l', q_l'') for the vertical ones in ``q, qd, qdd``."""
-        m_lv, d_lv, k_lv = self._coupling
-        force = -(m_lv @ qdd[_VERTICAL] + d_lv @ qd[_VERTICAL] + k_lv @ q[_VERTICAL])
-        drive = self._modal_input @ force
-        modal = np.vstack([
-            signal.lfilter([gain, gain], [1.0, -pole], drive[i])
-            for i, (pole, gain) in enumerate(zip(self._pole, self._gain, strict=True))
-        ])
-        state = np.real((self._modes * self._weights) @ modal)
-        n = len(_LATERAL)
-        q_l, qd_l = state[:n], state[n:]
-        qdd_l = np.linalg.solve(self._mass, force - self._damping @ qd_l - self._stiffness @ q_l)
-        return q_l, qd_l, qdd_l
 
 
 def invert(target: TimeHistory, model: RigModel,

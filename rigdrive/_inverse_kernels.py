@@ -1,0 +1,518 @@
+"""Compiled kernels of :mod:`rigdrive.inverse` (numba; imported at the first inversion).
+
+Blocks are time-major, ``(n, 4)``: the four lanes of one sample (the vertical coordinates
+Z, phi, theta, alpha, or the four wheels) lie side by side, and each recursion runs over
+time once with its state in registers, as 4-tuples. Hand-written because scipy's filters make
+one pass through memory per section and channel (about seventy for the whole chain); here
+the fill and the high-pass are one pass, the chain one, and the zero-phase band limit one
+forward and one back.
+
+Every kernel is compiled on its first call and cached on disk (``cache=True``), and releases
+the GIL, so that blocks run on several cores.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any, TypeVar, cast
+
+import numba
+import numpy as np
+import numpy.typing as npt
+
+if TYPE_CHECKING:
+    from rigdrive.inverse import _ChainCoefficients as ChainCoefficients
+    from rigdrive.inverse import _IntegratorStage as IntegratorStage
+    from rigdrive.inverse import _Lanes as Lanes
+    from rigdrive.inverse import _Pair as Pair
+    from rigdrive.inverse import _Section as Section
+
+FloatArray = npt.NDArray[np.float64]
+BoolArray = npt.NDArray[np.bool_]
+
+_Function = TypeVar("_Function", bound=Callable[..., Any])
+
+FLIGHTS_NONE, FLIGHTS_FIND, FLIGHTS_GIVEN = 0, 1, 2
+"""What :func:`causal_chain` does about flights: nothing (the linear inverse), find them
+from the tyre forces, or take them as given."""
+
+
+def _kernel(function: _Function) -> _Function:
+    # FMA contraction only; no reassociation, so that results do not depend on vector width.
+    return cast(_Function, numba.njit(cache=True, nogil=True, error_model="numpy",
+                                      fastmath={"contract"})(function))
+
+
+def _inline(function: _Function) -> _Function:
+    return cast(_Function, numba.njit(inline="always", error_model="numpy",
+                                      fastmath={"contract"})(function))
+
+
+# -- four lanes as 4-tuples ---------------------------------------------------------------------
+
+@_inline
+def _add(a: Lanes, b: Lanes) -> Lanes:  # pragma: no cover - compiled
+    return (a[0] + b[0], a[1] + b[1], a[2] + b[2], a[3] + b[3])
+
+
+@_inline
+def _mul(a: Lanes, b: Lanes) -> Lanes:  # pragma: no cover - compiled
+    return (a[0] * b[0], a[1] * b[1], a[2] * b[2], a[3] * b[3])
+
+
+@_inline
+def _fma(a: Lanes, b: Lanes, c: Lanes) -> Lanes:  # pragma: no cover - compiled
+    """``a * b + c`` lane by lane."""
+    return (a[0] * b[0] + c[0], a[1] * b[1] + c[1], a[2] * b[2] + c[2], a[3] * b[3] + c[3])
+
+
+@_inline
+def _scale(s: float, x: Lanes) -> Lanes:  # pragma: no cover - compiled
+    return (s * x[0], s * x[1], s * x[2], s * x[3])
+
+
+@_inline
+def _axpy(s: float, x: Lanes, y: Lanes) -> Lanes:  # pragma: no cover - compiled
+    """``s * x + y`` for a scalar ``s``."""
+    return (s * x[0] + y[0], s * x[1] + y[1], s * x[2] + y[2], s * x[3] + y[3])
+
+
+@_inline
+def _combine(columns: tuple[Lanes, ...], x: Lanes, first: int,
+             y: Lanes) -> Lanes:  # pragma: no cover - compiled
+    """``y + sum_k x[k] * columns[first + k]`` over the four entries of ``x``."""
+    y = _axpy(x[0], columns[first], y)
+    y = _axpy(x[1], columns[first + 1], y)
+    y = _axpy(x[2], columns[first + 2], y)
+    return _axpy(x[3], columns[first + 3], y)
+
+
+@_inline
+def _product(columns: tuple[Lanes, ...], x: Lanes, first: int
+             ) -> Lanes:  # pragma: no cover - compiled
+    """``sum_k x[k] * columns[first + k]``."""
+    y = _scale(x[0], columns[first])
+    y = _axpy(x[1], columns[first + 1], y)
+    y = _axpy(x[2], columns[first + 2], y)
+    return _axpy(x[3], columns[first + 3], y)
+
+
+@_inline
+def _dot(row: tuple[float, ...], x: Lanes, first: int) -> float:  # pragma: no cover - compiled
+    return row[first] * x[0] + row[first + 1] * x[1] + row[first + 2] * x[2] + row[first + 3] * x[3]
+
+
+@_inline
+def _load(x: FloatArray, j: int) -> Lanes:  # pragma: no cover - compiled
+    return (x[j, 0], x[j, 1], x[j, 2], x[j, 3])
+
+
+@_inline
+def _store(x: FloatArray, j: int, value: Lanes) -> None:  # pragma: no cover - compiled
+    x[j, 0] = value[0]
+    x[j, 1] = value[1]
+    x[j, 2] = value[2]
+    x[j, 3] = value[3]
+
+
+# -- second-order sections ----------------------------------------------------------------------
+
+@_inline
+def _section(section: Section, x: Lanes, z0: Lanes, z1: Lanes
+             ) -> tuple[Lanes, Lanes, Lanes]:  # pragma: no cover - compiled
+    """Transposed direct form II, as ``scipy.signal.sosfilt``: output and new state."""
+    y = _axpy(section[0], x, z0)
+    return (y, _axpy(-section[4], y, _axpy(section[1], x, z1)),
+            _axpy(-section[5], y, _scale(section[2], x)))
+
+
+@_inline
+def _pair(sections: Pair, x: Lanes, z: tuple[Lanes, Lanes, Lanes, Lanes]
+          ) -> tuple[Lanes, tuple[Lanes, Lanes, Lanes, Lanes]]:  # pragma: no cover - compiled
+    """Two sections in series."""
+    y, a0, a1 = _section(sections[0], x, z[0], z[1])
+    y, b0, b1 = _section(sections[1], y, z[2], z[3])
+    return y, (a0, a1, b0, b1)
+
+
+@_inline
+def _steady(steady: tuple[tuple[float, float], ...], first: int, x: Lanes
+            ) -> tuple[Lanes, Lanes, Lanes, Lanes]:  # pragma: no cover - compiled
+    """The state of sections ``first, first + 1`` of a cascade for a constant input ``x``
+    (``scipy.signal.sosfilt_zi`` times ``x``)."""
+    return (_scale(steady[first][0], x), _scale(steady[first][1], x),
+            _scale(steady[first + 1][0], x), _scale(steady[first + 1][1], x))
+
+
+@_inline
+def _lowpass_pass(x: FloatArray, sections: tuple[Pair, Pair],
+                  steady: tuple[tuple[float, float], ...], forward: bool
+                  ) -> None:  # pragma: no cover - compiled
+    """Four sections over ``(n, 4)`` in place, forward or backward in time, from the steady
+    state of the first sample met (``sosfiltfilt``'s ``padtype=None``)."""
+    n = x.shape[0]
+    start = _load(x, 0 if forward else n - 1)
+    z = _steady(steady, 0, start)
+    w = _steady(steady, 2, start)
+    for step in range(n):
+        j = step if forward else n - 1 - step
+        y, z = _pair(sections[0], _load(x, j), z)
+        y, w = _pair(sections[1], y, w)
+        _store(x, j, y)
+
+
+@_kernel
+def zero_phase_lowpass(x: FloatArray, sections: tuple[Pair, Pair],
+                       steady: tuple[tuple[float, float], ...]) -> None:  # pragma: no cover
+    """``scipy.signal.sosfiltfilt(sections, x, axis=0, padtype=None)`` in place."""
+    if x.shape[0] > 0:
+        _lowpass_pass(x, sections, steady, True)
+        _lowpass_pass(x, sections, steady, False)
+
+
+# -- the block's input --------------------------------------------------------------------------
+
+@_kernel
+def linear_trend(values: FloatArray) -> tuple[FloatArray, FloatArray]:  # pragma: no cover
+    """Mean and slope (per sample) of each row of ``(4, n)``'s least-squares line, in one pass.
+
+    The coefficients of :func:`rigdrive.metrics.remove_linear_trend`, without its detrended
+    copy: the blocks subtract the line as they are filled.
+    """
+    n = values.shape[1]
+    centre = (n - 1) / 2.0
+    total = (0.0, 0.0, 0.0, 0.0)
+    moment = (0.0, 0.0, 0.0, 0.0)
+    for k in range(n):
+        x = (values[0, k], values[1, k], values[2, k], values[3, k])
+        total = _add(total, x)
+        moment = _axpy(k - centre, x, moment)
+    spread = n * (n * n - 1.0) / 12.0  # sum of (k - centre)^2
+    mean = np.empty(4)
+    slope = np.empty(4)
+    for r in range(4):
+        mean[r] = total[r] / n
+        slope[r] = moment[r] / spread if spread > 0.0 else 0.0
+    return mean, slope
+
+
+@_inline
+def _prepared_sample(source: FloatArray, i: int, mean: FloatArray, slope: FloatArray,
+                     window: FloatArray, mixing: FloatArray,
+                     centre: float) -> Lanes:  # pragma: no cover - compiled
+    """``mixing @ (window * (source - line))[:, i]``."""
+    a = (source[0, i] - mean[0] - slope[0] * (i - centre),
+         source[1, i] - mean[1] - slope[1] * (i - centre),
+         source[2, i] - mean[2] - slope[2] * (i - centre),
+         source[3, i] - mean[3] - slope[3] * (i - centre))
+    w = window[i]
+    return (w * (mixing[0, 0] * a[0] + mixing[0, 1] * a[1] + mixing[0, 2] * a[2]
+                 + mixing[0, 3] * a[3]),
+            w * (mixing[1, 0] * a[0] + mixing[1, 1] * a[1] + mixing[1, 2] * a[2]
+                 + mixing[1, 3] * a[3]),
+            w * (mixing[2, 0] * a[0] + mixing[2, 1] * a[1] + mixing[2, 2] * a[2]
+                 + mixing[2, 3] * a[3]),
+            w * (mixing[3, 0] * a[0] + mixing[3, 1] * a[1] + mixing[3, 2] * a[2]
+                 + mixing[3, 3] * a[3]))
+
+
+@_kernel
+def fill_block(source: FloatArray, first: int, count: int, offset: int, mean: FloatArray,
+               slope: FloatArray, window: FloatArray, mixing: FloatArray, block: FloatArray,
+               highpass: Pair, backward: bool) -> None:  # pragma: no cover - compiled
+    """One block of the prepared target, time-major and mapped onto the vertical coordinates:
+    ``block[offset + k] = mixing @ (window * (source - line))[:, first + k]`` for
+    ``k < count``, zero elsewhere (the tapered target rests outside its span); with
+    ``backward`` also through the high-pass from the last sample to the first, from rest."""
+    centre = (source.shape[1] - 1) / 2.0
+    n = block.shape[0]
+    zero = (0.0, 0.0, 0.0, 0.0)
+    z = (zero, zero, zero, zero)
+    for step in range(n):
+        j = n - 1 - step
+        k = j - offset
+        value = zero
+        if 0 <= k < count:
+            value = _prepared_sample(source, first + k, mean, slope, window, mixing, centre)
+        if backward:
+            value, z = _pair(highpass, value, z)
+        _store(block, j, value)
+
+
+@_kernel
+def backward_from_rest(x: FloatArray, highpass: Pair) -> None:  # pragma: no cover - compiled
+    """Two sections over ``(n, 4)`` from the last sample to the first, from rest, in place."""
+    zero = (0.0, 0.0, 0.0, 0.0)
+    z = (zero, zero, zero, zero)
+    for step in range(x.shape[0]):
+        j = x.shape[0] - 1 - step
+        y, z = _pair(highpass, _load(x, j), z)
+        _store(x, j, y)
+
+
+# -- steps 1-4 ----------------------------------------------------------------------------------
+
+@_inline
+def _stage(stage: IntegratorStage, x0: Lanes, x1: Lanes, total: Lanes, u: Lanes
+           ) -> tuple[Lanes, Lanes, Lanes]:  # pragma: no cover - compiled
+    """One trapezoidal step of an :class:`IntegratorStage` on four lanes: new states and
+    output."""
+    t = stage.transition
+    g = stage.input_gain
+    y0 = _axpy(t[0], x0, _axpy(t[1], x1, _scale(g[0], total)))
+    y1 = _axpy(t[2], x0, _axpy(t[3], x1, _scale(g[1], total)))
+    return y0, y1, _axpy(stage.feedback[0], y0, _axpy(stage.feedback[1], y1, u))
+
+
+@_inline
+def _record_pans(j: int, flying: BoolArray, countdown: npt.NDArray[np.int64], gap: int,
+                 hub: tuple[Lanes, Lanes, Lanes, Lanes],
+                 now: tuple[Lanes, Lanes, Lanes, Lanes],
+                 before: tuple[Lanes, Lanes, Lanes, Lanes], pan: FloatArray,
+                 pan_rate: FloatArray) -> None:  # pragma: no cover - compiled
+    """Keep the pan and its rate where a flight path will need them: from the sample before
+    a flight to ``gap + 1`` samples after it (a later flight within ``gap`` joins it).
+    ``now`` and ``before`` hold ``q, qd, deflection, deflection rate`` of this sample and
+    the one before."""
+    position = _combine(hub, now[0], 0, now[2])
+    velocity = _combine(hub, now[1], 0, now[3])
+    for w in range(4):
+        if flying[j, w]:
+            if countdown[w] == 0 and j > 0:  # take-off: the path starts a sample back
+                pan[j - 1, w] = _combine(hub, before[0], 0, before[2])[w]
+                pan_rate[j - 1, w] = _combine(hub, before[1], 0, before[3])[w]
+            countdown[w] = gap + 2
+        if countdown[w] > 0:
+            pan[j, w] = position[w]
+            pan_rate[j, w] = velocity[w]
+            countdown[w] -= 1
+
+
+@_kernel
+def causal_chain(vertical: FloatArray, c: ChainCoefficients, command: FloatArray,
+                 flights: int, flying: BoolArray, pan: FloatArray, pan_rate: FloatArray,
+                 gap: int) -> None:  # pragma: no cover - compiled
+    """Steps 1-4 over a block from rest: vertical accelerations ``(n, 4)`` -> command per
+    wheel ``(n, 4)``.
+
+    ``flights`` (:data:`FLIGHTS_NONE`, :data:`FLIGHTS_FIND`, :data:`FLIGHTS_GIVEN`):
+    with ``FIND`` the kernel writes ``flying = force < c.flight_floor``; with ``GIVEN`` it
+    reads ``flying``. Either way it records the pan and its rate where a flight path will
+    need them (from the sample before each flight to ``gap + 1`` samples after it) and
+    nowhere else.
+
+    The command's share of ``du/dt`` is a fourth-order central difference (second order and
+    one-sided at the two samples of either end, as ``numpy.gradient``), written once the
+    force two samples later is known.
+    """
+    n = vertical.shape[0]
+    zero = (0.0, 0.0, 0.0, 0.0)
+    s0, s1, i0, i1 = zero, zero, zero, zero
+    previous_input, previous_shaped = zero, zero
+    lateral = zero
+    previous_load0, previous_load1 = 0.0, 0.0
+    deflection = zero
+    u1, u2, u3, u4 = zero, zero, zero, zero  # the last four forces
+    first_forces = np.zeros((3, 4))
+    previous = (zero, zero, zero, zero)  # q, qd, deflection, rate of the sample before
+    countdown = np.zeros(4, dtype=np.int64)
+    gain = _scale(c.sample_rate, c.command_from_force_rate)
+    central = _scale(1.0 / 12.0, gain)
+    rate_weight, accel_weight = c.command_weights
+    for j in range(n):
+        a = _load(vertical, j)
+        s0, s1, shaped = _stage(c.shaping, s0, s1, _add(previous_input, a), a)
+        previous_input = a
+        i0, i1, qdd = _stage(c.integrating, i0, i1, _add(previous_shaped, shaped), shaped)
+        previous_shaped = shaped
+        q, qd = i0, i1
+        load0 = (_dot(c.lateral_load[0], q, 0) + _dot(c.lateral_load[0], qd, 4)
+                 + _dot(c.lateral_load[0], qdd, 8))
+        load1 = (_dot(c.lateral_load[1], q, 0) + _dot(c.lateral_load[1], qd, 4)
+                 + _dot(c.lateral_load[1], qdd, 8))
+        total0, total1 = previous_load0 + load0, previous_load1 + load1
+        previous_load0, previous_load1 = load0, load1
+        lateral = _axpy(total0, c.lateral_input[0], _axpy(
+            total1, c.lateral_input[1], _product(c.lateral_transition, lateral, 0)))
+        u = _combine(c.force_vertical, q, 0, _combine(
+            c.force_vertical, qd, 4, _combine(c.force_vertical, qdd, 8,
+                                              _product(c.force_lateral, lateral, 0))))
+        deflection = _fma(c.tyre_transition, deflection, _mul(c.tyre_input, _add(u1, u)))
+        rate = _fma(c.tyre_rate[0], u, _mul(c.tyre_rate[1], deflection))
+        motion = _axpy(accel_weight, qdd, _axpy(rate_weight, qd, q))
+        _store(command, j, _combine(c.hub, motion, 0, _fma(c.command_from_rate, rate,
+                                                            deflection)))
+        if j < 3:
+            for w in range(4):
+                first_forces[j, w] = u[w]
+        if j >= 4:
+            _store(command, j - 2, _fma(central, _add(_add(u4, _scale(-8.0, u3)),
+                                                      _add(_scale(8.0, u1), _scale(-1.0, u))),
+                                        _load(command, j - 2)))
+        if flights != FLIGHTS_NONE:
+            if flights == FLIGHTS_FIND:
+                floor = c.flight_floor
+                flying[j, 0] = u[0] < floor[0]
+                flying[j, 1] = u[1] < floor[1]
+                flying[j, 2] = u[2] < floor[2]
+                flying[j, 3] = u[3] < floor[3]
+            if (countdown[0] | countdown[1] | countdown[2] | countdown[3]
+                    or flying[j, 0] | flying[j, 1] | flying[j, 2] | flying[j, 3]):
+                _record_pans(j, flying, countdown, gap, c.hub, (q, qd, deflection, rate),
+                             previous, pan, pan_rate)
+            previous = (q, qd, deflection, rate)
+        u4, u3, u2, u1 = u3, u2, u1, u
+    # The two samples at either end: the lower-order differences of numpy.gradient.
+    last_forces = (u3, u2, u1)  # samples n - 3, n - 2, n - 1
+    for m in range(min(2, n)):
+        _add_end_rate(command, m, first_forces, last_forces, gain)
+    for m in range(max(n - 2, 2), n):
+        _add_end_rate(command, m, first_forces, last_forces, gain)
+
+
+@_inline
+def _add_end_rate(command: FloatArray, m: int, first_forces: FloatArray,
+                  last_forces: tuple[Lanes, Lanes, Lanes],
+                  gain: Lanes) -> None:  # pragma: no cover - compiled
+    n = command.shape[0]
+    low, high = max(m - 1, 0), min(m + 1, n - 1)
+    for w in range(4):
+        high_force = first_forces[high, w] if high < 3 else last_forces[high - n + 3][w]
+        low_force = first_forces[low, w] if low < 3 else last_forces[low - n + 3][w]
+        command[m, w] += gain[w] * (high_force - low_force) / (high - low)
+
+
+# -- flights ------------------------------------------------------------------------------------
+
+@_kernel
+def join_flights(flying: BoolArray, gap: int) -> bool:  # pragma: no cover - compiled
+    """Contact of at most ``gap`` samples between two flights of a wheel becomes part of them
+    (no chattering), in place; whether any wheel flies."""
+    anywhere = False
+    for w in range(4):
+        last_stop = -1  # end (exclusive) of the previous flight
+        for j in range(flying.shape[0]):
+            if not flying[j, w]:
+                continue
+            anywhere = True
+            if j > 0 and not flying[j - 1, w]:
+                if last_stop >= 0 and j - last_stop <= gap:
+                    for k in range(last_stop, j):
+                        flying[k, w] = True
+            if j + 1 == flying.shape[0] or not flying[j + 1, w]:
+                last_stop = j + 1
+    return anywhere
+
+
+@_kernel
+def fly_pans(command: FloatArray, pan: FloatArray, pan_rate: FloatArray, flying: BoolArray,
+             weights: tuple[float, float], step: float) -> None:  # pragma: no cover - compiled
+    """The command of a pan that takes the smooth cubic from take-off to landing (position and
+    velocity matched at both ends, kept below the linear path) wherever ``flying``.
+
+    From the sample before each flight to the sample after it, the command becomes
+    ``path + w0 path' + w1 path''`` with the derivatives of ``numpy.gradient``.
+    """
+    n = command.shape[0]
+    for w in range(4):
+        j = 0
+        while j < n:
+            if not flying[j, w]:
+                j += 1
+                continue
+            start = j
+            while j < n and flying[j, w]:
+                j += 1
+            before, after = max(start - 1, 0), min(j, n - 1)
+            if after > before:
+                _fly(command, pan, pan_rate, w, before, after, weights, step)
+
+
+@_inline
+def _fly(command: FloatArray, pan: FloatArray, pan_rate: FloatArray, w: int, before: int,
+         after: int, weights: tuple[float, float], step: float
+         ) -> None:  # pragma: no cover - compiled
+    length = after - before + 1
+    duration = (after - before) * step
+    p0, p1 = pan[before, w], pan[after, w]
+    m0, m1 = pan_rate[before, w] * duration, pan_rate[after, w] * duration
+    path = np.empty(length)
+    for k in range(length):
+        t = k * step / duration
+        t2 = t * t
+        t3 = t2 * t
+        cubic = ((2 * t3 - 3 * t2 + 1) * p0 + (t3 - 2 * t2 + t) * m0
+                 + (-2 * t3 + 3 * t2) * p1 + (t3 - t2) * m1)
+        path[k] = min(cubic, pan[before + k, w])
+    rate = _gradient(path, step)
+    accel = _gradient(rate, step)
+    for k in range(length):
+        command[before + k, w] = path[k] + weights[0] * rate[k] + weights[1] * accel[k]
+        # A flight that takes off on this flight's landing sample starts from this path.
+        pan[before + k, w] = path[k]
+        pan_rate[before + k, w] = rate[k]
+
+
+@_inline
+def _gradient(values: FloatArray, step: float) -> FloatArray:  # pragma: no cover - compiled
+    """``numpy.gradient(values, step)`` of at least two samples."""
+    n = values.shape[0]
+    out = np.empty(n)
+    out[0] = (values[1] - values[0]) / step
+    out[n - 1] = (values[n - 1] - values[n - 2]) / step
+    for k in range(1, n - 1):
+        out[k] = (values[k + 1] - values[k - 1]) / (2.0 * step)
+    return out
+
+
+# -- the drive ----------------------------------------------------------------------------------
+
+@_kernel
+def advance_and_fade(drive: FloatArray, first: int, taps: Lanes, window: FloatArray,
+                     out: FloatArray, out_first: int, count: int
+                     ) -> FloatArray:  # pragma: no cover - compiled
+    """``out[:, out_first + m] = window * sum_i taps[i] drive[first + m - 1 + i]`` for
+    ``m < count`` (a fractional advance by cubic Lagrange taps, then the fade); returns the
+    faded stretch's sums ``(2, 4)`` of ``value`` and ``value * t`` (``t`` centred on the
+    whole signal), for the trend removal."""
+    centre = (out.shape[1] - 1) / 2.0
+    total = (0.0, 0.0, 0.0, 0.0)
+    moment = (0.0, 0.0, 0.0, 0.0)
+    for m in range(count):
+        i = first + m - 1
+        k = out_first + m
+        value = _scale(window[k], _axpy(taps[0], _load(drive, i), _axpy(
+            taps[1], _load(drive, i + 1), _axpy(taps[2], _load(drive, i + 2),
+                                                _scale(taps[3], _load(drive, i + 3))))))
+        for w in range(4):
+            out[w, k] = value[w]
+        total = _add(total, value)
+        moment = _axpy(k - centre, value, moment)
+    sums = np.empty((2, 4))
+    for w in range(4):
+        sums[0, w] = total[w]
+        sums[1, w] = moment[w]
+    return sums
+
+
+@_kernel
+def window_moments(window: FloatArray) -> tuple[float, float, float]:  # pragma: no cover
+    """``sum(w)``, ``sum(w t)``, ``sum(w t^2)`` with ``t`` centred on the signal."""
+    centre = (window.shape[0] - 1) / 2.0
+    m0, m1, m2 = 0.0, 0.0, 0.0
+    for k in range(window.shape[0]):
+        t = k - centre
+        m0 += window[k]
+        m1 += window[k] * t
+        m2 += window[k] * t * t
+    return m0, m1, m2
+
+
+@_kernel
+def remove_faded_line(out: FloatArray, window: FloatArray, offset: FloatArray,
+                      slope: FloatArray, first: int, stop: int) -> None:  # pragma: no cover
+    """``out[r, k] -= window[k] (offset[r] + slope[r] t_k)`` for ``first <= k < stop``."""
+    centre = (out.shape[1] - 1) / 2.0
+    for r in range(out.shape[0]):
+        for k in range(first, stop):
+            out[r, k] -= window[k] * (offset[r] + slope[r] * (k - centre))
