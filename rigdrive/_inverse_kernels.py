@@ -56,6 +56,11 @@ def _add(a: Lanes, b: Lanes) -> Lanes:  # pragma: no cover - compiled
 
 
 @_inline
+def _sub(a: Lanes, b: Lanes) -> Lanes:  # pragma: no cover - compiled
+    return (a[0] - b[0], a[1] - b[1], a[2] - b[2], a[3] - b[3])
+
+
+@_inline
 def _mul(a: Lanes, b: Lanes) -> Lanes:  # pragma: no cover - compiled
     return (a[0] * b[0], a[1] * b[1], a[2] * b[2], a[3] * b[3])
 
@@ -308,7 +313,7 @@ def causal_chain(vertical: FloatArray, c: ChainCoefficients, command: FloatArray
     n = vertical.shape[0]
     zero = (0.0, 0.0, 0.0, 0.0)
     s0, s1, i0, i1 = zero, zero, zero, zero
-    previous_input, previous_shaped = zero, zero
+    previous_shaped = zero
     lateral = zero
     previous_load0, previous_load1 = 0.0, 0.0
     deflection = zero
@@ -321,8 +326,7 @@ def causal_chain(vertical: FloatArray, c: ChainCoefficients, command: FloatArray
     rate_weight, accel_weight = c.command_weights
     for j in range(n):
         a = _load(vertical, j)
-        s0, s1, shaped = _stage(c.shaping, s0, s1, _add(previous_input, a), a)
-        previous_input = a
+        shaped, s0, s1 = _section(c.shaping, a, s0, s1)
         i0, i1, qdd = _stage(c.integrating, i0, i1, _add(previous_shaped, shaped), shaped)
         previous_shaped = shaped
         q, qd = i0, i1
@@ -346,9 +350,8 @@ def causal_chain(vertical: FloatArray, c: ChainCoefficients, command: FloatArray
             for w in range(4):
                 first_forces[j, w] = u[w]
         if j >= 4:
-            _store(command, j - 2, _fma(central, _add(_add(u4, _scale(-8.0, u3)),
-                                                      _add(_scale(8.0, u1), _scale(-1.0, u))),
-                                        _load(command, j - 2)))
+            difference = _axpy(8.0, _sub(u1, u3), _sub(u4, u))
+            _store(command, j - 2, _fma(central, difference, _load(command, j - 2)))
         if flights != FLIGHTS_NONE:
             if flights == FLIGHTS_FIND:
                 floor = c.flight_floor

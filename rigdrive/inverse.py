@@ -255,7 +255,7 @@ class _ChainCoefficients(NamedTuple):
     the vertical coordinates Z, phi, theta, alpha and their derivatives.
     """
 
-    shaping: _IntegratorStage
+    shaping: _Section
     """``s^2 / B2(s)`` on the vertical accelerations (lanes: coordinates)."""
     integrating: _IntegratorStage
     """``1 / B1(s)`` on the shaped ones: ``q``, ``qd`` as states, ``qdd`` as output."""
@@ -358,7 +358,7 @@ class Inverter:
     of each, loaded at the first inversion.
     """
 
-    block_seconds = 512.0
+    block_seconds = 1024.0
     """Longest processing block; each is padded by :attr:`margin` on either side."""
     workers = min(2, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
                   else os.cpu_count() or 1)
@@ -388,11 +388,12 @@ class Inverter:
         # Integration through the band's high-pass H = s^4 / (B1(s) B2(s)) (4th-order
         # Butterworth): x'' = H a gives x, x', x'' = (H / s^2) a, (H / s) a, H a, all proper
         # and consistent. One section shapes, s^2 / B2; the other, 1 / B1, integrates with
-        # x and x' as its states. The backward pass of H before them makes the band limit
-        # zero-phase.
+        # x and x' as its states (the trapezoidal rule in state space: the same bilinear
+        # transfer functions, and x, x' well scaled). The backward pass of H before them
+        # makes the band limit zero-phase.
         poles = signal.buttap(4)[1] * 2 * np.pi * self.settings.highpass_corner
         upper = sorted((p for p in poles if p.imag > 0), key=lambda p: p.real)
-        shaping = _integrator_stage(upper[0], step)
+        (shaping,) = _bilinear_sos([0.0, 0.0], [upper[0], upper[0].conjugate()], 1.0, fs_core)
         integrating = _integrator_stage(upper[1], step)
         (self._highpass,) = _pairs(_bilinear_sos([0.0] * 4, poles, 1.0, fs_core))
         lowpass = signal.butter(8, self.settings.lowpass_corner, fs=fs_core, output="sos")
@@ -440,7 +441,7 @@ class Inverter:
             advance = actuator.delay * self.fs
         self._command_weights = (a_coef, b_coef)
         self._chain = _ChainCoefficients(
-            shaping=shaping, integrating=integrating,
+            shaping=_floats(shaping), integrating=integrating,
             lateral_load=(_floats(lateral_load[0]), _floats(lateral_load[1])),
             lateral_transition=_columns(lateral_transition),
             lateral_input=_columns(lateral_input),
