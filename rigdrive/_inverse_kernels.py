@@ -519,3 +519,150 @@ def remove_faded_line(out: FloatArray, window: FloatArray, offset: FloatArray,
     for r in range(out.shape[0]):
         for k in range(first, stop):
             out[r, k] -= window[k] * (offset[r] + slope[r] * (k - centre))
+
+
+# -- rig limits ---------------------------------------------------------------------------------
+
+@_inline
+def _pan_row(drive: FloatArray, row: int, section: Section, start: tuple[float, float],
+             pan: FloatArray) -> None:  # pragma: no cover - compiled
+    """The position loop's pan for one drive row (one section from the steady state of the
+    row's first sample, as ``sosfilt`` with ``zi = sosfilt_zi * x[0]``)."""
+    b0, b1, b2, _a0, a1, a2 = section
+    x0 = drive[row, 0]
+    z0, z1 = start[0] * x0, start[1] * x0
+    for k in range(drive.shape[1]):
+        x = drive[row, k]
+        y = b0 * x + z0
+        z0 = b1 * x - a1 * y + z1
+        z1 = b2 * x - a2 * y
+        pan[k] = y
+
+
+@_inline
+def _gradient_at(values: FloatArray, k: int, step: float) -> float:  # pragma: no cover
+    """``numpy.gradient(values, step)[k]``, with its arithmetic (one-sided at the ends)."""
+    n = values.shape[0]
+    if k == 0:
+        return float((values[1] - values[0]) / step)
+    if k == n - 1:
+        return float((values[n - 1] - values[n - 2]) / step)
+    return float((values[k + 1] - values[k - 1]) / (2.0 * step))
+
+
+@_inline
+def _usage_rows(drive: FloatArray, row: int, section: Section, start: tuple[float, float],
+                step: float, pan: FloatArray,
+                velocity: FloatArray) -> None:  # pragma: no cover - compiled
+    """Pan and pan velocity of one row (central differences), in the two buffers."""
+    _pan_row(drive, row, section, start, pan)
+    for k in range(drive.shape[1]):
+        velocity[k] = _gradient_at(pan, k, step)
+
+
+@_kernel
+def predicted_pans(drive: FloatArray, section: Section, start: tuple[float, float]
+                   ) -> FloatArray:  # pragma: no cover - compiled
+    """The pan motion ``(rows, n)`` the position loop makes of a drive ``(rows, n)``."""
+    out = np.empty(drive.shape)
+    for row in range(drive.shape[0]):
+        _pan_row(drive, row, section, start, out[row])
+    return out
+
+
+@_kernel
+def limit_usage(drive: FloatArray, section: Section, start: tuple[float, float], step: float,
+                limits: tuple[float, float, float]) -> FloatArray:  # pragma: no cover
+    """``|stroke|, |velocity|, |acceleration|`` over their limits, ``(3, rows, n)``: stroke of
+    the command, velocity and acceleration of the pan (``numpy.gradient`` twice)."""
+    rows, n = drive.shape
+    out = np.empty((3, rows, n))
+    pan = np.empty(n)
+    velocity = np.empty(n)
+    for row in range(rows):
+        _usage_rows(drive, row, section, start, step, pan, velocity)
+        for k in range(n):
+            out[0, row, k] = abs(drive[row, k]) / limits[0]
+            out[1, row, k] = abs(velocity[k]) / limits[1]
+            out[2, row, k] = abs(_gradient_at(velocity, k, step)) / limits[2]
+    return out
+
+
+@_kernel
+def limit_peaks(drive: FloatArray, section: Section, start: tuple[float, float], step: float,
+                limits: tuple[float, float, float]) -> FloatArray:  # pragma: no cover
+    """Per quantity and row of :func:`limit_usage`, without the arrays: ``(3, rows, 3)``
+    holding the largest usage, its sample and how many samples exceed one."""
+    rows, n = drive.shape
+    out = np.zeros((3, rows, 3))
+    pan = np.empty(n)
+    velocity = np.empty(n)
+    for row in range(rows):
+        _usage_rows(drive, row, section, start, step, pan, velocity)
+        for k in range(n):
+            usage = (abs(drive[row, k]) / limits[0], abs(velocity[k]) / limits[1],
+                     abs(_gradient_at(velocity, k, step)) / limits[2])
+            for q in range(3):
+                if usage[q] > out[q, row, 0]:
+                    out[q, row, 0] = usage[q]
+                    out[q, row, 1] = k
+                if usage[q] > 1.0:
+                    out[q, row, 2] += 1
+    return out
+
+
+@_kernel
+def over_margin(drive: FloatArray, section: Section, start: tuple[float, float], step: float,
+                limits: tuple[float, float, float], margin: float,
+                over: BoolArray) -> bool:  # pragma: no cover - compiled
+    """``over`` ``(rows, n)``: some usage of :func:`limit_usage` exceeds ``margin``; whether
+    any does."""
+    rows, n = drive.shape
+    pan = np.empty(n)
+    velocity = np.empty(n)
+    anywhere = False
+    for row in range(rows):
+        _usage_rows(drive, row, section, start, step, pan, velocity)
+        for k in range(n):
+            excess = (abs(drive[row, k]) / limits[0] > margin
+                      or abs(velocity[k]) / limits[1] > margin
+                      or abs(_gradient_at(velocity, k, step)) / limits[2] > margin)
+            over[row, k] = excess
+            anywhere = anywhere or excess
+    return anywhere
+
+
+@_kernel
+def cut_back(alpha: FloatArray, over: BoolArray, cumulative_bump: FloatArray,
+             factor: float) -> None:  # pragma: no cover - compiled
+    """``alpha *= 1 - factor * clip(convolve(over, bump, "same"), 0, 1)`` per row, in place.
+
+    The convolution of a run of ``over`` with the bump is a difference of the bump's
+    cumulative sums, so the work is the runs' lengths plus the bump's, not their product;
+    away from every run ``alpha`` is left exactly as it is.
+    """
+    rows, n = over.shape
+    width = cumulative_bump.shape[0]  # 2 half + 1
+    half = width // 2
+    cut = np.zeros(n)
+    for row in range(rows):
+        k = 0
+        touched_from, touched_to = n, 0
+        while k < n:
+            if not over[row, k]:
+                k += 1
+                continue
+            first = k
+            while k < n and over[row, k]:
+                k += 1
+            # sum over j in [first, k) of bump[half + i - j], for i within half of the run
+            lo, hi = max(first - half, 0), min(k - 1 + half + 1, n)
+            touched_from, touched_to = min(touched_from, lo), max(touched_to, hi)
+            for i in range(lo, hi):
+                top = min(i - first + half, width - 1)
+                bottom = i - k + half  # index below the run's last term
+                cut[i] += cumulative_bump[top] - (cumulative_bump[bottom] if bottom >= 0
+                                                  else 0.0)
+        for i in range(touched_from, touched_to):
+            alpha[row, i] *= 1.0 - factor * min(max(cut[i], 0.0), 1.0)
+            cut[i] = 0.0

@@ -129,19 +129,36 @@ class InversionResult:
         return self.drive
 
 
-def predicted_pan(drive: TimeHistory, model: RigModel) -> FloatArray:
-    """Pan motion (4, n) the model's position loop makes of a drive (delay left out: it only
-    shifts the motion in time)."""
+def _actuator_section(model: RigModel, fs: float) -> tuple[_Section, tuple[float, float]]:
+    """The model's position loop at ``fs`` as one section and its unit steady state (delay
+    left out: it only shifts the motion in time); the identity without an actuator."""
     actuator = model.rig.actuator
     if actuator is None:
-        return drive.values
+        return (1.0, 0.0, 0.0, 1.0, 0.0, 0.0), (0.0, 0.0)
     wn = 2 * np.pi * actuator.natural_frequency
     poles = [complex(p) for p in np.roots([1.0, 2 * actuator.damping_ratio * wn, wn**2])]
-    sos = _bilinear_sos([], poles, wn**2, drive.fs)
-    # The pans start at rest where the drive starts (a drive need not start at neutral).
-    initial = signal.sosfilt_zi(sos)[:, None, :] * drive.values[:, 0][None, :, None]
-    pan, _ = signal.sosfilt(sos, drive.values, axis=-1, zi=initial)
-    return np.asarray(pan, dtype=np.float64)
+    sos = _bilinear_sos([], poles, wn**2, fs)
+    return _floats(sos[0]), _floats(signal.sosfilt_zi(sos)[0])
+
+
+def _limits(model: RigModel) -> tuple[float, float, float]:
+    rig = model.rig
+    return (float(rig.stroke), float(rig.max_velocity), float(rig.max_acceleration))
+
+
+_QUANTITIES = ("stroke", "velocity", "acceleration")
+
+
+def predicted_pan(drive: TimeHistory, model: RigModel) -> FloatArray:
+    """Pan motion (4, n) the model's position loop makes of a drive (delay left out: it only
+    shifts the motion in time). The pans start at rest where the drive starts (a drive need
+    not start at neutral)."""
+    from rigdrive import _inverse_kernels as kernels
+
+    if model.rig.actuator is None:
+        return drive.values
+    return kernels.predicted_pans(np.ascontiguousarray(drive.values),
+                                  *_actuator_section(model, drive.fs))
 
 
 def limit_usage(drive: TimeHistory, model: RigModel) -> dict[str, FloatArray]:
@@ -151,32 +168,27 @@ def limit_usage(drive: TimeHistory, model: RigModel) -> dict[str, FloatArray]:
     position loop makes of it (:func:`predicted_pan`, central differences), as those limits
     are the actuator's.
     """
-    pan = predicted_pan(drive, model)
-    velocity = np.gradient(pan, 1.0 / drive.fs, axis=-1)
-    acceleration = np.gradient(velocity, 1.0 / drive.fs, axis=-1)
-    rig = model.rig
-    return {
-        "stroke": np.abs(drive.values) / rig.stroke,
-        "velocity": np.abs(velocity) / rig.max_velocity,
-        "acceleration": np.abs(acceleration) / rig.max_acceleration,
-    }
+    from rigdrive import _inverse_kernels as kernels
+
+    usage = kernels.limit_usage(np.ascontiguousarray(drive.values),
+                                *_actuator_section(model, drive.fs), 1.0 / drive.fs, _limits(model))
+    return dict(zip(_QUANTITIES, usage, strict=True))
 
 
 def check_limits(drive: TimeHistory, model: RigModel) -> tuple[LimitViolation, ...]:
     """Check a drive against ``[rig]`` stroke, velocity and acceleration (see
     :func:`limit_usage`); one violation per channel and quantity, at its worst sample."""
-    limits = {"stroke": model.rig.stroke, "velocity": model.rig.max_velocity,
-              "acceleration": model.rig.max_acceleration}
+    from rigdrive import _inverse_kernels as kernels
+
+    limits = _limits(model)
+    peaks = kernels.limit_peaks(np.ascontiguousarray(drive.values),
+                                *_actuator_section(model, drive.fs), 1.0 / drive.fs, limits)
     violations = []
-    for quantity, usage in limit_usage(drive, model).items():
-        over = usage > 1.0
-        for row in np.nonzero(over.any(axis=-1))[0]:
-            worst = int(np.argmax(usage[row]))
-            violations.append(LimitViolation(
-                drive.names[row], quantity, worst / drive.fs,
-                float(usage[row, worst] * limits[quantity]), limits[quantity],
-                int(over[row].sum()),
-            ))
+    for quantity, limit, rows in zip(_QUANTITIES, limits, peaks, strict=True):
+        for row, (worst, at, samples) in enumerate(rows):
+            if samples > 0:
+                violations.append(LimitViolation(drive.names[row], quantity, int(at) / drive.fs,
+                                                 float(worst * limit), limit, int(samples)))
     return tuple(violations)
 
 
@@ -200,19 +212,21 @@ def step_within_limits(base: TimeHistory, step: FloatArray, model: RigModel, *,
     over; the last pass takes the step out there altogether, leaving ``base``. The window
     is long because ``alpha`` itself must not add velocity: ``alpha' step`` is a velocity.
     """
+    from rigdrive import _inverse_kernels as kernels
+
+    section, start = _actuator_section(model, base.fs)
+    limits = _limits(model)
     alpha = np.ones_like(step)
     half = max(1, round(window * base.fs / 2))
-    bump = np.hanning(2 * half + 1)
-    drive = base.with_values(base.values + step)
+    cumulative_bump = np.cumsum(np.hanning(2 * half + 1))
+    values = base.values + step
+    over = np.empty(step.shape, dtype=np.bool_)
     for attempt in range(passes):
-        over = np.zeros(step.shape, dtype=bool)
-        for usage in limit_usage(drive, model).values():
-            over |= usage > margin
-        if not over.any():
+        if not kernels.over_margin(values, section, start, 1.0 / base.fs, limits, margin, over):
             break
-        cut = np.clip(np.vstack([np.convolve(row, bump, mode="same") for row in over]), 0, 1)
-        alpha *= 1.0 - (1.0 if attempt == passes - 1 else 0.5) * cut
-        drive = base.with_values(base.values + alpha * step)
+        kernels.cut_back(alpha, over, cumulative_bump, 1.0 if attempt == passes - 1 else 0.5)
+        values = base.values + alpha * step
+    drive = base.with_values(values)
     return LimitedStep(drive, float(np.mean(alpha < 0.999)), check_limits(drive, model))
 
 
