@@ -3,8 +3,11 @@
 Baseline in the same run: a frame-wise FFT inversion of the same signal, overlap-add through
 the inverted frequency response of the same model (frames of 16 s, batched numpy FFTs).
 
-Prints the median of three runs of each (after a warm-up), their ratio, and the peak traced
-memory of one run of each.
+Prints the median wall time of three runs of each (after a warm-up, which also loads the
+compiled kernels), the CPU time of the same runs (the machine may be shared: CPU time is what
+the work costs), their ratios, and the peak traced memory of one run of each. Then the limit
+checks on ten minutes of drive, against the same computation in numpy (scipy's sosfilt and
+numpy.gradient), and the cut-back step against np.convolve for the smoothing.
 
 Run: ``.venv/bin/python benchmarks/bench_inverse.py [hours]``
 """
@@ -20,10 +23,20 @@ from collections.abc import Callable
 import numpy as np
 from scipy import signal
 
+from drivefiles import TimeHistory
 from rig_models import drive_frequency_response, load_model
-from rigdrive.inverse import Inverter
+from rigdrive.inverse import (
+    CONTROL_CHANNELS,
+    DRIVE_CHANNELS,
+    Inverter,
+    check_limits,
+    limit_usage,
+    predicted_pan,
+    step_within_limits,
+)
 
 RUNS = 3
+SCALE = 1.6  # of the drive in the limit checks: a few per cent of samples over a limit
 
 
 def target_accelerations(fs: float, duration: float) -> np.ndarray:
@@ -65,19 +78,39 @@ class FrameFftInverse:
         return out[:, delay:delay + n]
 
 
-def timed(function: Callable[[], object]) -> tuple[float, float]:
-    """Median wall time of RUNS calls and the peak traced memory of one, in s and MiB."""
+def timed(function: Callable[[], object]) -> tuple[float, float, float]:
+    """Median wall and CPU time of RUNS calls and the peak traced memory of one, in s, s and
+    MiB."""
     function()
-    times = []
+    times, cpu = [], []
     for _ in range(RUNS):
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.process_time()
         function()
         times.append(time.perf_counter() - start)
+        cpu.append(time.process_time() - start_cpu)
     tracemalloc.start()
     function()
     peak = tracemalloc.get_traced_memory()[1] / 2**20
     tracemalloc.stop()
-    return statistics.median(times), peak
+    return statistics.median(times), statistics.median(cpu), peak
+
+
+def numpy_limit_usage(drive: TimeHistory, model) -> dict[str, np.ndarray]:
+    """The baseline for the limit checks: the same usage with scipy and numpy passes."""
+    pan = predicted_pan(drive, model)
+    velocity = np.gradient(pan, 1.0 / drive.fs, axis=-1)
+    acceleration = np.gradient(velocity, 1.0 / drive.fs, axis=-1)
+    rig = model.rig
+    return {"stroke": np.abs(drive.values) / rig.stroke,
+            "velocity": np.abs(velocity) / rig.max_velocity,
+            "acceleration": np.abs(acceleration) / rig.max_acceleration}
+
+
+def numpy_smoothing(over: np.ndarray, fs: float, window: float = 0.5) -> np.ndarray:
+    """The baseline for the cut-back's smoothing: a cosine bump by np.convolve, per row."""
+    half = max(1, round(window * fs / 2))
+    bump = np.hanning(2 * half + 1)
+    return np.clip(np.vstack([np.convolve(row, bump, mode="same") for row in over]), 0, 1)
 
 
 def main() -> None:
@@ -87,17 +120,47 @@ def main() -> None:
     accelerations = target_accelerations(fs, 3600.0 * hours)
     inverter = Inverter(model)
     baseline = FrameFftInverse(model, fs)
+    flights = inverter.flights(accelerations)
     print(f"inversion of {hours:g} h x 4 channels at {fs:g} Hz "
-          f"({accelerations.shape[1]} samples), median of {RUNS}")
-    ours, ours_memory = timed(lambda: inverter.inverse(accelerations))
-    linear, linear_memory = timed(lambda: inverter.inverse(accelerations, unilateral=False))
-    fft, fft_memory = timed(lambda: baseline(accelerations))
-    print(f"  rigdrive inverse (flight-aware)  : {ours:7.3f} s   peak {ours_memory:7.1f} MiB "
-          f"(input itself {accelerations.nbytes / 2**20:.0f} MiB)")
-    print(f"  rigdrive inverse (linear, paper) : {linear:7.3f} s   peak {linear_memory:7.1f} MiB")
-    print(f"  frame-wise FFT inverse (linear)  : {fft:7.3f} s   peak {fft_memory:7.1f} MiB")
-    print(f"  time ratio rigdrive linear / FFT : {linear / fft:7.2f}")
+          f"({accelerations.shape[1]} samples, wheels in flight "
+          f"{100 * flights.mean():.3f} % of the time), median of {RUNS}, "
+          f"{inverter.workers} workers")
+    ours, ours_cpu, ours_memory = timed(lambda: inverter.inverse(accelerations))
+    linear, linear_cpu, linear_memory = timed(
+        lambda: inverter.inverse(accelerations, unilateral=False))
+    fft, fft_cpu, fft_memory = timed(lambda: baseline(accelerations))
+    print(f"  rigdrive inverse (flight-aware)  : {ours:7.3f} s  CPU {ours_cpu:6.3f} s   "
+          f"peak {ours_memory:7.1f} MiB (input itself {accelerations.nbytes / 2**20:.0f} MiB)")
+    print(f"  rigdrive inverse (linear, paper) : {linear:7.3f} s  CPU {linear_cpu:6.3f} s   "
+          f"peak {linear_memory:7.1f} MiB")
+    print(f"  frame-wise FFT inverse (linear)  : {fft:7.3f} s  CPU {fft_cpu:6.3f} s   "
+          f"peak {fft_memory:7.1f} MiB")
+    print(f"  FFT / rigdrive, wall (CPU)       : linear {fft / linear:5.2f}x "
+          f"({fft_cpu / linear_cpu:.2f}x), flight-aware {fft / ours:5.2f}x "
+          f"({fft_cpu / ours_cpu:.2f}x)")
     print(f"  real-time factor (flight-aware)  : {3600.0 * hours / ours:7.0f}x")
+
+    minutes = 10.0
+    n = int(60 * minutes * fs)
+    target = TimeHistory(accelerations[:, :n], fs, CONTROL_CHANNELS, ("m/s^2",) * 4)
+    drive = inverter.invert(target).drive
+    big = drive.with_values(SCALE * drive.values)
+    ours_usage = timed(lambda: limit_usage(big, model))
+    ours_check = timed(lambda: check_limits(big, model))
+    numpy_usage = timed(lambda: numpy_limit_usage(big, model))
+    zero = TimeHistory(np.zeros((4, n)), fs, DRIVE_CHANNELS, ("m",) * 4)
+    over = numpy_limit_usage(big, model)["acceleration"] > 0.97
+    ours_step = timed(lambda: step_within_limits(zero, big.values, model))
+    numpy_smooth = timed(lambda: numpy_smoothing(over, fs))
+    share = 100 * np.mean(over)
+    print(f"limits of a {minutes:g} min drive at {SCALE:g} times its scale "
+          f"({share:.1f} % of samples over the acceleration margin), median of {RUNS}")
+    print(f"  limit_usage                      : {ours_usage[0]:7.3f} s   numpy passes "
+          f"{numpy_usage[0]:7.3f} s   ({numpy_usage[0] / ours_usage[0]:.1f}x)")
+    print(f"  check_limits                     : {ours_check[0]:7.3f} s   "
+          f"({numpy_usage[0] / ours_check[0]:.1f}x the numpy usage alone)")
+    print(f"  step_within_limits (all passes)  : {ours_step[0]:7.3f} s   one np.convolve "
+          f"smoothing {numpy_smooth[0]:7.3f} s   ({numpy_smooth[0] / ours_step[0]:.1f}x)")
 
 
 if __name__ == "__main__":

@@ -540,24 +540,26 @@ def _pan_row(drive: FloatArray, row: int, section: Section, start: tuple[float, 
 
 
 @_inline
-def _gradient_at(values: FloatArray, k: int, step: float) -> float:  # pragma: no cover
-    """``numpy.gradient(values, step)[k]``, with its arithmetic (one-sided at the ends)."""
-    n = values.shape[0]
-    if k == 0:
-        return float((values[1] - values[0]) / step)
-    if k == n - 1:
-        return float((values[n - 1] - values[n - 2]) / step)
-    return float((values[k + 1] - values[k - 1]) / (2.0 * step))
+def _usage_rows(drive: FloatArray, row: int, section: Section, start: tuple[float, float],
+                step: float, pan: FloatArray, velocity: FloatArray,
+                acceleration: FloatArray) -> None:  # pragma: no cover - compiled
+    """Pan, pan velocity and acceleration of one row (``numpy.gradient`` twice), in the
+    three buffers."""
+    _pan_row(drive, row, section, start, pan)
+    _gradient_into(pan, step, velocity)
+    _gradient_into(velocity, step, acceleration)
 
 
 @_inline
-def _usage_rows(drive: FloatArray, row: int, section: Section, start: tuple[float, float],
-                step: float, pan: FloatArray,
-                velocity: FloatArray) -> None:  # pragma: no cover - compiled
-    """Pan and pan velocity of one row (central differences), in the two buffers."""
-    _pan_row(drive, row, section, start, pan)
-    for k in range(drive.shape[1]):
-        velocity[k] = _gradient_at(pan, k, step)
+def _gradient_into(values: FloatArray, step: float,
+                   out: FloatArray) -> None:  # pragma: no cover - compiled
+    """``out = numpy.gradient(values, step)``, with its arithmetic, at least two samples."""
+    n = values.shape[0]
+    out[0] = (values[1] - values[0]) / step
+    out[n - 1] = (values[n - 1] - values[n - 2]) / step
+    twice = 2.0 * step
+    for k in range(1, n - 1):
+        out[k] = (values[k + 1] - values[k - 1]) / twice
 
 
 @_kernel
@@ -577,36 +579,34 @@ def limit_usage(drive: FloatArray, section: Section, start: tuple[float, float],
     the command, velocity and acceleration of the pan (``numpy.gradient`` twice)."""
     rows, n = drive.shape
     out = np.empty((3, rows, n))
-    pan = np.empty(n)
-    velocity = np.empty(n)
     for row in range(rows):
-        _usage_rows(drive, row, section, start, step, pan, velocity)
+        _usage_rows(drive, row, section, start, step, out[0, row], out[1, row], out[2, row])
         for k in range(n):
             out[0, row, k] = abs(drive[row, k]) / limits[0]
-            out[1, row, k] = abs(velocity[k]) / limits[1]
-            out[2, row, k] = abs(_gradient_at(velocity, k, step)) / limits[2]
+            out[1, row, k] = abs(out[1, row, k]) / limits[1]
+            out[2, row, k] = abs(out[2, row, k]) / limits[2]
     return out
 
 
 @_kernel
 def limit_peaks(drive: FloatArray, section: Section, start: tuple[float, float], step: float,
                 limits: tuple[float, float, float]) -> FloatArray:  # pragma: no cover
-    """Per quantity and row of :func:`limit_usage`, without the arrays: ``(3, rows, 3)``
+    """Per quantity and row of :func:`limit_usage`, without its arrays: ``(3, rows, 3)``
     holding the largest usage, its sample and how many samples exceed one."""
     rows, n = drive.shape
     out = np.zeros((3, rows, 3))
-    pan = np.empty(n)
-    velocity = np.empty(n)
+    motion = np.empty((3, n))
     for row in range(rows):
-        _usage_rows(drive, row, section, start, step, pan, velocity)
+        _usage_rows(drive, row, section, start, step, motion[0], motion[1], motion[2])
         for k in range(n):
-            usage = (abs(drive[row, k]) / limits[0], abs(velocity[k]) / limits[1],
-                     abs(_gradient_at(velocity, k, step)) / limits[2])
-            for q in range(3):
-                if usage[q] > out[q, row, 0]:
-                    out[q, row, 0] = usage[q]
+            motion[0, k] = drive[row, k]
+        for q in range(3):
+            for k in range(n):
+                usage = abs(motion[q, k]) / limits[q]
+                if usage > out[q, row, 0]:
+                    out[q, row, 0] = usage
                     out[q, row, 1] = k
-                if usage[q] > 1.0:
+                if usage > 1.0:
                     out[q, row, 2] += 1
     return out
 
@@ -618,51 +618,50 @@ def over_margin(drive: FloatArray, section: Section, start: tuple[float, float],
     """``over`` ``(rows, n)``: some usage of :func:`limit_usage` exceeds ``margin``; whether
     any does."""
     rows, n = drive.shape
-    pan = np.empty(n)
-    velocity = np.empty(n)
+    motion = np.empty((3, n))
+    stroke, velocity, acceleration = margin * limits[0], margin * limits[1], margin * limits[2]
     anywhere = False
     for row in range(rows):
-        _usage_rows(drive, row, section, start, step, pan, velocity)
+        _usage_rows(drive, row, section, start, step, motion[0], motion[1], motion[2])
         for k in range(n):
-            excess = (abs(drive[row, k]) / limits[0] > margin
-                      or abs(velocity[k]) / limits[1] > margin
-                      or abs(_gradient_at(velocity, k, step)) / limits[2] > margin)
+            excess = ((abs(drive[row, k]) > stroke) | (abs(motion[1, k]) > velocity)
+                      | (abs(motion[2, k]) > acceleration))
             over[row, k] = excess
-            anywhere = anywhere or excess
+            anywhere |= excess
     return anywhere
 
 
 @_kernel
-def cut_back(alpha: FloatArray, over: BoolArray, cumulative_bump: FloatArray,
+def cut_back(alpha: FloatArray, over: BoolArray, half: int,
              factor: float) -> None:  # pragma: no cover - compiled
-    """``alpha *= 1 - factor * clip(convolve(over, bump, "same"), 0, 1)`` per row, in place.
+    """``alpha *= 1 - factor * clip(convolve(over, hanning(2 half + 1), "same"), 0, 1)`` per
+    row, in place, in time linear in the length whatever the pattern of ``over``.
 
-    The convolution of a run of ``over`` with the bump is a difference of the bump's
-    cumulative sums, so the work is the runs' lengths plus the bump's, not their product;
-    away from every run ``alpha`` is left exactly as it is.
+    The Hann bump is ``(1 + cos(pi d / half)) / 2`` at offset ``d``, so the convolution is
+    half the count of ``over`` within ``half`` samples plus half the real part of
+    ``exp(i pi t / half)`` times the window's sum of ``over exp(-i pi j / half)``: prefix
+    sums instead of 2 half + 1 products per sample. Where no sample within ``half`` is
+    over, ``alpha`` is left exactly as it is.
     """
     rows, n = over.shape
-    width = cumulative_bump.shape[0]  # 2 half + 1
-    half = width // 2
-    cut = np.zeros(n)
+    period = 2 * half
+    cosine = np.cos(np.pi * np.arange(period) / half)
+    sine = np.sin(np.pi * np.arange(period) / half)
+    count = np.zeros(n + 1, dtype=np.int64)
+    real = np.zeros(n + 1)
+    imaginary = np.zeros(n + 1)
     for row in range(rows):
-        k = 0
-        touched_from, touched_to = n, 0
-        while k < n:
-            if not over[row, k]:
-                k += 1
+        for j in range(n):
+            o = over[row, j]
+            count[j + 1] = count[j] + (1 if o else 0)
+            real[j + 1] = real[j] + (cosine[j % period] if o else 0.0)
+            imaginary[j + 1] = imaginary[j] - (sine[j % period] if o else 0.0)
+        for i in range(n):
+            lo, hi = max(i - half, 0), min(i + half + 1, n)
+            inside = count[hi] - count[lo]
+            if inside == 0:
                 continue
-            first = k
-            while k < n and over[row, k]:
-                k += 1
-            # sum over j in [first, k) of bump[half + i - j], for i within half of the run
-            lo, hi = max(first - half, 0), min(k - 1 + half + 1, n)
-            touched_from, touched_to = min(touched_from, lo), max(touched_to, hi)
-            for i in range(lo, hi):
-                top = min(i - first + half, width - 1)
-                bottom = i - k + half  # index below the run's last term
-                cut[i] += cumulative_bump[top] - (cumulative_bump[bottom] if bottom >= 0
-                                                  else 0.0)
-        for i in range(touched_from, touched_to):
-            alpha[row, i] *= 1.0 - factor * min(max(cut[i], 0.0), 1.0)
-            cut[i] = 0.0
+            s_re, s_im = real[hi] - real[lo], imaginary[hi] - imaginary[lo]
+            phase = i % period
+            cut = 0.5 * inside + 0.5 * (cosine[phase] * s_re - sine[phase] * s_im)
+            alpha[row, i] *= 1.0 - factor * min(max(cut, 0.0), 1.0)

@@ -218,13 +218,12 @@ def step_within_limits(base: TimeHistory, step: FloatArray, model: RigModel, *,
     limits = _limits(model)
     alpha = np.ones_like(step)
     half = max(1, round(window * base.fs / 2))
-    cumulative_bump = np.cumsum(np.hanning(2 * half + 1))
     values = base.values + step
     over = np.empty(step.shape, dtype=np.bool_)
     for attempt in range(passes):
         if not kernels.over_margin(values, section, start, 1.0 / base.fs, limits, margin, over):
             break
-        kernels.cut_back(alpha, over, cumulative_bump, 1.0 if attempt == passes - 1 else 0.5)
+        kernels.cut_back(alpha, over, half, 1.0 if attempt == passes - 1 else 0.5)
         values = base.values + alpha * step
     drive = base.with_values(values)
     return LimitedStep(drive, float(np.mean(alpha < 0.999)), check_limits(drive, model))
