@@ -257,9 +257,9 @@ def find_clipping(history: TimeHistory, min_run: int = 5) -> list[str]:
         if isinstance(limit, int | float) and limit > 0:
             levels.setdefault(float(limit), "full scale")
             levels.setdefault(-float(limit), "negative full scale")
-        starts, lengths = _runs(samples)
         for level, label in levels.items():
-            hits = (lengths >= min_run) & (samples[starts] == level)
+            starts, lengths = _runs_at(samples, level)
+            hits = lengths >= min_run
             if not hits.any():
                 continue
             longest = int(np.argmax(np.where(hits, lengths, 0)))
@@ -367,9 +367,17 @@ def _channel_list(names: Sequence[str]) -> str:
     return f"{len(names)} channels ({', '.join(names[:3])}, ...)"
 
 
-def _runs(samples: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Return start index and length of every run of identical consecutive samples."""
-    change = np.flatnonzero(np.diff(samples) != 0) + 1
-    starts = np.concatenate(([0], change))
-    ends = np.concatenate((change, [samples.size]))
+def _runs_at(samples: np.ndarray, level: float) -> tuple[np.ndarray, np.ndarray]:
+    """Return start index and length of every run of consecutive samples equal to ``level``.
+
+    Only the samples at the level are indexed (a few, on a signal that is not clipped), not
+    every run of the signal: on an hour of eight channels that is one comparison per
+    sample instead of a dozen passes over index arrays as long as the signal.
+    """
+    at = np.flatnonzero(samples == level)
+    if at.size == 0:
+        return at, at
+    breaks = np.flatnonzero(np.diff(at) != 1) + 1
+    starts = at[np.concatenate(([0], breaks))]
+    ends = at[np.concatenate((breaks - 1, [at.size - 1]))] + 1
     return starts, ends - starts
