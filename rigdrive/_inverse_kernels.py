@@ -540,13 +540,38 @@ def _pan_row(drive: FloatArray, row: int, section: Section, start: tuple[float, 
 
 
 @_inline
-def _usage_rows(drive: FloatArray, row: int, section: Section, start: tuple[float, float],
-                step: float, pan: FloatArray, velocity: FloatArray,
-                acceleration: FloatArray) -> None:  # pragma: no cover - compiled
-    """Pan, pan velocity and acceleration of one row (``numpy.gradient`` twice), in the
-    three buffers."""
-    _pan_row(drive, row, section, start, pan)
-    _gradient_into(pan, step, velocity)
+def _pan_four_rows(drive: FloatArray, row: int, section: Section, start: tuple[float, float],
+                   pan: FloatArray) -> None:  # pragma: no cover - compiled
+    """:func:`_pan_row` for rows ``row .. row + 3`` at once into ``pan`` ``(4, n)``: four
+    independent recursions side by side, so that one does not wait for the other."""
+    x = (drive[row, 0], drive[row + 1, 0], drive[row + 2, 0], drive[row + 3, 0])
+    z0, z1 = _scale(start[0], x), _scale(start[1], x)
+    for k in range(drive.shape[1]):
+        x = (drive[row, k], drive[row + 1, k], drive[row + 2, k], drive[row + 3, k])
+        y, z0, z1 = _section(section, x, z0, z1)
+        for lane in range(4):
+            pan[lane, k] = y[lane]
+
+
+@_kernel
+def predicted_pans(drive: FloatArray, section: Section, start: tuple[float, float]
+                   ) -> FloatArray:  # pragma: no cover - compiled
+    """The pan motion ``(rows, n)`` the position loop makes of a drive ``(rows, n)``."""
+    out = np.empty(drive.shape)
+    row = 0
+    while row + 4 <= drive.shape[0]:
+        _pan_four_rows(drive, row, section, start, out[row:row + 4])
+        row += 4
+    for rest in range(row, drive.shape[0]):
+        _pan_row(drive, rest, section, start, out[rest])
+    return out
+
+
+@_inline
+def _motion(pans: FloatArray, row: int, step: float, velocity: FloatArray,
+            acceleration: FloatArray) -> None:  # pragma: no cover - compiled
+    """Pan velocity and acceleration of one row (``numpy.gradient`` twice), in the buffers."""
+    _gradient_into(pans[row], step, velocity)
     _gradient_into(velocity, step, acceleration)
 
 
@@ -563,24 +588,15 @@ def _gradient_into(values: FloatArray, step: float,
 
 
 @_kernel
-def predicted_pans(drive: FloatArray, section: Section, start: tuple[float, float]
-                   ) -> FloatArray:  # pragma: no cover - compiled
-    """The pan motion ``(rows, n)`` the position loop makes of a drive ``(rows, n)``."""
-    out = np.empty(drive.shape)
-    for row in range(drive.shape[0]):
-        _pan_row(drive, row, section, start, out[row])
-    return out
-
-
-@_kernel
 def limit_usage(drive: FloatArray, section: Section, start: tuple[float, float], step: float,
                 limits: tuple[float, float, float]) -> FloatArray:  # pragma: no cover
     """``|stroke|, |velocity|, |acceleration|`` over their limits, ``(3, rows, n)``: stroke of
     the command, velocity and acceleration of the pan (``numpy.gradient`` twice)."""
     rows, n = drive.shape
     out = np.empty((3, rows, n))
+    pans = predicted_pans(drive, section, start)
     for row in range(rows):
-        _usage_rows(drive, row, section, start, step, out[0, row], out[1, row], out[2, row])
+        _motion(pans, row, step, out[1, row], out[2, row])
         for k in range(n):
             out[0, row, k] = abs(drive[row, k]) / limits[0]
             out[1, row, k] = abs(out[1, row, k]) / limits[1]
@@ -588,26 +604,53 @@ def limit_usage(drive: FloatArray, section: Section, start: tuple[float, float],
     return out
 
 
+@_inline
+def _velocity_at(pan: FloatArray, k: int, step: float) -> float:  # pragma: no cover
+    """``numpy.gradient(pan, step)[k]``."""
+    n = pan.shape[0]
+    if k == 0:
+        return float((pan[1] - pan[0]) / step)
+    if k == n - 1:
+        return float((pan[n - 1] - pan[n - 2]) / step)
+    return float((pan[k + 1] - pan[k - 1]) / (2.0 * step))
+
+
+@_inline
+def _row_motion(pan: FloatArray, k: int, step: float, before: float, now: float
+                ) -> tuple[float, float]:  # pragma: no cover - compiled
+    """Velocity at ``k + 1`` and acceleration at ``k`` (``numpy.gradient`` of the velocity),
+    given the velocity at ``k - 1`` (``before``, unused at ``k = 0``) and at ``k``."""
+    n = pan.shape[0]
+    after = _velocity_at(pan, k + 1, step) if k + 1 < n else now
+    if k == 0:
+        return after, (after - now) / step
+    if k == n - 1:
+        return after, (now - before) / step
+    return after, (after - before) / (2.0 * step)
+
+
 @_kernel
 def limit_peaks(drive: FloatArray, section: Section, start: tuple[float, float], step: float,
                 limits: tuple[float, float, float]) -> FloatArray:  # pragma: no cover
-    """Per quantity and row of :func:`limit_usage`, without its arrays: ``(3, rows, 3)``
-    holding the largest usage, its sample and how many samples exceed one."""
+    """Per quantity (stroke, velocity, acceleration as in :func:`limit_usage`) and row:
+    ``(3, rows, 3)`` holding the largest magnitude, its first sample and how many samples
+    exceed the limit; in one pass per row, without the usage arrays."""
     rows, n = drive.shape
     out = np.zeros((3, rows, 3))
-    motion = np.empty((3, n))
+    pans = predicted_pans(drive, section, start)
     for row in range(rows):
-        _usage_rows(drive, row, section, start, step, motion[0], motion[1], motion[2])
+        pan = pans[row]
+        before, now = 0.0, _velocity_at(pan, 0, step)
         for k in range(n):
-            motion[0, k] = drive[row, k]
-        for q in range(3):
-            for k in range(n):
-                usage = abs(motion[q, k]) / limits[q]
-                if usage > out[q, row, 0]:
-                    out[q, row, 0] = usage
+            after, acceleration = _row_motion(pan, k, step, before, now)
+            sizes = (abs(drive[row, k]), abs(now), abs(acceleration))
+            for q in range(3):
+                if sizes[q] > out[q, row, 0]:
+                    out[q, row, 0] = sizes[q]
                     out[q, row, 1] = k
-                if usage > 1.0:
+                if sizes[q] > limits[q]:
                     out[q, row, 2] += 1
+            before, now = now, after
     return out
 
 
@@ -615,19 +658,22 @@ def limit_peaks(drive: FloatArray, section: Section, start: tuple[float, float],
 def over_margin(drive: FloatArray, section: Section, start: tuple[float, float], step: float,
                 limits: tuple[float, float, float], margin: float,
                 over: BoolArray) -> bool:  # pragma: no cover - compiled
-    """``over`` ``(rows, n)``: some usage of :func:`limit_usage` exceeds ``margin``; whether
-    any does."""
+    """``over`` ``(rows, n)``: some magnitude of :func:`limit_usage` exceeds ``margin`` of
+    its limit; whether any does."""
     rows, n = drive.shape
-    motion = np.empty((3, n))
+    pans = predicted_pans(drive, section, start)
     stroke, velocity, acceleration = margin * limits[0], margin * limits[1], margin * limits[2]
     anywhere = False
     for row in range(rows):
-        _usage_rows(drive, row, section, start, step, motion[0], motion[1], motion[2])
+        pan = pans[row]
+        before, now = 0.0, _velocity_at(pan, 0, step)
         for k in range(n):
-            excess = ((abs(drive[row, k]) > stroke) | (abs(motion[1, k]) > velocity)
-                      | (abs(motion[2, k]) > acceleration))
+            after, accel = _row_motion(pan, k, step, before, now)
+            excess = ((abs(drive[row, k]) > stroke) | (abs(now) > velocity)
+                      | (abs(accel) > acceleration))
             over[row, k] = excess
             anywhere |= excess
+            before, now = now, after
     return anywhere
 
 

@@ -188,7 +188,7 @@ def check_limits(drive: TimeHistory, model: RigModel) -> tuple[LimitViolation, .
         for row, (worst, at, samples) in enumerate(rows):
             if samples > 0:
                 violations.append(LimitViolation(drive.names[row], quantity, int(at) / drive.fs,
-                                                 float(worst * limit), limit, int(samples)))
+                                                 float(worst), limit, int(samples)))
     return tuple(violations)
 
 
@@ -706,7 +706,8 @@ class Inverter:
                 raise InputError(
                     f"channel {name!r} is in {unit!r}; the inversion needs {ACCELERATION_UNIT}"
                 )
-        return history.select(control_channels).values
+        # The history is validated already: its rows, without a second check.
+        return history.values[[history.index(name) for name in control_channels]]
 
 
 def invert(target: TimeHistory, model: RigModel,

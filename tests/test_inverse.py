@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import dataclasses
+import subprocess
+import sys
 from collections.abc import Callable
 
 import numpy as np
@@ -19,6 +21,7 @@ from rigdrive.inverse import (
     check_limits,
     invert,
     limit_usage,
+    predicted_pan,
     step_within_limits,
 )
 from rigdrive.metrics import band_limit
@@ -34,6 +37,8 @@ Play = Callable[[RigModel, np.ndarray], np.ndarray]
 def _without_actuator(model: RigModel) -> RigModel:
     return dataclasses.replace(model, rig=dataclasses.replace(model.rig, actuator=None))
 
+
+ROUND_TRIP = {"mid_size_tractor": 0.0025, "front_ballast": 0.0025, "no actuator": 0.004}
 
 MODELS = {
     "mid_size_tractor": load_model("mid_size_tractor"),
@@ -66,7 +71,9 @@ def test_linear_round_trip_recovers_the_drive_inside_the_band(name: str, random_
     recovered = Inverter(model).inverse(target, unilateral=False)
     assert recovered.shape == drive.shape
     error = relative_band_error(drive, recovered, fs)
-    assert np.all(error < 0.01), f"{name}: relative RMS error per channel {error}"
+    # Measured: 0.15-0.16 % with the position loop, 0.30-0.32 % without (its half sample of
+    # lag on the damper is not in the linear model the inverse discretises).
+    assert np.all(error < ROUND_TRIP[name]), f"{name}: relative RMS error per channel {error}"
 
 
 @pytest.mark.parametrize("name", ["mid_size_tractor", "front_ballast"])
@@ -94,6 +101,47 @@ def test_unilateral_inverse_differs_where_the_target_unloads_a_tyre(
     changed = np.abs(unilateral - linear) > 1e-3 * np.abs(linear).max()
     assert changed.any()
     assert changed.mean() < 0.5
+
+
+def test_flights_found_and_flights_given_make_the_same_drive(random_drive: Drive,
+                                                            play_linear: Play) -> None:
+    """The flight paths of a target come from its own forces; handing the same flights back
+    (as the iteration does) changes nothing."""
+    model = MODELS["mid_size_tractor"]
+    fs = model.rig.sample_rate
+    target = play_linear(model, random_drive(fs, 30.0, rms=0.012, band=(0.5, 10.0), seed=13))
+    inverter = Inverter(model)
+    flights = inverter.flights(target)
+    assert 0.001 < flights.mean() < 0.2
+    np.testing.assert_array_equal(inverter.inverse(target, flights=flights),
+                                  inverter.inverse(target))
+    # Told that no wheel flies, the flight-aware inverse is the linear one.
+    linear = inverter.inverse(target, unilateral=False)
+    none = np.zeros_like(flights)
+    np.testing.assert_array_equal(inverter.inverse(target, flights=none), linear)
+
+
+def test_blocks_and_workers_do_not_show_in_the_drive(random_drive: Drive,
+                                                     play_linear: Play) -> None:
+    """A long signal cut into blocks (overlap-save, run on several threads) gives the drive
+    of one block to the transients' 1e-7."""
+    model = MODELS["mid_size_tractor"]
+    fs = model.rig.sample_rate
+    target = play_linear(model, random_drive(fs, 200.0, rms=0.008, band=(0.5, 20.0), seed=21))
+    whole = Inverter(model)
+    cut = Inverter(model)
+    cut.block_seconds = 35.0
+    assert len(cut._blocks(target.shape[1])[1]) >= 5 and len(whole._blocks(target.shape[1])[1]) == 1
+    for unilateral in (False, True):
+        one, many = whole.inverse(target, unilateral), cut.inverse(target, unilateral)
+        np.testing.assert_allclose(many, one, rtol=0, atol=1e-6 * np.abs(one).max())
+
+
+def test_importing_the_inverse_does_not_load_numba() -> None:
+    code = ("import sys, rigdrive.inverse; from rig_models import load_model; "
+            "rigdrive.inverse.Inverter(load_model('mid_size_tractor')); "
+            "assert 'numba' not in sys.modules, 'numba imported'")
+    subprocess.run([sys.executable, "-c", code], check=True)
 
 
 def test_the_inverse_is_linear(random_drive: Drive, play_linear: Play) -> None:
@@ -244,6 +292,47 @@ def test_violations_name_channel_quantity_time_and_value(over_limit_target: Time
         assert violation.samples > 0
         assert channel in str(violation) and quantity in str(violation)
     assert check_limits(result.drive, model) == result.violations
+
+
+def test_limit_usage_is_the_pan_motion_over_the_limits(over_limit_target: TimeHistory) -> None:
+    """Stroke of the command; velocity and acceleration of the pan the position loop makes of
+    it (scipy's filter from the first sample's steady state, numpy.gradient twice)."""
+    from scipy import signal
+
+    model = MODELS["mid_size_tractor"]
+    drive = invert(over_limit_target, model).drive
+    actuator = model.rig.actuator
+    assert actuator is not None
+    wn = 2 * np.pi * actuator.natural_frequency
+    sos = signal.zpk2sos(*signal.bilinear_zpk(
+        [], np.roots([1.0, 2 * actuator.damping_ratio * wn, wn**2]), wn**2, drive.fs))
+    start = signal.sosfilt_zi(sos)[:, None, :] * drive.values[:, 0][None, :, None]
+    pan = signal.sosfilt(sos, drive.values, axis=-1, zi=start)[0]
+    np.testing.assert_allclose(predicted_pan(drive, model), pan, rtol=0, atol=1e-15)
+    velocity = np.gradient(pan, 1.0 / drive.fs, axis=-1)
+    acceleration = np.gradient(velocity, 1.0 / drive.fs, axis=-1)
+    usage = limit_usage(drive, model)
+    expected = {"stroke": np.abs(drive.values) / model.rig.stroke,
+                "velocity": np.abs(velocity) / model.rig.max_velocity,
+                "acceleration": np.abs(acceleration) / model.rig.max_acceleration}
+    assert set(usage) == set(expected)
+    for quantity, values in expected.items():
+        np.testing.assert_allclose(usage[quantity], values, rtol=1e-9, atol=1e-12)
+    # check_limits: every channel and quantity over one, at its worst sample, with its count.
+    found = {(v.channel, v.quantity): v for v in check_limits(drive, model)}
+    limits = {"stroke": model.rig.stroke, "velocity": model.rig.max_velocity,
+              "acceleration": model.rig.max_acceleration}
+    for quantity, values in expected.items():
+        for row, channel in enumerate(DRIVE_CHANNELS):
+            over = int((values[row] > 1.0).sum())
+            if not over:
+                assert (channel, quantity) not in found
+                continue
+            violation = found[(channel, quantity)]
+            assert violation.samples == over
+            assert violation.time == np.argmax(values[row]) / drive.fs
+            assert violation.value == pytest.approx(values[row].max() * limits[quantity],
+                                                    rel=1e-9)
 
 
 def test_require_within_limits_raises_listing_every_violation(
