@@ -44,13 +44,15 @@ def linear_prediction(drive: TimeHistory) -> np.ndarray:
     return np.fft.irfft(spectrum, n, axis=-1)
 
 
-def median_time(function: object, *args: object) -> float:
-    times = []
+def median_time(function: object, *args: object) -> tuple[float, float]:
+    """Median wall and CPU time of RUNS calls (CPU: what the work costs on a shared machine)."""
+    times, cpu = [], []
     for _ in range(RUNS):
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.process_time()
         function(*args)  # type: ignore[operator]
         times.append(time.perf_counter() - start)
-    return statistics.median(times)
+        cpu.append(time.process_time() - start_cpu)
+    return statistics.median(times), statistics.median(cpu)
 
 
 def main() -> None:
@@ -66,16 +68,17 @@ def main() -> None:
     response = rig.play(drive)
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
-    simulated = median_time(rig.play, drive)
+    simulated, simulated_cpu = median_time(rig.play, drive)
     max_rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # kB on Linux
-    baseline = median_time(linear_prediction, drive)
+    baseline, _baseline_cpu = median_time(linear_prediction, drive)
 
     samples = drive.n_samples
     print(f"simulated rig, {DURATION / 60:g} min at {drive.fs:g} Hz ({samples} samples, "
           f"{model.simulation.substeps} substeps)")
     print(f"  warm-up (compile or load cache): {warm_up:.2f} s")
     print(f"  play, median of {RUNS}:            {simulated:.3f} s")
-    print(f"  real-time factor:                {DURATION / simulated:.0f}x")
+    print(f"  real-time factor:                {DURATION / simulated:.0f}x "
+          f"(by CPU time {DURATION / simulated_cpu:.0f}x; goal 450x)")
     print(f"  per controller sample:           {1e9 * simulated / samples:.0f} ns")
     print(f"  peak traced memory of one play:  {peak / 2**20:.0f} MiB "
           f"(response alone {response.values.nbytes / 2**20:.0f} MiB)")

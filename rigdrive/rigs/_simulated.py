@@ -30,7 +30,7 @@ import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -91,28 +91,34 @@ class RigStep:
     axle_stop: BoolArray
 
 
-def _simulate_samples(
-    commands: FloatArray, history_length: int, stage_shift: npt.NDArray[np.int64],
-    stage_fraction: FloatArray, state: FloatArray, step: float,
-    inverse_mass: FloatArray, body_stiffness: FloatArray, body_damping: FloatArray,
-    hub_z: FloatArray, hub_y: FloatArray, static_deflection: FloatArray,
-    linear_coefficient: FloatArray, quadratic_coefficient: FloatArray,
-    tyre_damping: FloatArray, static_load: FloatArray, lateral_stiffness: FloatArray,
-    static_lateral: FloatArray, lift_off: bool, has_actuator: bool,
-    natural_frequency: float, damping_ratio: float, stroke: float, max_velocity: float,
-    stop_angle: float, stop_stiffness: float,
-    response: FloatArray, tyre_force: FloatArray, airborne: BoolArray,
-    stroke_saturated: BoolArray, velocity_saturated: BoolArray, axle_stop: BoolArray,
-) -> None:  # pragma: no cover - runs compiled by numba; covered through SimulatedRig
-    """Integrate the rig over ``commands[:, history_length:]``; the kernel numba compiles.
+def _simulate_samples(commands: FloatArray, state: FloatArray, p: _RigParameters,
+                      recording: _RigRecording) -> None:  # pragma: no cover - compiled by numba
+    """Integrate the rig over ``commands[:, p.history_length:]``; the kernel numba compiles.
 
-    ``commands`` holds ``history_length`` past setpoints and then the new ones. The command at
-    RK4 stage ``c`` (0: start, 1: middle, 2: end) of substep ``m`` of output sample ``j`` is
+    ``commands`` holds ``p.history_length`` past setpoints and then the new ones. The command
+    at RK4 stage ``c`` (0: start, 1: middle, 2: end) of substep ``m`` of output sample ``j`` is
     ``(1 - f) commands[i - 1] + f commands[i]`` with ``i = history_length + j - 1 +
     stage_shift[m, c]`` and ``f = stage_fraction[m, c]``: the piecewise-linear command, delayed.
     Integer shift and fraction are precomputed once, so block boundaries do not change a bit.
-    ``state`` is updated in place; the outputs are written in place.
+    ``state`` is updated in place; the outputs are written into ``recording`` in place. Every
+    parameter is read from ``p`` by name.
     """
+    history_length, stage_shift, stage_fraction = (p.history_length, p.stage_shift,
+                                                   p.stage_fraction)
+    step = p.step
+    inverse_mass, body_stiffness, body_damping = p.inverse_mass, p.body_stiffness, p.body_damping
+    hub_z, hub_y, static_deflection = p.hub_z, p.hub_y, p.static_deflection
+    linear_coefficient, quadratic_coefficient = p.linear_coefficient, p.quadratic_coefficient
+    tyre_damping, static_load = p.tyre_damping, p.static_load
+    lateral_stiffness, static_lateral = p.lateral_stiffness, p.static_lateral
+    lift_off, has_actuator = p.lift_off, p.has_actuator
+    natural_frequency, damping_ratio = p.natural_frequency, p.damping_ratio
+    stroke, max_velocity = p.stroke, p.max_velocity
+    stop_angle, stop_stiffness = p.stop_angle, p.stop_stiffness
+    response, tyre_force, airborne = recording.response, recording.tyre_force, recording.airborne
+    stroke_saturated = recording.stroke_saturated
+    velocity_saturated = recording.velocity_saturated
+    axle_stop = recording.axle_stop
     n_substeps = stage_shift.shape[0]
     n_samples = commands.shape[1] - history_length
     omega2 = natural_frequency * natural_frequency
@@ -282,9 +288,9 @@ def _compiled_kernel() -> Callable[..., None]:
     return kernel
 
 
-@dataclass(frozen=True, eq=False)
-class _Plant:
-    """Everything the kernel needs from a model, computed once per rig."""
+class _RigParameters(NamedTuple):
+    """Everything the kernel reads, by name: the plant of a model, the rig's limits and the
+    integration's layout (computed once per rig)."""
 
     inverse_mass: FloatArray
     body_stiffness: FloatArray
@@ -298,9 +304,24 @@ class _Plant:
     static_load: FloatArray
     lateral_stiffness: FloatArray
     static_lateral: FloatArray
+    lift_off: bool
+    has_actuator: bool
+    natural_frequency: float
+    """rad/s of the position loop (0 without one)."""
+    damping_ratio: float
+    stroke: float
+    max_velocity: float
+    stop_angle: float
+    """rad, the front axle's travel to its end stops."""
+    stop_stiffness: float
+    step: float
+    """s, one RK4 substep."""
+    stage_shift: npt.NDArray[np.int64]
+    stage_fraction: FloatArray
+    history_length: int
 
     @classmethod
-    def from_model(cls, model: RigModel) -> _Plant:
+    def from_model(cls, model: RigModel) -> _RigParameters:
         rig = linear_rig(model)
         progression = model.simulation.tyre_progression
         stiffness = rig.tyre_stiffness
@@ -314,6 +335,15 @@ class _Plant:
             "w,wi,wj->ij", lateral_stiffness, rig.hub_y, rig.hub_y)
         q_static = np.linalg.lstsq(rig.stiffness + rig.tyre_stiffness_matrix,
                                    gravity_load(model), rcond=None)[0]
+        actuator = model.rig.actuator
+        fs = model.rig.sample_rate
+        substeps = model.simulation.substeps
+        delay_samples = actuator.delay * fs if actuator is not None else 0.0
+        # Stage c of substep m sits (m + c/2)/substeps samples after the interval's start, minus
+        # the delay; split once into an integer shift and a fraction in (0, 1].
+        offsets = (np.arange(substeps)[:, None] + np.array([0.0, 0.5, 1.0])) / substeps
+        offsets = offsets - delay_samples
+        shift = np.ceil(offsets)
         return cls(
             inverse_mass=np.asarray(np.linalg.inv(rig.mass), dtype=np.float64),
             body_stiffness=body_stiffness,
@@ -327,7 +357,31 @@ class _Plant:
             static_load=static_load,
             lateral_stiffness=lateral_stiffness,
             static_lateral=rig.hub_y @ q_static,
+            lift_off=bool(model.simulation.lift_off),
+            has_actuator=actuator is not None,
+            natural_frequency=(2.0 * np.pi * actuator.natural_frequency
+                               if actuator is not None else 0.0),
+            damping_ratio=actuator.damping_ratio if actuator is not None else 0.0,
+            stroke=float(model.rig.stroke),
+            max_velocity=float(model.rig.max_velocity),
+            stop_angle=float(np.deg2rad(model.front_axle.roll_stop_deg)),
+            stop_stiffness=float(model.simulation.axle_stop_stiffness),
+            step=1.0 / (fs * substeps),
+            stage_shift=shift.astype(np.int64),
+            stage_fraction=offsets - shift + 1.0,
+            history_length=2 + math.floor(delay_samples),
         )
+
+
+class _RigRecording(NamedTuple):
+    """Where the kernel writes, per controller sample (the arrays of :class:`RigStep`)."""
+
+    response: FloatArray
+    tyre_force: FloatArray
+    airborne: BoolArray
+    stroke_saturated: BoolArray
+    velocity_saturated: BoolArray
+    axle_stop: BoolArray
 
 
 class SimulatedRig(RigBackend):
@@ -363,20 +417,8 @@ class SimulatedRig(RigBackend):
     def __init__(self, model: RigModel, *, seed: int | None = None) -> None:
         self._model = model
         self._seed = model.simulation.seed if seed is None else int(seed)
-        self._plant = _Plant.from_model(model)
+        self._parameters = _RigParameters.from_model(model)
         self._kernel = _compiled_kernel()
-        substeps = model.simulation.substeps
-        actuator = model.rig.actuator
-        delay_samples = actuator.delay * self.fs if actuator is not None else 0.0
-        # Stage c of substep m sits (m + c/2)/substeps samples after the interval's start, minus
-        # the delay; split once into an integer shift and a fraction in (0, 1].
-        offsets = (np.arange(substeps)[:, None] + np.array([0.0, 0.5, 1.0])) / substeps
-        offsets = offsets - delay_samples
-        shift = np.ceil(offsets)
-        self._stage_shift = shift.astype(np.int64)
-        self._stage_fraction = offsets - shift + 1.0
-        self._history_length = 2 + math.floor(delay_samples)
-        self._step = 1.0 / (self.fs * substeps)
         self.reset()
 
     @property
@@ -405,7 +447,7 @@ class SimulatedRig(RigBackend):
         The delay line is emptied (neutral commands) and the noise generator re-seeded.
         """
         self._state = np.zeros(_N_STATE)
-        self._history = np.zeros((_N_WHEELS, self._history_length))
+        self._history = np.zeros((_N_WHEELS, self._parameters.history_length))
         self._rng = np.random.Generator(np.random.PCG64(self._seed))
 
     def advance(self, setpoints: npt.ArrayLike) -> FloatArray:
@@ -458,30 +500,18 @@ class SimulatedRig(RigBackend):
             raise InputError("setpoints contain non-finite values")
         n = commands.shape[1]
         extended = np.concatenate([self._history, commands], axis=1)
-        response = np.empty((len(RESPONSE_CHANNELS), n))
-        tyre_force = np.empty((_N_WHEELS, n))
-        airborne = np.empty((_N_WHEELS, n), dtype=np.bool_)
-        stroke_saturated = np.empty(n, dtype=np.bool_)
-        velocity_saturated = np.empty(n, dtype=np.bool_)
-        axle_stop = np.empty(n, dtype=np.bool_)
-        plant = self._plant
-        actuator = self._model.rig.actuator
-        simulation = self._model.simulation
-        self._kernel(
-            extended, self._history_length, self._stage_shift, self._stage_fraction,
-            self._state, self._step,
-            plant.inverse_mass, plant.body_stiffness, plant.body_damping, plant.hub_z,
-            plant.hub_y, plant.static_deflection, plant.linear_coefficient,
-            plant.quadratic_coefficient, plant.tyre_damping, plant.static_load,
-            plant.lateral_stiffness, plant.static_lateral, simulation.lift_off,
-            actuator is not None,
-            2.0 * np.pi * actuator.natural_frequency if actuator is not None else 0.0,
-            actuator.damping_ratio if actuator is not None else 0.0,
-            self._model.rig.stroke, self._model.rig.max_velocity,
-            np.deg2rad(self._model.front_axle.roll_stop_deg), simulation.axle_stop_stiffness,
-            response, tyre_force, airborne, stroke_saturated, velocity_saturated, axle_stop,
+        recording = _RigRecording(
+            response=np.empty((len(RESPONSE_CHANNELS), n)),
+            tyre_force=np.empty((_N_WHEELS, n)),
+            airborne=np.empty((_N_WHEELS, n), dtype=np.bool_),
+            stroke_saturated=np.empty(n, dtype=np.bool_),
+            velocity_saturated=np.empty(n, dtype=np.bool_),
+            axle_stop=np.empty(n, dtype=np.bool_),
         )
-        self._history = extended[:, -self._history_length:].copy()
+        self._kernel(extended, self._state, self._parameters, recording)
+        self._history = extended[:, -self._parameters.history_length:].copy()
+        response = recording.response
+        simulation = self._model.simulation
         # Drawn as rows of (n, 12), so consecutive blocks take consecutive rows of one stream;
         # in chunks, which draw the same numbers as one call, to keep long plays lean.
         for first in range(0, n, _NOISE_CHUNK):
@@ -489,8 +519,7 @@ class SimulatedRig(RigBackend):
             noise = self._rng.standard_normal((rows, len(RESPONSE_CHANNELS)))
             response[:_N_ACCELERATIONS, first:first + rows] += (
                 simulation.sensor_noise * noise[:, :_N_ACCELERATIONS].T)
-        return RigStep(response, tyre_force, airborne, stroke_saturated, velocity_saturated,
-                       axle_stop)
+        return RigStep(*recording)
 
     def play(self, drive: TimeHistory) -> TimeHistory:
         """Reset the rig, play a whole drive and return the response.

@@ -300,3 +300,66 @@ def test_axle_stop_limits_the_axle_and_rolls_the_chassis() -> None:
     rear = [RESPONSE_CHANNELS.index("acc_z_RL"), RESPONSE_CHANNELS.index("acc_z_RR")]
     free_rms = np.sqrt(np.mean(free.values[rear] ** 2))
     assert np.sqrt(np.mean(stopped.values[rear] ** 2)) > 3 * free_rms
+
+
+# the kernel's parameter record ------------------------------------------------------------------
+
+def _rough_drive() -> np.ndarray:
+    """Three seconds that lift wheels, hit the axle stops and both actuator limits."""
+    t = np.arange(int(3 * FS)) / FS
+    drive = np.zeros((4, t.size))
+    drive[0] = 0.04 * np.sin(2 * np.pi * 0.7 * t)
+    drive[1] = -drive[0]
+    drive[2] = 0.2 * np.sin(2 * np.pi * 0.5 * t)  # beyond the stroke
+    drive[3] = 0.02 * np.sin(2 * np.pi * 9.0 * t)  # beyond the velocity limit
+    return drive
+
+
+def _play_with(model: RigModel, **changes: object) -> np.ndarray:
+    rig = SimulatedRig(model)
+    rig._parameters = rig._parameters._replace(**changes)
+    return rig.advance(_rough_drive())
+
+
+STOPPED = dataclasses.replace(QUIET, front_axle=dataclasses.replace(QUIET.front_axle,
+                                                                   roll_stop_deg=1.0))
+
+
+def test_every_field_of_the_parameter_record_reaches_the_kernel() -> None:
+    """Changing any one field changes the response: none is ignored, none is shadowed by
+    another."""
+    rig = SimulatedRig(STOPPED)
+    parameters = rig._parameters
+    reference = rig.advance(_rough_drive())
+    step = rig.advance_detailed(_rough_drive())
+    assert step.airborne.any() and step.axle_stop.any()
+    assert step.stroke_saturated.any() and step.velocity_saturated.any()
+    for name, value in parameters._asdict().items():
+        if name in ("history_length", "stage_shift"):  # the delay line's layout
+            continue
+        if isinstance(value, bool):
+            changed: object = not value
+        elif isinstance(value, np.ndarray):
+            changed = value * 1.05 + 0.02 * (np.abs(value).max() or 1.0)
+        else:
+            changed = value * 1.05 if value else 1e-3
+        response = _play_with(STOPPED, **{name: changed})
+        assert not np.array_equal(response, reference), f"{name} does not reach the kernel"
+
+
+@pytest.mark.parametrize(("rig_field", "parameter"), [
+    ("stroke", "stroke"), ("max_velocity", "max_velocity")])
+def test_named_limits_act_as_what_they_are_named(rig_field: str, parameter: str) -> None:
+    """A rig built from a model with another limit equals the record with that field
+    replaced, bit for bit; and stroke and velocity limits act on stroke and velocity."""
+    value = {"stroke": 0.05, "max_velocity": 0.3}[rig_field]
+    other = dataclasses.replace(STOPPED, rig=dataclasses.replace(STOPPED.rig,
+                                                                 **{rig_field: value}))
+    from_model = SimulatedRig(other).advance(_rough_drive())
+    np.testing.assert_array_equal(_play_with(STOPPED, **{parameter: value}), from_model)
+    pans = from_model[8:]
+    speed = np.abs(np.diff(pans, axis=-1)) * FS
+    if rig_field == "stroke":
+        assert np.abs(pans).max() == value
+    else:
+        assert value * 0.99 < speed.max() <= value * 1.001
