@@ -29,7 +29,6 @@ from __future__ import annotations
 import functools
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -61,9 +60,9 @@ _N_STATE = _PAN_VELOCITY + _N_WHEELS
 _NOISE_CHUNK = 2**16  # controller samples of noise drawn at once
 
 
-@dataclass(frozen=True, eq=False)
-class RigStep:
-    """What one :meth:`SimulatedRig.advance_detailed` call recorded, per controller sample.
+class RigStep(NamedTuple):
+    """What one :meth:`SimulatedRig.advance_detailed` call recorded, per controller sample;
+    the kernel writes into these arrays.
 
     Attributes
     ----------
@@ -92,7 +91,7 @@ class RigStep:
 
 
 def _simulate_samples(commands: FloatArray, state: FloatArray, p: _RigParameters,
-                      recording: _RigRecording) -> None:  # pragma: no cover - compiled by numba
+                      recording: RigStep) -> None:  # pragma: no cover - compiled by numba
     """Integrate the rig over ``commands[:, p.history_length:]``; the kernel numba compiles.
 
     ``commands`` holds ``p.history_length`` past setpoints and then the new ones. The command
@@ -373,17 +372,6 @@ class _RigParameters(NamedTuple):
         )
 
 
-class _RigRecording(NamedTuple):
-    """Where the kernel writes, per controller sample (the arrays of :class:`RigStep`)."""
-
-    response: FloatArray
-    tyre_force: FloatArray
-    airborne: BoolArray
-    stroke_saturated: BoolArray
-    velocity_saturated: BoolArray
-    axle_stop: BoolArray
-
-
 class SimulatedRig(RigBackend):
     """The tractor of a model file on a simulated four-poster, far faster than real time.
 
@@ -500,7 +488,7 @@ class SimulatedRig(RigBackend):
             raise InputError("setpoints contain non-finite values")
         n = commands.shape[1]
         extended = np.concatenate([self._history, commands], axis=1)
-        recording = _RigRecording(
+        recording = RigStep(
             response=np.empty((len(RESPONSE_CHANNELS), n)),
             tyre_force=np.empty((_N_WHEELS, n)),
             airborne=np.empty((_N_WHEELS, n), dtype=np.bool_),
@@ -519,7 +507,7 @@ class SimulatedRig(RigBackend):
             noise = self._rng.standard_normal((rows, len(RESPONSE_CHANNELS)))
             response[:_N_ACCELERATIONS, first:first + rows] += (
                 simulation.sensor_noise * noise[:, :_N_ACCELERATIONS].T)
-        return RigStep(*recording)
+        return recording
 
     def play(self, drive: TimeHistory) -> TimeHistory:
         """Reset the rig, play a whole drive and return the response.
