@@ -470,6 +470,32 @@ def _gradient(values: FloatArray, step: float) -> FloatArray:  # pragma: no cove
 
 # -- the drive ----------------------------------------------------------------------------------
 
+@_inline
+def _advanced(taps: Lanes, y0: Lanes, y1: Lanes, y2: Lanes,
+              y3: Lanes) -> Lanes:  # pragma: no cover - compiled
+    """Cubic Lagrange interpolation of four consecutive samples (a fractional advance)."""
+    return _axpy(taps[0], y0, _axpy(taps[1], y1, _axpy(taps[2], y2, _scale(taps[3], y3))))
+
+
+@_inline
+def _fade_into(out: FloatArray, k: int, window: FloatArray, value: Lanes, centre: float,
+               total: Lanes, moment: Lanes) -> tuple[Lanes, Lanes]:  # pragma: no cover
+    """``out[:, k] = window[k] * value``; the running sums of it and of it times ``t``."""
+    faded = _scale(window[k], value)
+    for w in range(4):
+        out[w, k] = faded[w]
+    return _add(total, faded), _axpy(k - centre, faded, moment)
+
+
+@_inline
+def _sums(total: Lanes, moment: Lanes) -> FloatArray:  # pragma: no cover - compiled
+    sums = np.empty((2, 4))
+    for w in range(4):
+        sums[0, w] = total[w]
+        sums[1, w] = moment[w]
+    return sums
+
+
 @_kernel
 def advance_and_fade(drive: FloatArray, first: int, taps: Lanes, window: FloatArray,
                      out: FloatArray, out_first: int, count: int
@@ -483,19 +509,38 @@ def advance_and_fade(drive: FloatArray, first: int, taps: Lanes, window: FloatAr
     moment = (0.0, 0.0, 0.0, 0.0)
     for m in range(count):
         i = first + m - 1
-        k = out_first + m
-        value = _scale(window[k], _axpy(taps[0], _load(drive, i), _axpy(
-            taps[1], _load(drive, i + 1), _axpy(taps[2], _load(drive, i + 2),
-                                                _scale(taps[3], _load(drive, i + 3))))))
-        for w in range(4):
-            out[w, k] = value[w]
-        total = _add(total, value)
-        moment = _axpy(k - centre, value, moment)
-    sums = np.empty((2, 4))
-    for w in range(4):
-        sums[0, w] = total[w]
-        sums[1, w] = moment[w]
-    return sums
+        value = _advanced(taps, _load(drive, i), _load(drive, i + 1), _load(drive, i + 2),
+                          _load(drive, i + 3))
+        total, moment = _fade_into(out, out_first + m, window, value, centre, total, moment)
+    return _sums(total, moment)
+
+
+@_kernel
+def lowpass_advance_and_fade(x: FloatArray, sections: tuple[Pair, Pair],
+                             steady: tuple[tuple[float, float], ...], first: int, taps: Lanes,
+                             window: FloatArray, out: FloatArray, out_first: int,
+                             count: int) -> FloatArray:  # pragma: no cover - compiled
+    """:func:`zero_phase_lowpass` of ``x`` (in place forward) whose backward pass writes what
+    :func:`advance_and_fade` would make of it straight into ``out``; the same sums."""
+    n = x.shape[0]
+    _lowpass_pass(x, sections, steady, True)
+    centre = (out.shape[1] - 1) / 2.0
+    zero = (0.0, 0.0, 0.0, 0.0)
+    total, moment = zero, zero
+    start = _load(x, n - 1)
+    z = _steady(steady, 0, start)
+    v = _steady(steady, 2, start)
+    y1, y2, y3 = zero, zero, zero  # the outputs of the three samples after this one
+    for step in range(n):
+        j = n - 1 - step
+        y, z = _pair(sections[0], _load(x, j), z)
+        y, v = _pair(sections[1], y, v)
+        m = j - first + 1
+        if 0 <= m < count:
+            total, moment = _fade_into(out, out_first + m, window,
+                                       _advanced(taps, y, y1, y2, y3), centre, total, moment)
+        y3, y2, y1 = y2, y1, y
+    return _sums(total, moment)
 
 
 @_kernel

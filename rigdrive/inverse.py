@@ -153,10 +153,10 @@ def predicted_pan(drive: TimeHistory, model: RigModel) -> FloatArray:
     """Pan motion (4, n) the model's position loop makes of a drive (delay left out: it only
     shifts the motion in time). The pans start at rest where the drive starts (a drive need
     not start at neutral)."""
-    from rigdrive import _inverse_kernels as kernels
-
     if model.rig.actuator is None:
         return drive.values
+    from rigdrive import _inverse_kernels as kernels
+
     return kernels.predicted_pans(np.ascontiguousarray(drive.values),
                                   *_actuator_section(model, drive.fs))
 
@@ -559,11 +559,15 @@ class Inverter:
         if unilateral and airborne.any():
             kernels.fly_pans(command, pan, pan_rate, airborne, self._command_weights,
                              1.0 / self._fs_core)
+        first = pad + self._advance_whole
+        if r == 1:
+            return kernels.lowpass_advance_and_fade(
+                command, self._lowpass, self._lowpass_steady, first, self._advance_taps,
+                prepared.window, out, start, stop - start)
         kernels.zero_phase_lowpass(command, self._lowpass, self._lowpass_steady)
-        if r > 1:
-            command = np.ascontiguousarray(signal.resample_poly(command, r, 1, axis=0))
-        return kernels.advance_and_fade(command, pad + self._advance_whole, self._advance_taps,
-                                        prepared.window, out, start, stop - start)
+        command = np.ascontiguousarray(signal.resample_poly(command, r, 1, axis=0))
+        return kernels.advance_and_fade(command, first, self._advance_taps, prepared.window,
+                                        out, start, stop - start)
 
     def _band_limited_inverse(self, prepared: _Prepared,
                               flights: npt.NDArray[np.bool_] | None,

@@ -38,12 +38,19 @@ def _without_actuator(model: RigModel) -> RigModel:
     return dataclasses.replace(model, rig=dataclasses.replace(model.rig, actuator=None))
 
 
-ROUND_TRIP = {"mid_size_tractor": 0.0025, "front_ballast": 0.0025, "no actuator": 0.004}
+ROUND_TRIP = {"mid_size_tractor": 0.0025, "front_ballast": 0.0025, "no actuator": 0.004,
+              "2048 Hz controller": 0.0025}
+
+def _at_rate(model: RigModel, fs: float) -> RigModel:
+    return dataclasses.replace(model, rig=dataclasses.replace(model.rig, sample_rate=fs))
+
 
 MODELS = {
     "mid_size_tractor": load_model("mid_size_tractor"),
     "front_ballast": load_model("mid_size_tractor_front_ballast"),
     "no actuator": _without_actuator(load_model("mid_size_tractor")),
+    # Twice the band's need: the core runs decimated by two.
+    "2048 Hz controller": _at_rate(load_model("mid_size_tractor"), 2048.0),
 }
 
 
@@ -71,8 +78,8 @@ def test_linear_round_trip_recovers_the_drive_inside_the_band(name: str, random_
     recovered = Inverter(model).inverse(target, unilateral=False)
     assert recovered.shape == drive.shape
     error = relative_band_error(drive, recovered, fs)
-    # Measured: 0.15-0.16 % with the position loop, 0.30-0.32 % without (its half sample of
-    # lag on the damper is not in the linear model the inverse discretises).
+    # Measured: 0.15-0.16 % with the position loop (0.13-0.16 % decimated from 2048 Hz),
+    # 0.30-0.32 % without.
     assert np.all(error < ROUND_TRIP[name]), f"{name}: relative RMS error per channel {error}"
 
 
