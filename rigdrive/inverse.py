@@ -1,7 +1,7 @@
 """Time-domain inversion of the reduced rig model (Fuchs et al. 2025, eqs. 2.6-2.12).
 
-Target hub accelerations in, actuator drives out, in one pass of vectorised filtering
-(DESIGN.md "Inversion"):
+Target hub accelerations in, actuator drives out, in one pass of filtering (DESIGN.md
+"Inversion"):
 
 1. hub accelerations -> generalised accelerations by the kinematic least-squares map; drift-free
    integration to velocities and displacements; the lateral and yaw motion that the bars allow
@@ -15,7 +15,10 @@ Target hub accelerations in, actuator drives out, in one pass of vectorised filt
 
 Apart from the flights, steps 1-4 and the zero-phase completion are linear and
 time-invariant, and flights are short, so the long signal is cut into blocks with margins
-that hold every filter's transient (overlap-save): memory stays bounded for hours of data.
+that hold every filter's transient (overlap-save): memory stays bounded for hours of data,
+and blocks run side by side on the machine's cores. Within a block, compiled kernels
+(:mod:`rigdrive._inverse_kernels`) make one pass for the fill and the high-pass backward,
+one for steps 1-4 with their state in registers, and one each way for the low-pass.
 """
 
 from __future__ import annotations
