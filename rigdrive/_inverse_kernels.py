@@ -308,7 +308,8 @@ def causal_chain(vertical: FloatArray, c: ChainCoefficients, command: FloatArray
 
     The command's share of ``du/dt`` is a fourth-order central difference (second order and
     one-sided at the two samples of either end, as ``numpy.gradient``), written once the
-    force two samples later is known.
+    force two samples later is known. ``command`` may be ``vertical`` itself: sample ``j`` is
+    read before its command is written, and only commands before ``j`` are revisited.
     """
     n = vertical.shape[0]
     zero = (0.0, 0.0, 0.0, 0.0)

@@ -541,7 +541,7 @@ class Inverter:
         n = out.shape[1]
         r = self.decimation
         pad, core = self._core(prepared, start, stop)
-        command = np.empty_like(core)
+        command = core  # the chain writes each sample's command where it read its input
         airborne = np.zeros(core.shape if unilateral else (0, 4), dtype=np.bool_)
         mode = kernels.FLIGHTS_NONE
         if unilateral and flights is None:
@@ -621,7 +621,7 @@ class Inverter:
         def block_flights(start: int, stop: int) -> None:
             pad, core = self._core(prepared, start, stop)
             airborne = np.empty(core.shape, dtype=np.bool_)
-            kernels.causal_chain(core, self._chain, np.empty_like(core), kernels.FLIGHTS_FIND,
+            kernels.causal_chain(core, self._chain, core, kernels.FLIGHTS_FIND,
                                  airborne, np.empty_like(core), np.empty_like(core),
                                  self._flight_gap)
             kernels.join_flights(airborne, self._flight_gap)
