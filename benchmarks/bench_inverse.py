@@ -6,8 +6,9 @@ the inverted frequency response of the same model (frames of 16 s, batched numpy
 Prints the median wall time of three runs of each (after a warm-up, which also loads the
 compiled kernels), the CPU time of the same runs (the machine may be shared: CPU time is what
 the work costs), their ratios, and the peak traced memory of one run of each. Then the limit
-checks on ten minutes of drive, against the same computation in numpy (scipy's sosfilt and
-numpy.gradient), and the cut-back step against np.convolve for the smoothing.
+checks on ten minutes of drive, against the same computation in numpy (the usage arrays,
+then argmax and count), and the cut-back step against the same passes with
+np.convolve for the smoothing.
 
 Run: ``.venv/bin/python benchmarks/bench_inverse.py [hours]``
 """
@@ -31,12 +32,11 @@ from rigdrive.inverse import (
     Inverter,
     check_limits,
     limit_usage,
-    predicted_pan,
     step_within_limits,
 )
 
 RUNS = 3
-SCALE = 1.6  # of the drive in the limit checks: a few per cent of samples over a limit
+OVER = 0.02  # share of the samples over the margin in the limit checks
 
 
 def target_accelerations(fs: float, duration: float) -> np.ndarray:
@@ -95,22 +95,36 @@ def timed(function: Callable[[], object]) -> tuple[float, float, float]:
     return statistics.median(times), statistics.median(cpu), peak
 
 
-def numpy_limit_usage(drive: TimeHistory, model) -> dict[str, np.ndarray]:
-    """The baseline for the limit checks: the same usage with scipy and numpy passes."""
-    pan = predicted_pan(drive, model)
-    velocity = np.gradient(pan, 1.0 / drive.fs, axis=-1)
-    acceleration = np.gradient(velocity, 1.0 / drive.fs, axis=-1)
-    rig = model.rig
-    return {"stroke": np.abs(drive.values) / rig.stroke,
-            "velocity": np.abs(velocity) / rig.max_velocity,
-            "acceleration": np.abs(acceleration) / rig.max_acceleration}
+def numpy_check_limits(drive: TimeHistory, model) -> list[tuple[str, str, int, int]]:
+    """The baseline for check_limits: the usage arrays, then each row's worst sample and
+    count over one, in numpy."""
+    found = []
+    for quantity, usage in limit_usage(drive, model).items():
+        over = usage > 1.0
+        for row in np.nonzero(over.any(axis=-1))[0]:
+            found.append((drive.names[row], quantity, int(np.argmax(usage[row])),
+                          int(over[row].sum())))
+    return found
 
 
-def numpy_smoothing(over: np.ndarray, fs: float, window: float = 0.5) -> np.ndarray:
-    """The baseline for the cut-back's smoothing: a cosine bump by np.convolve, per row."""
-    half = max(1, round(window * fs / 2))
+def numpy_step_within_limits(base: TimeHistory, step: np.ndarray, model, window: float = 0.5,
+                             passes: int = 12, margin: float = 0.97) -> TimeHistory:
+    """The baseline for step_within_limits: the same cut-back with the usage arrays and a
+    cosine bump by np.convolve, per pass."""
+    alpha = np.ones_like(step)
+    half = max(1, round(window * base.fs / 2))
     bump = np.hanning(2 * half + 1)
-    return np.clip(np.vstack([np.convolve(row, bump, mode="same") for row in over]), 0, 1)
+    drive = base.with_values(base.values + step)
+    for attempt in range(passes):
+        over = np.zeros(step.shape, dtype=bool)
+        for usage in limit_usage(drive, model).values():
+            over |= usage > margin
+        if not over.any():
+            break
+        cut = np.clip(np.vstack([np.convolve(row, bump, mode="same") for row in over]), 0, 1)
+        alpha *= 1.0 - (1.0 if attempt == passes - 1 else 0.5) * cut
+        drive = base.with_values(base.values + alpha * step)
+    return drive
 
 
 def main() -> None:
@@ -140,28 +154,25 @@ def main() -> None:
           f"({fft_cpu / ours_cpu:.2f}x)")
     print(f"  real-time factor (flight-aware)  : {3600.0 * hours / ours:7.0f}x")
 
-    minutes = 10.0
-    n = int(60 * minutes * fs)
+    n = min(int(600 * fs), accelerations.shape[1])
+    minutes = n / fs / 60
     target = TimeHistory(accelerations[:, :n], fs, CONTROL_CHANNELS, ("m/s^2",) * 4)
     drive = inverter.invert(target).drive
-    big = drive.with_values(SCALE * drive.values)
-    ours_usage = timed(lambda: limit_usage(big, model))
+    # Scaled so that a few per cent of the samples ask more acceleration than the margin.
+    scale = 0.97 / np.quantile(limit_usage(drive, model)["acceleration"], 1 - OVER)
+    big = drive.with_values(scale * drive.values)
     ours_check = timed(lambda: check_limits(big, model))
-    numpy_usage = timed(lambda: numpy_limit_usage(big, model))
+    numpy_check = timed(lambda: numpy_check_limits(big, model))
     zero = TimeHistory(np.zeros((4, n)), fs, DRIVE_CHANNELS, ("m",) * 4)
-    over = numpy_limit_usage(big, model)["acceleration"] > 0.97
     ours_step = timed(lambda: step_within_limits(zero, big.values, model))
-    numpy_smooth = timed(lambda: numpy_smoothing(over, fs))
-    share = 100 * np.mean(over)
-    print(f"limits of a {minutes:g} min drive at {SCALE:g} times its scale "
+    numpy_step = timed(lambda: numpy_step_within_limits(zero, big.values, model))
+    share = 100 * np.mean(limit_usage(big, model)["acceleration"] > 0.97)
+    print(f"limits of a {minutes:g} min drive "
           f"({share:.1f} % of samples over the acceleration margin), median of {RUNS}")
-    print(f"  limit_usage                      : {ours_usage[0]:7.3f} s   numpy passes "
-          f"{numpy_usage[0]:7.3f} s   ({numpy_usage[0] / ours_usage[0]:.1f}x)")
-    print(f"  check_limits                     : {ours_check[0]:7.3f} s   "
-          f"({numpy_usage[0] / ours_check[0]:.1f}x the numpy usage alone)")
-    print(f"  step_within_limits (all passes)  : {ours_step[0]:7.3f} s   one np.convolve "
-          f"smoothing {numpy_smooth[0]:7.3f} s   ({numpy_smooth[0] / ours_step[0]:.1f}x)")
-
+    print(f"  check_limits                     : {ours_check[0]:7.3f} s   in numpy "
+          f"{numpy_check[0]:7.3f} s   ({numpy_check[0] / ours_check[0]:.1f}x)")
+    print(f"  step_within_limits (all passes)  : {ours_step[0]:7.3f} s   in numpy "
+          f"{numpy_step[0]:7.3f} s   ({numpy_step[0] / ours_step[0]:.1f}x)")
 
 if __name__ == "__main__":
     main()

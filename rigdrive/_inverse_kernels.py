@@ -614,43 +614,6 @@ def predicted_pans(drive: FloatArray, section: Section, start: tuple[float, floa
 
 
 @_inline
-def _motion(pans: FloatArray, row: int, step: float, velocity: FloatArray,
-            acceleration: FloatArray) -> None:  # pragma: no cover - compiled
-    """Pan velocity and acceleration of one row (``numpy.gradient`` twice), in the buffers."""
-    _gradient_into(pans[row], step, velocity)
-    _gradient_into(velocity, step, acceleration)
-
-
-@_inline
-def _gradient_into(values: FloatArray, step: float,
-                   out: FloatArray) -> None:  # pragma: no cover - compiled
-    """``out = numpy.gradient(values, step)``, with its arithmetic, at least two samples."""
-    n = values.shape[0]
-    out[0] = (values[1] - values[0]) / step
-    out[n - 1] = (values[n - 1] - values[n - 2]) / step
-    twice = 2.0 * step
-    for k in range(1, n - 1):
-        out[k] = (values[k + 1] - values[k - 1]) / twice
-
-
-@_kernel
-def limit_usage(drive: FloatArray, section: Section, start: tuple[float, float], step: float,
-                limits: tuple[float, float, float]) -> FloatArray:  # pragma: no cover
-    """``|stroke|, |velocity|, |acceleration|`` over their limits, ``(3, rows, n)``: stroke of
-    the command, velocity and acceleration of the pan (``numpy.gradient`` twice)."""
-    rows, n = drive.shape
-    out = np.empty((3, rows, n))
-    pans = predicted_pans(drive, section, start)
-    for row in range(rows):
-        _motion(pans, row, step, out[1, row], out[2, row])
-        for k in range(n):
-            out[0, row, k] = abs(drive[row, k]) / limits[0]
-            out[1, row, k] = abs(out[1, row, k]) / limits[1]
-            out[2, row, k] = abs(out[2, row, k]) / limits[2]
-    return out
-
-
-@_inline
 def _velocity_at(pan: FloatArray, k: int, step: float) -> float:  # pragma: no cover
     """``numpy.gradient(pan, step)[k]``."""
     n = pan.shape[0]
@@ -678,7 +641,8 @@ def _row_motion(pan: FloatArray, k: int, step: float, before: float, now: float
 @_kernel
 def limit_peaks(drive: FloatArray, section: Section, start: tuple[float, float], step: float,
                 limits: tuple[float, float, float]) -> FloatArray:  # pragma: no cover
-    """Per quantity (stroke, velocity, acceleration as in :func:`limit_usage`) and row:
+    """Per quantity (stroke, velocity, acceleration as ``rigdrive.inverse.limit_usage`` has
+    them) and row:
     ``(3, rows, 3)`` holding the largest magnitude, its first sample and how many samples
     exceed the limit; in one pass per row, without the usage arrays."""
     rows, n = drive.shape
@@ -704,7 +668,7 @@ def limit_peaks(drive: FloatArray, section: Section, start: tuple[float, float],
 def over_margin(drive: FloatArray, section: Section, start: tuple[float, float], step: float,
                 limits: tuple[float, float, float], margin: float,
                 over: BoolArray) -> bool:  # pragma: no cover - compiled
-    """``over`` ``(rows, n)``: some magnitude of :func:`limit_usage` exceeds ``margin`` of
+    """``over`` ``(rows, n)``: some magnitude of :func:`limit_peaks` exceeds ``margin`` of
     its limit; whether any does."""
     rows, n = drive.shape
     pans = predicted_pans(drive, section, start)

@@ -171,11 +171,12 @@ def limit_usage(drive: TimeHistory, model: RigModel) -> dict[str, FloatArray]:
     position loop makes of it (:func:`predicted_pan`, central differences), as those limits
     are the actuator's.
     """
-    from rigdrive import _inverse_kernels as kernels
-
-    usage = kernels.limit_usage(np.ascontiguousarray(drive.values),
-                                *_actuator_section(model, drive.fs), 1.0 / drive.fs, _limits(model))
-    return dict(zip(_QUANTITIES, usage, strict=True))
+    # Arrays are asked for: numpy's passes make them as fast as a kernel would.
+    pan = predicted_pan(drive, model)
+    velocity = np.gradient(pan, 1.0 / drive.fs, axis=-1)
+    acceleration = np.gradient(velocity, 1.0 / drive.fs, axis=-1)
+    return {quantity: np.abs(motion) / limit for quantity, motion, limit in
+            zip(_QUANTITIES, (drive.values, velocity, acceleration), _limits(model), strict=True)}
 
 
 def check_limits(drive: TimeHistory, model: RigModel) -> tuple[LimitViolation, ...]:
