@@ -24,6 +24,7 @@ one for steps 1-4 with their state in registers, and one each way for the low-pa
 from __future__ import annotations
 
 import os
+import threading
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -344,6 +345,26 @@ def _pairs(sos: FloatArray) -> Any:
     return tuple((rows[i], rows[i + 1]) for i in range(0, len(rows), 2))
 
 
+class _Scratch(threading.local):
+    """One thread's block buffers, handed from block to block within one call.
+
+    A fresh page costs a fault, and on a virtual machine the kernel takes microseconds for
+    each (copying 236 MB into new memory takes 0.5 s of system time here); faults of
+    several threads also queue on one lock. A block that takes its predecessor's buffers
+    pays neither.
+    """
+
+    def __init__(self) -> None:
+        self._arrays: dict[str, npt.NDArray[Any]] = {}
+
+    def take(self, name: str, rows: int, dtype: type = np.float64) -> npt.NDArray[Any]:
+        """A ``(rows, 4)`` buffer of ``dtype``, C-contiguous, its contents undefined."""
+        array = self._arrays.get(name)
+        if array is None or array.shape[0] < rows:
+            array = self._arrays[name] = np.empty((rows, 4), dtype=dtype)
+        return array[:rows]
+
+
 @dataclass(frozen=True, eq=False)
 class _Prepared:
     """A target ready for the blocks: values (4, n), per row the least-squares line's mean
@@ -513,7 +534,8 @@ class Inverter:
         with ThreadPoolExecutor(max_workers=self.workers) as pool:
             return list(pool.map(lambda block: task(*block), blocks))
 
-    def _core(self, prepared: _Prepared, start: int, stop: int) -> tuple[int, FloatArray]:
+    def _core(self, prepared: _Prepared, start: int, stop: int,
+              scratch: _Scratch) -> tuple[int, FloatArray]:
         """The padding and one block of the target at the internal rate, time-major
         ``(n, 4)``, mapped onto the vertical coordinates and through the backward pass of the
         high-pass (outside the signal's span the tapered target is at rest)."""
@@ -525,7 +547,7 @@ class Inverter:
         lo, hi = max(0, start - pad), min(n, stop + pad)
         length = stop - start + 2 * pad
         length += -length % r
-        block = np.empty((length, len(_VERTICAL)))
+        block = scratch.take("block", length)
         kernels.fill_block(prepared.values, lo, hi - lo, pad - (start - lo), prepared.mean,
                            prepared.slope, prepared.window, self._accel_to_vertical, block,
                            self._highpass, r == 1)
@@ -535,27 +557,31 @@ class Inverter:
         return pad, block
 
     def _inverse_block(self, prepared: _Prepared, flights: npt.NDArray[np.bool_] | None,
-                       unilateral: bool, out: FloatArray, start: int, stop: int) -> FloatArray:
+                       unilateral: bool, out: FloatArray, start: int, stop: int,
+                       scratch: _Scratch) -> FloatArray:
         """One block of the faded drive into ``out[:, start:stop]``; its sums for the trend."""
         from rigdrive import _inverse_kernels as kernels
 
         n = out.shape[1]
         r = self.decimation
-        pad, core = self._core(prepared, start, stop)
+        pad, core = self._core(prepared, start, stop, scratch)
         command = core  # the chain writes each sample's command where it read its input
-        airborne = np.zeros(core.shape if unilateral else (0, 4), dtype=np.bool_)
+        # Written in full by the chain (found) or below (given).
+        airborne = (scratch.take("airborne", core.shape[0], np.bool_) if unilateral
+                    else np.zeros((0, 4), dtype=np.bool_))
         mode = kernels.FLIGHTS_NONE
         if unilateral and flights is None:
             mode = kernels.FLIGHTS_FIND
         elif unilateral and flights is not None:
             mode = kernels.FLIGHTS_GIVEN
-            full = np.zeros((core.shape[0] * r, len(WHEELS)), dtype=np.bool_)
+            full = scratch.take("given", core.shape[0] * r, np.bool_)
+            full[:] = False
             lo, hi = max(0, start - pad), min(n, stop + pad)
             offset = pad - (start - lo)
             full[offset:offset + hi - lo] = flights[:, lo:hi].T
             airborne[:] = full[::r]
-        # Written only around flights: untouched pages of the two cost nothing.
-        pan, pan_rate = np.empty_like(core), np.empty_like(core)
+        # Written (and read) only around flights.
+        pan, pan_rate = scratch.take("pan", core.shape[0]), scratch.take("rate", core.shape[0])
         kernels.causal_chain(core, self._chain, command, mode, airborne, pan, pan_rate,
                              self._flight_gap)
         if mode == kernels.FLIGHTS_FIND:
@@ -582,9 +608,10 @@ class Inverter:
 
         n = prepared.values.shape[1]
         out = np.empty((len(DRIVE_CHANNELS), n))
+        scratch = _Scratch()
         sums = sum(self._map_blocks(
             lambda start, stop: self._inverse_block(prepared, flights, unilateral, out,
-                                                    start, stop), n))
+                                                    start, stop, scratch), n))
         # window * (drive - a - b t) with a, b such that the faded result has zero mean and
         # no linear trend (and, by the window, rests at both ends).
         m0, m1, m2 = kernels.window_moments(prepared.window)
@@ -618,12 +645,14 @@ class Inverter:
         prepared = self._prepared(accelerations)
         n = prepared.values.shape[1]
         out = np.empty((len(CONTROL_CHANNELS), n), dtype=bool)
+        scratch = _Scratch()
 
         def block_flights(start: int, stop: int) -> None:
-            pad, core = self._core(prepared, start, stop)
-            airborne = np.empty(core.shape, dtype=np.bool_)
-            kernels.causal_chain(core, self._chain, core, kernels.FLIGHTS_FIND,
-                                 airborne, np.empty_like(core), np.empty_like(core),
+            pad, core = self._core(prepared, start, stop, scratch)
+            rows = core.shape[0]
+            airborne = scratch.take("airborne", rows, np.bool_)
+            kernels.causal_chain(core, self._chain, core, kernels.FLIGHTS_FIND, airborne,
+                                 scratch.take("pan", rows), scratch.take("rate", rows),
                                  self._flight_gap)
             kernels.join_flights(airborne, self._flight_gap)
             mask = np.repeat(airborne, self.decimation, axis=0)
