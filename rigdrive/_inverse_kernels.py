@@ -296,7 +296,7 @@ def _record_pans(j: int, flying: BoolArray, countdown: npt.NDArray[np.int64], ga
 @_kernel
 def causal_chain(vertical: FloatArray, c: ChainCoefficients, command: FloatArray,
                  flights: int, flying: BoolArray, pan: FloatArray, pan_rate: FloatArray,
-                 gap: int) -> None:  # pragma: no cover - compiled
+                 gap: int) -> bool:  # pragma: no cover - compiled
     """Steps 1-4 over a block from rest: vertical accelerations ``(n, 4)`` -> command per
     wheel ``(n, 4)``.
 
@@ -304,7 +304,7 @@ def causal_chain(vertical: FloatArray, c: ChainCoefficients, command: FloatArray
     with ``FIND`` the kernel writes ``flying = force < c.flight_floor``; with ``GIVEN`` it
     reads ``flying``. Either way it records the pan and its rate where a flight path will
     need them (from the sample before each flight to ``gap + 1`` samples after it) and
-    nowhere else.
+    nowhere else. Returns whether any wheel flies anywhere in the block.
 
     The command's share of ``du/dt`` is a fourth-order central difference (second order and
     one-sided at the two samples of either end, as ``numpy.gradient``), written once the
@@ -321,6 +321,7 @@ def causal_chain(vertical: FloatArray, c: ChainCoefficients, command: FloatArray
     u1, u2, u3, u4 = zero, zero, zero, zero  # the last four forces
     first_forces = np.zeros((3, 4))
     previous = (zero, zero, zero, zero)  # q, qd, deflection, rate of the sample before
+    anywhere = False
     countdown = np.zeros(4, dtype=np.int64)
     gain = _scale(c.sample_rate, c.command_from_force_rate)
     central = _scale(1.0 / 12.0, gain)
@@ -360,8 +361,9 @@ def causal_chain(vertical: FloatArray, c: ChainCoefficients, command: FloatArray
                 flying[j, 1] = u[1] < floor[1]
                 flying[j, 2] = u[2] < floor[2]
                 flying[j, 3] = u[3] < floor[3]
-            if (countdown[0] | countdown[1] | countdown[2] | countdown[3]
-                    or flying[j, 0] | flying[j, 1] | flying[j, 2] | flying[j, 3]):
+            off = flying[j, 0] | flying[j, 1] | flying[j, 2] | flying[j, 3]
+            anywhere |= off
+            if countdown[0] | countdown[1] | countdown[2] | countdown[3] or off:
                 _record_pans(j, flying, countdown, gap, c.hub, (q, qd, deflection, rate),
                              previous, pan, pan_rate)
             previous = (q, qd, deflection, rate)
@@ -372,6 +374,7 @@ def causal_chain(vertical: FloatArray, c: ChainCoefficients, command: FloatArray
         _add_end_rate(command, m, first_forces, last_forces, gain)
     for m in range(max(n - 2, 2), n):
         _add_end_rate(command, m, first_forces, last_forces, gain)
+    return anywhere
 
 
 @_inline

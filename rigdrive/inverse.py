@@ -582,11 +582,11 @@ class Inverter:
             airborne[:] = full[::r]
         # Written (and read) only around flights.
         pan, pan_rate = scratch.take("pan", core.shape[0]), scratch.take("rate", core.shape[0])
-        kernels.causal_chain(core, self._chain, command, mode, airborne, pan, pan_rate,
-                             self._flight_gap)
-        if mode == kernels.FLIGHTS_FIND:
-            kernels.join_flights(airborne, self._flight_gap)
-        if unilateral and airborne.any():
+        flying = kernels.causal_chain(core, self._chain, command, mode, airborne, pan, pan_rate,
+                                      self._flight_gap)
+        if flying:
+            if mode == kernels.FLIGHTS_FIND:
+                kernels.join_flights(airborne, self._flight_gap)
             kernels.fly_pans(command, pan, pan_rate, airborne, self._command_weights,
                              1.0 / self._fs_core)
         first = pad + self._advance_whole
