@@ -743,8 +743,12 @@ class Inverter:
                 raise InputError(
                     f"channel {name!r} is in {unit!r}; the inversion needs {ACCELERATION_UNIT}"
                 )
-        # The history is validated already: its rows, without a second check.
-        return history.values[[history.index(name) for name in control_channels]]
+        # The history is validated already: its rows without a second check, and without a
+        # copy where they follow each other (the usual layout of a target).
+        rows = [history.index(name) for name in control_channels]
+        if rows == list(range(rows[0], rows[0] + len(rows))):
+            return history.values[rows[0]:rows[0] + len(rows)]
+        return history.values[rows]
 
 
 def invert(target: TimeHistory, model: RigModel,
