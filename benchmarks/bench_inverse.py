@@ -3,8 +3,12 @@
 Baseline in the same run: a frame-wise FFT inversion of the same signal, overlap-add through
 the inverted frequency response of the same model (frames of 16 s, batched numpy FFTs).
 
-Prints the median of three runs of each (after a warm-up), their ratio, and the peak traced
-memory of one run of each.
+Prints the median wall time of three runs of each (after a warm-up, which also loads the
+compiled kernels), the CPU time of the same runs (the machine may be shared: CPU time is what
+the work costs), their ratios, and the peak traced memory of one run of each. Then the limit
+checks on ten minutes of drive, against the same computation in numpy (the usage arrays,
+then argmax and count), and the cut-back step against the same passes with
+np.convolve for the smoothing.
 
 Run: ``.venv/bin/python benchmarks/bench_inverse.py [hours]``
 """
@@ -20,10 +24,19 @@ from collections.abc import Callable
 import numpy as np
 from scipy import signal
 
+from drivefiles import TimeHistory
 from rig_models import drive_frequency_response, load_model
-from rigdrive.inverse import Inverter
+from rigdrive.inverse import (
+    CONTROL_CHANNELS,
+    DRIVE_CHANNELS,
+    Inverter,
+    check_limits,
+    limit_usage,
+    step_within_limits,
+)
 
 RUNS = 3
+OVER = 0.02  # share of the samples over the margin in the limit checks
 
 
 def target_accelerations(fs: float, duration: float) -> np.ndarray:
@@ -65,19 +78,53 @@ class FrameFftInverse:
         return out[:, delay:delay + n]
 
 
-def timed(function: Callable[[], object]) -> tuple[float, float]:
-    """Median wall time of RUNS calls and the peak traced memory of one, in s and MiB."""
+def timed(function: Callable[[], object]) -> tuple[float, float, float]:
+    """Median wall and CPU time of RUNS calls and the peak traced memory of one, in s, s and
+    MiB."""
     function()
-    times = []
+    times, cpu = [], []
     for _ in range(RUNS):
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.process_time()
         function()
         times.append(time.perf_counter() - start)
+        cpu.append(time.process_time() - start_cpu)
     tracemalloc.start()
     function()
     peak = tracemalloc.get_traced_memory()[1] / 2**20
     tracemalloc.stop()
-    return statistics.median(times), peak
+    return statistics.median(times), statistics.median(cpu), peak
+
+
+def numpy_check_limits(drive: TimeHistory, model) -> list[tuple[str, str, int, int]]:
+    """The baseline for check_limits: the usage arrays, then each row's worst sample and
+    count over one, in numpy."""
+    found = []
+    for quantity, usage in limit_usage(drive, model).items():
+        over = usage > 1.0
+        for row in np.nonzero(over.any(axis=-1))[0]:
+            found.append((drive.names[row], quantity, int(np.argmax(usage[row])),
+                          int(over[row].sum())))
+    return found
+
+
+def numpy_step_within_limits(base: TimeHistory, step: np.ndarray, model, window: float = 0.5,
+                             passes: int = 12, margin: float = 0.97) -> TimeHistory:
+    """The baseline for step_within_limits: the same cut-back with the usage arrays and a
+    cosine bump by np.convolve, per pass."""
+    alpha = np.ones_like(step)
+    half = max(1, round(window * base.fs / 2))
+    bump = np.hanning(2 * half + 1)
+    drive = base.with_values(base.values + step)
+    for attempt in range(passes):
+        over = np.zeros(step.shape, dtype=bool)
+        for usage in limit_usage(drive, model).values():
+            over |= usage > margin
+        if not over.any():
+            break
+        cut = np.clip(np.vstack([np.convolve(row, bump, mode="same") for row in over]), 0, 1)
+        alpha *= 1.0 - (1.0 if attempt == passes - 1 else 0.5) * cut
+        drive = base.with_values(base.values + alpha * step)
+    return drive
 
 
 def main() -> None:
@@ -87,18 +134,45 @@ def main() -> None:
     accelerations = target_accelerations(fs, 3600.0 * hours)
     inverter = Inverter(model)
     baseline = FrameFftInverse(model, fs)
+    flights = inverter.flights(accelerations)
     print(f"inversion of {hours:g} h x 4 channels at {fs:g} Hz "
-          f"({accelerations.shape[1]} samples), median of {RUNS}")
-    ours, ours_memory = timed(lambda: inverter.inverse(accelerations))
-    linear, linear_memory = timed(lambda: inverter.inverse(accelerations, unilateral=False))
-    fft, fft_memory = timed(lambda: baseline(accelerations))
-    print(f"  rigdrive inverse (flight-aware)  : {ours:7.3f} s   peak {ours_memory:7.1f} MiB "
-          f"(input itself {accelerations.nbytes / 2**20:.0f} MiB)")
-    print(f"  rigdrive inverse (linear, paper) : {linear:7.3f} s   peak {linear_memory:7.1f} MiB")
-    print(f"  frame-wise FFT inverse (linear)  : {fft:7.3f} s   peak {fft_memory:7.1f} MiB")
-    print(f"  time ratio rigdrive linear / FFT : {linear / fft:7.2f}")
+          f"({accelerations.shape[1]} samples, wheels in flight "
+          f"{100 * flights.mean():.3f} % of the time), median of {RUNS}, "
+          f"{inverter.workers} workers")
+    ours, ours_cpu, ours_memory = timed(lambda: inverter.inverse(accelerations))
+    linear, linear_cpu, linear_memory = timed(
+        lambda: inverter.inverse(accelerations, unilateral=False))
+    fft, fft_cpu, fft_memory = timed(lambda: baseline(accelerations))
+    print(f"  rigdrive inverse (flight-aware)  : {ours:7.3f} s  CPU {ours_cpu:6.3f} s   "
+          f"peak {ours_memory:7.1f} MiB (input itself {accelerations.nbytes / 2**20:.0f} MiB)")
+    print(f"  rigdrive inverse (linear, paper) : {linear:7.3f} s  CPU {linear_cpu:6.3f} s   "
+          f"peak {linear_memory:7.1f} MiB")
+    print(f"  frame-wise FFT inverse (linear)  : {fft:7.3f} s  CPU {fft_cpu:6.3f} s   "
+          f"peak {fft_memory:7.1f} MiB")
+    print(f"  FFT / rigdrive, wall (CPU)       : linear {fft / linear:5.2f}x "
+          f"({fft_cpu / linear_cpu:.2f}x), flight-aware {fft / ours:5.2f}x "
+          f"({fft_cpu / ours_cpu:.2f}x)")
     print(f"  real-time factor (flight-aware)  : {3600.0 * hours / ours:7.0f}x")
 
+    n = min(int(600 * fs), accelerations.shape[1])
+    minutes = n / fs / 60
+    target = TimeHistory(accelerations[:, :n], fs, CONTROL_CHANNELS, ("m/s^2",) * 4)
+    drive = inverter.invert(target).drive
+    # Scaled so that a few per cent of the samples ask more acceleration than the margin.
+    scale = 0.97 / np.quantile(limit_usage(drive, model)["acceleration"], 1 - OVER)
+    big = drive.with_values(scale * drive.values)
+    ours_check = timed(lambda: check_limits(big, model))
+    numpy_check = timed(lambda: numpy_check_limits(big, model))
+    zero = TimeHistory(np.zeros((4, n)), fs, DRIVE_CHANNELS, ("m",) * 4)
+    ours_step = timed(lambda: step_within_limits(zero, big.values, model))
+    numpy_step = timed(lambda: numpy_step_within_limits(zero, big.values, model))
+    share = 100 * np.mean(limit_usage(big, model)["acceleration"] > 0.97)
+    print(f"limits of a {minutes:g} min drive "
+          f"({share:.1f} % of samples over the acceleration margin), median of {RUNS}")
+    print(f"  check_limits                     : {ours_check[0]:7.3f} s   in numpy "
+          f"{numpy_check[0]:7.3f} s   ({numpy_check[0] / ours_check[0]:.1f}x)")
+    print(f"  step_within_limits (all passes)  : {ours_step[0]:7.3f} s   in numpy "
+          f"{numpy_step[0]:7.3f} s   ({numpy_step[0] / ours_step[0]:.1f}x)")
 
 if __name__ == "__main__":
     main()
