@@ -16,14 +16,28 @@ REPEATS = 3
 
 def median_run(action: Callable[[], T], repeats: int = REPEATS) -> tuple[float, T]:
     """The median wall time (s) of ``repeats`` runs of ``action``, and the last run's result."""
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        result = action()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times), result
+    wall, _cpu, result = _runs(action, repeats)
+    return wall, result
 
 
 def median_seconds(action: Callable[[], object], repeats: int = REPEATS) -> float:
     """The median wall time (s) of ``repeats`` runs of ``action``."""
     return median_run(action, repeats)[0]
+
+
+def median_wall_and_cpu(action: Callable[[], object],
+                        repeats: int = REPEATS) -> tuple[float, float]:
+    """The median wall and CPU time (s) of ``repeats`` runs of ``action`` (CPU time is what
+    the work costs when the machine is shared)."""
+    wall, cpu, _result = _runs(action, repeats)
+    return wall, cpu
+
+
+def _runs(action: Callable[[], T], repeats: int) -> tuple[float, float, T]:
+    times, cpu_times = [], []
+    for _ in range(repeats):
+        start, start_cpu = time.perf_counter(), time.process_time()
+        result = action()
+        times.append(time.perf_counter() - start)
+        cpu_times.append(time.process_time() - start_cpu)
+    return statistics.median(times), statistics.median(cpu_times), result

@@ -15,13 +15,12 @@ Run: ``.venv/bin/python benchmarks/bench_inverse.py [hours]``
 
 from __future__ import annotations
 
-import statistics
 import sys
-import time
 import tracemalloc
 from collections.abc import Callable
 
 import numpy as np
+from _timing import REPEATS, median_wall_and_cpu
 from scipy import signal
 
 from drivefiles import TimeHistory
@@ -35,7 +34,6 @@ from rigdrive.inverse import (
     step_within_limits,
 )
 
-RUNS = 3
 OVER = 0.02  # share of the samples over the margin in the limit checks
 
 
@@ -79,20 +77,15 @@ class FrameFftInverse:
 
 
 def timed(function: Callable[[], object]) -> tuple[float, float, float]:
-    """Median wall and CPU time of RUNS calls and the peak traced memory of one, in s, s and
+    """Median wall and CPU time of REPEATS calls and the peak traced memory of one, in s, s and
     MiB."""
     function()
-    times, cpu = [], []
-    for _ in range(RUNS):
-        start, start_cpu = time.perf_counter(), time.process_time()
-        function()
-        times.append(time.perf_counter() - start)
-        cpu.append(time.process_time() - start_cpu)
+    wall, cpu = median_wall_and_cpu(function)
     tracemalloc.start()
     function()
     peak = tracemalloc.get_traced_memory()[1] / 2**20
     tracemalloc.stop()
-    return statistics.median(times), statistics.median(cpu), peak
+    return wall, cpu, peak
 
 
 def numpy_check_limits(drive: TimeHistory, model) -> list[tuple[str, str, int, int]]:
@@ -137,7 +130,7 @@ def main() -> None:
     flights = inverter.flights(accelerations)
     print(f"inversion of {hours:g} h x 4 channels at {fs:g} Hz "
           f"({accelerations.shape[1]} samples, wheels in flight "
-          f"{100 * flights.mean():.3f} % of the time), median of {RUNS}, "
+          f"{100 * flights.mean():.3f} % of the time), median of {REPEATS}, "
           f"{inverter.workers} workers")
     ours, ours_cpu, ours_memory = timed(lambda: inverter.inverse(accelerations))
     linear, linear_cpu, linear_memory = timed(
@@ -168,7 +161,7 @@ def main() -> None:
     numpy_step = timed(lambda: numpy_step_within_limits(zero, big.values, model))
     share = 100 * np.mean(limit_usage(big, model)["acceleration"] > 0.97)
     print(f"limits of a {minutes:g} min drive "
-          f"({share:.1f} % of samples over the acceleration margin), median of {RUNS}")
+          f"({share:.1f} % of samples over the acceleration margin), median of {REPEATS}")
     print(f"  check_limits                     : {ours_check[0]:7.3f} s   in numpy "
           f"{numpy_check[0]:7.3f} s   ({numpy_check[0] / ours_check[0]:.1f}x)")
     print(f"  step_within_limits (all passes)  : {ours_step[0]:7.3f} s   in numpy "

@@ -10,11 +10,11 @@ Run: ``.venv/bin/python benchmarks/bench_simulated_rig.py``
 from __future__ import annotations
 
 import resource
-import statistics
 import time
 import tracemalloc
 
 import numpy as np
+from _timing import REPEATS, median_wall_and_cpu
 from scipy import signal
 
 from drivefiles import TimeHistory
@@ -22,7 +22,6 @@ from rig_models import drive_frequency_response, load_model
 from rigdrive.rigs import DRIVE_CHANNELS, SimulatedRig
 
 DURATION = 600.0  # s
-RUNS = 3
 
 
 def random_drive(fs: float, duration: float, rms: float = 5e-3) -> TimeHistory:
@@ -44,17 +43,6 @@ def linear_prediction(drive: TimeHistory) -> np.ndarray:
     return np.fft.irfft(spectrum, n, axis=-1)
 
 
-def median_time(function: object, *args: object) -> tuple[float, float]:
-    """Median wall and CPU time of RUNS calls (CPU: what the work costs on a shared machine)."""
-    times, cpu = [], []
-    for _ in range(RUNS):
-        start, start_cpu = time.perf_counter(), time.process_time()
-        function(*args)  # type: ignore[operator]
-        times.append(time.perf_counter() - start)
-        cpu.append(time.process_time() - start_cpu)
-    return statistics.median(times), statistics.median(cpu)
-
-
 def main() -> None:
     model = load_model("mid_size_tractor")
     drive = random_drive(model.rig.sample_rate, DURATION)
@@ -68,15 +56,15 @@ def main() -> None:
     response = rig.play(drive)
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
-    simulated, simulated_cpu = median_time(rig.play, drive)
+    simulated, simulated_cpu = median_wall_and_cpu(lambda: rig.play(drive))
     max_rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # kB on Linux
-    baseline, _baseline_cpu = median_time(linear_prediction, drive)
+    baseline, _baseline_cpu = median_wall_and_cpu(lambda: linear_prediction(drive))
 
     samples = drive.n_samples
     print(f"simulated rig, {DURATION / 60:g} min at {drive.fs:g} Hz ({samples} samples, "
           f"{model.simulation.substeps} substeps)")
     print(f"  warm-up (compile or load cache): {warm_up:.2f} s")
-    print(f"  play, median of {RUNS}:            {simulated:.3f} s")
+    print(f"  play, median of {REPEATS}:            {simulated:.3f} s")
     print(f"  real-time factor:                {DURATION / simulated:.0f}x "
           f"(by CPU time {DURATION / simulated_cpu:.0f}x; goal 450x)")
     print(f"  per controller sample:           {1e9 * simulated / samples:.0f} ns")
