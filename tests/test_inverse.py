@@ -417,10 +417,16 @@ def test_a_unit_that_is_not_an_acceleration_is_refused() -> None:
         invert(accelerations(_small_target(), 1024.0, unit="m"), MODELS["mid_size_tractor"])
 
 
-@pytest.mark.parametrize("shape", [(3, 4096), (4096,), (5, 4096), (4, 4096, 1)])
+@pytest.mark.parametrize("shape", [(3, 4096), (4096,), (5, 4096), (4, 4096, 1), (4, 1), (4, 0)])
 def test_a_wrong_array_shape_is_refused(shape: tuple[int, ...]) -> None:
     with pytest.raises(InputError, match="shape"):
         Inverter(MODELS["mid_size_tractor"]).inverse(np.zeros(shape))
+
+
+@pytest.mark.parametrize("taper", [float("nan"), float("inf"), -1.0])
+def test_a_taper_that_is_not_a_finite_length_is_refused(taper: float) -> None:
+    with pytest.raises(InputError, match="taper must be a finite number"):
+        InversionSettings(BAND, taper=taper)
 
 
 @pytest.mark.parametrize("band", [(0.5, 600.0), (0.5, 400.0), (5.0, 1.0), (0.0, 50.0)])
