@@ -25,7 +25,7 @@ from drivefiles import TimeHistory
 from rig_models import RigModel, load_model, scale_parameters
 from rigdrive.errors import InputError
 from rigdrive.inverse import CONTROL_CHANNELS
-from rigdrive.iteration import IterationSettings, StepResult, measure_frf, run_iteration
+from rigdrive.iteration import IterationSettings, StepResult, run_iteration
 from rigdrive.rigs import SimulatedRig
 from rigdrive.session import IterationEntry, Session
 from rigdrive.tracks import track_drive
@@ -149,8 +149,6 @@ def _compare(model: RigModel, truth: RigModel, target: TimeHistory,
 
     label = {"frf": "classic FRF", "model": "paper"}[method]
     method_settings = replace(settings, method=method)
-    frf = measure_frf(SimulatedRig(truth, seed=RIG_SEED + 1), model, method_settings) \
-        if method == "frf" else None
     errors: list[float] = []
 
     def step(record: Any, _: StepResult) -> None:
@@ -158,7 +156,7 @@ def _compare(model: RigModel, truth: RigModel, target: TimeHistory,
         if on_step is not None:
             on_step(label, record.iteration, errors[-1])
 
-    run_iteration(model, target, SimulatedRig(truth, seed=RIG_SEED), method_settings, step, frf)
+    run_iteration(model, target, SimulatedRig(truth, seed=RIG_SEED), method_settings, step)
     return errors
 
 

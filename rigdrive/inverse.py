@@ -234,6 +234,80 @@ def step_within_limits(base: TimeHistory, step: FloatArray, model: RigModel, *,
     return LimitedStep(drive, float(np.mean(alpha < 0.999)), check_limits(drive, model))
 
 
+#: Corners (Hz) of the zero-phase high-passes that keep :func:`project_into_limits`'s
+#: corrections local: an excess of pan acceleration is taken out above the first, one of
+#: velocity above the second, so the drive's low-frequency content (what the body feels most)
+#: is left alone.
+PROJECTION_CORNERS = (6.0, 1.5)
+#: Each pass removes this multiple of the excess (a little more than all of it: the
+#: high-passes spread it, so one pass alone would leave a few per cent over).
+PROJECTION_OVERSHOOT = 1.3
+
+
+def project_into_limits(drive: TimeHistory, model: RigModel, *, margin: float = 0.95,
+                        passes: int = 10) -> TimeHistory:
+    """Take the drive's pan velocity and acceleration back inside ``margin`` of the limits by
+    removing the high-frequency part of their excess, only around where they exceed.
+
+    Where a step would take a drive past a limit, cutting the whole step back there also
+    drops the low-frequency correction the rig needs; the excess of acceleration is almost
+    always a short burst of high-frequency content (a linear inverse chasing the impacts of a
+    wheel landing, or noise), which this removes instead: the excess beyond the limit,
+    integrated to a pan displacement, high-passed (:data:`PROJECTION_CORNERS`), through the
+    inverse of the position loop, is subtracted from the drive. Stroke is left to
+    :func:`step_within_limits`, which the result still goes through.
+
+    Parameters
+    ----------
+    drive
+        Drive channels in m.
+    model
+        The rig: limits and the position loop that turns drives into pan motion.
+    margin
+        Share of the limits to stay within.
+    passes
+        At most this many corrections.
+
+    Returns
+    -------
+    TimeHistory
+        The drive, unchanged where it is inside the limits.
+    """
+    fs = drive.fs
+    actuator = model.rig.actuator
+    rate_term = accel_term = 0.0
+    if actuator is not None:
+        wn = 2 * np.pi * actuator.natural_frequency
+        rate_term, accel_term = 2 * actuator.damping_ratio / wn, 1 / wn**2
+    acc_corner, vel_corner = PROJECTION_CORNERS
+    acc_pass = signal.butter(2, acc_corner, btype="highpass", fs=fs, output="sos")
+    vel_pass = signal.butter(2, vel_corner, btype="highpass", fs=fs, output="sos")
+    values = np.array(drive.values, dtype=np.float64)
+    rig = model.rig
+    for _ in range(passes):
+        pan = predicted_pan(drive.with_values(values), model)
+        velocity = np.gradient(pan, 1.0 / fs, axis=-1)
+        acceleration = np.gradient(velocity, 1.0 / fs, axis=-1)
+        excess_a = np.sign(acceleration) * np.maximum(
+            np.abs(acceleration) - margin * rig.max_acceleration, 0.0)
+        excess_v = np.sign(velocity) * np.maximum(
+            np.abs(velocity) - margin * rig.max_velocity, 0.0)
+        if not excess_a.any() and not excess_v.any():
+            break
+        correction = np.zeros_like(values)
+        if excess_a.any():
+            rate = signal.sosfiltfilt(acc_pass, np.cumsum(excess_a, axis=-1) / fs, axis=-1)
+            correction -= signal.sosfiltfilt(acc_pass, np.cumsum(rate, axis=-1) / fs, axis=-1)
+        if excess_v.any():
+            correction -= signal.sosfiltfilt(vel_pass, np.cumsum(excess_v, axis=-1) / fs,
+                                             axis=-1)
+        correction_rate = np.gradient(correction, 1.0 / fs, axis=-1)
+        values += PROJECTION_OVERSHOOT * (
+            correction + rate_term * correction_rate
+            + accel_term * np.gradient(correction_rate, 1.0 / fs, axis=-1))
+    return drive.with_values(values)
+
+
 def cosine_taper(n_samples: int, fs: float, duration: float) -> FloatArray:
     """A window that rises from 0 to 1 over ``duration`` seconds and falls back at the end."""
     window = np.ones(n_samples)

@@ -1,29 +1,24 @@
 """Drive iteration: correct the drive from the rig's response until the rig reproduces the
 target (DESIGN.md "Iteration").
 
-``d0 = s Inv(target)`` (``s`` = ``first_drive_scale``, one half by default: the first run on
-an uncalibrated model is gentle); after each rig run ``d(k+1) = d(base) + step`` from the
-error ``e = target - r(base)`` by a learning operator:
+After each rig run the loop's policy (:class:`IterationPolicy`) decides: stop (accepted, the
+iteration limit, no progress, limits that leave no step) or take the next step
+``d(k+1) = d(base) + step`` from the error ``e = target - r(base)`` of a base run (the current
+one, or the best one at a lower gain when the error grew), with the learning operator of the
+settings' method (:mod:`rigdrive.learning`: ``"adaptive"``, rigdrive's default; ``"frf"``, the
+classic method; ``"model"``, the paper's). Every drive goes through the same guard,
+whatever the method: :func:`~rigdrive.inverse.project_into_limits` takes bursts of pan
+velocity and acceleration beyond the limits out of the high frequencies where they sit, and
+:func:`~rigdrive.inverse.step_within_limits` cuts back what is left, so no drive ever leaves
+the rig's stroke, velocity or acceleration.
 
-- ``"calibrated"`` (rigdrive's default): the model's physical parameters are calibrated on
-  every drive/response pair so far (:mod:`rigdrive.calibration`), and the step is the secant
-  ``Inv(r + beta e) - Inv(r)`` of the calibrated model's flight-aware inverse, with a gain by
-  frequency: full where the calibrated model explains the rig, lower where it does not:
-  ``beta(f) = 1 / (1 + delta(f)^2)``, ``delta`` the relative output error the calibrated
-  model leaves at ``f`` (the gain that minimises the expected error when the model's relative
-  error there is ``delta``);
-- ``"model"``: the paper's operator, ``beta Inv(e)`` with the model file's linear inverse;
-- ``"frf"``: the classic method, the inverse of a frequency response measured on the rig with
-  pink noise before the first run.
-
-The loop keeps the best drive, steps back from it with half the gain when an error grows,
-cuts a step back locally where it would leave the rig's limits, and stops with a verdict:
-converged, no further progress, the iteration limit, or limits that leave no step.
+A method may ask for an identification run before its first drive (``frf``); it is a rig run
+like the others (:attr:`DriveIteration.rig_runs` counts it) but is not judged against the
+target.
 """
 
 from __future__ import annotations
 
-import abc
 import logging
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -34,7 +29,6 @@ import numpy.typing as npt
 
 from drivefiles import TimeHistory
 from rig_models import RigModel
-from rigdrive.calibration import CalibrationResult, PairSpectra, calibrate
 from rigdrive.errors import DriveLimitError, InputError
 from rigdrive.guards import check_first_drive
 from rigdrive.inverse import (
@@ -42,17 +36,18 @@ from rigdrive.inverse import (
     DRIVE_CHANNELS,
     InversionSettings,
     Inverter,
-    cosine_taper,
+    project_into_limits,
     step_within_limits,
 )
+from rigdrive.learning import DEFAULT_GAIN, METHODS, LearningOperator, make_operator
 from rigdrive.metrics import ChannelMetrics, compare
 from rigdrive.rigs import RigBackend
 
 FloatArray = npt.NDArray[np.float64]
 logger = logging.getLogger(__name__)
 
-METHODS: tuple[str, ...] = ("calibrated", "model", "frf")
-DEFAULT_GAIN: dict[str, float] = {"calibrated": 1.0, "model": 0.7, "frf": 0.7}
+#: Methods of earlier releases, and the method a session of theirs continues with.
+RETIRED_METHODS: dict[str, str] = {"calibrated": "adaptive"}
 
 
 @dataclass(frozen=True)
@@ -62,11 +57,12 @@ class IterationSettings:
     Parameters
     ----------
     method
-        Learning operator: ``"calibrated"``, ``"model"`` or ``"frf"`` (see the module).
+        Learning operator: ``"adaptive"``, ``"frf"`` or ``"model"`` (:mod:`rigdrive.learning`).
     gain
         Gain ``beta`` (0 < beta <= 1); ``None`` takes the method's default.
     max_iterations
-        Rig runs at most (iterations 0 .. max_iterations - 1).
+        Rig runs at most (iterations 0 .. max_iterations - 1; an identification run comes on
+        top).
     rms_tolerance
         Acceptance: relative RMS error of every control channel at most this.
     damage_band
@@ -76,12 +72,11 @@ class IterationSettings:
     band, taper
         Control band (Hz) and fades (s), as :class:`~rigdrive.inverse.InversionSettings`.
     first_drive_scale
-        The first drive is the model's inverse times this: the first run on a rig the model
-        has not seen yet is played gently, and its response, nearer the linear range (less
-        lift-off), is what the first calibration learns from.
+        Share of the model file's inverse in the adaptive method's first run (beside its
+        identification noise): the first run on a rig the model has not seen is gentle.
     """
 
-    method: str = "calibrated"
+    method: str = "adaptive"
     gain: float | None = None
     max_iterations: int = 10
     rms_tolerance: float = 0.05
@@ -89,7 +84,7 @@ class IterationSettings:
     basquin_slope: float = 5.0
     band: tuple[float, float] = (0.5, 50.0)
     taper: float = 1.0
-    first_drive_scale: float = 0.5
+    first_drive_scale: float = 0.25
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -103,9 +98,9 @@ class IterationSettings:
         low, high = self.damage_band
         if not 0 < low < 1 < high:
             raise InputError(f"damage_band must satisfy 0 < low < 1 < high, got {self.damage_band}")
-        if not 0 < self.first_drive_scale <= 1:
+        if not 0 <= self.first_drive_scale <= 1:
             raise InputError(
-                f"first_drive_scale must satisfy 0 < scale <= 1, got {self.first_drive_scale}")
+                f"first_drive_scale must satisfy 0 <= scale <= 1, got {self.first_drive_scale}")
         if not 1 <= self.basquin_slope <= 30:  # also refuses nan; 3-15 is what metals have
             raise InputError(
                 f"basquin_slope must lie in [1, 30] (Basquin exponent), got {self.basquin_slope}")
@@ -132,253 +127,24 @@ class IterationSettings:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> IterationSettings:
-        """Inverse of :meth:`as_dict`."""
+        """Inverse of :meth:`as_dict`; a retired method continues as its successor
+        (:data:`RETIRED_METHODS`).
+
+        Parameters
+        ----------
+        data
+            What :meth:`as_dict` gave.
+        """
+        method = RETIRED_METHODS.get(data["method"], data["method"])
         return cls(
-            method=data["method"], gain=data["gain"], max_iterations=data["max_iterations"],
+            method=method, gain=data["gain"], max_iterations=data["max_iterations"],
             rms_tolerance=data["rms_tolerance"], damage_band=tuple(data["damage_band"]),
             basquin_slope=data["basquin_slope"], band=tuple(data["band"]), taper=data["taper"],
             first_drive_scale=data["first_drive_scale"],
         )
 
 
-# -- learning operators ---------------------------------------------------------------------
-
-class LearningOperator(abc.ABC):
-    """What turns control-channel accelerations (4, n) into drives (4, n)."""
-
-    @abc.abstractmethod
-    def first_drive(self, target: FloatArray) -> FloatArray:
-        """The drive before any rig run."""
-
-    @abc.abstractmethod
-    def learn(self, pairs: Sequence[tuple[FloatArray, FloatArray]]) -> None:
-        """Take note of every (drive, response) pair of control channels measured so far."""
-
-    @abc.abstractmethod
-    def increment(self, error: FloatArray, response: FloatArray, gain: float) -> FloatArray:
-        """Drive increment for ``error`` measured with ``response``, at ``gain``."""
-
-    def describe(self) -> dict[str, Any]:
-        """What the operator learnt, JSON-ready (stored per iteration)."""
-        return {}
-
-    def resume(self, state: dict[str, Any]) -> None:  # noqa: B027 (optional hook)
-        """Take up a state :meth:`describe` gave (a resumed session); nothing by default."""
-
-
-class ModelInverse(LearningOperator):
-    """The paper's operator: the model file's linear inverse, whatever the rig does."""
-
-    def __init__(self, model: RigModel, settings: InversionSettings) -> None:
-        self._inverter = Inverter(model, settings)
-
-    def first_drive(self, target: FloatArray) -> FloatArray:
-        return self._inverter.inverse(target, unilateral=False)
-
-    def learn(self, pairs: Sequence[tuple[FloatArray, FloatArray]]) -> None:
-        """Nothing to learn: the model is fixed."""
-
-    def increment(self, error: FloatArray, response: FloatArray, gain: float) -> FloatArray:
-        return gain * self._inverter.inverse(error, unilateral=False)
-
-
-class CalibratedInverse(LearningOperator):
-    """rigdrive's operator: calibrated model inverse with a frequency-dependent gain.
-
-    Parameters
-    ----------
-    model
-        The model file's model (prior of the calibration).
-    settings
-        Band and tapers.
-    confidence_scale
-        Relative output error at which the gain falls to one half (1: the minimum expected
-        error gain ``1 / (1 + delta^2)``).
-    """
-
-    def __init__(self, model: RigModel, settings: InversionSettings,
-                 confidence_scale: float = 1.0) -> None:
-        self._model = model
-        self._settings = settings
-        self._confidence_scale = confidence_scale
-        self._inverter = Inverter(model, settings)
-        self.calibration: CalibrationResult | None = None
-        self._spectra: list[tuple[float, PairSpectra]] = []  # (fingerprint, spectra) per pair
-        self._start: dict[str, float] | None = None
-
-    def learn(self, pairs: Sequence[tuple[FloatArray, FloatArray]]) -> None:
-        """Calibrate on every pair so far (spectra of pairs seen before are kept)."""
-        fs, band = self._inverter.fs, self._settings.band
-        for i, (drive, response) in enumerate(pairs):
-            fingerprint = float(np.sum(np.abs(drive))) + float(np.sum(np.abs(response)))
-            if i < len(self._spectra) and self._spectra[i][0] == fingerprint:
-                continue
-            del self._spectra[i:]
-            self._spectra.append((fingerprint, PairSpectra.from_pair(drive, response, fs, band)))
-        pooled = self._spectra[0][1]
-        for _, spectra in self._spectra[1:]:
-            pooled = pooled + spectra
-        start = self.calibration.parameters if self.calibration is not None else self._start
-        self.calibration = calibrate(self._model, pooled, start=start)
-        self._inverter = Inverter(self.calibration.model, self._settings)
-
-    def gain_curve(self) -> tuple[FloatArray, FloatArray]:
-        """``(frequencies, beta(f))`` of the last calibration, smoothed over about 1 Hz."""
-        if self.calibration is None:
-            raise InputError("no calibration yet: learn from a drive/response pair first")
-        f = self.calibration.frequencies
-        delta = self.calibration.relative_error
-        width = max(1, round(1.0 / max(f[1] - f[0], 1e-9)))
-        smooth = np.convolve(delta, np.ones(width) / width, mode="same")
-        return f, 1.0 / (1.0 + (smooth / self._confidence_scale) ** 2)
-
-    def first_drive(self, target: FloatArray) -> FloatArray:
-        return self._inverter.inverse(target)
-
-    def increment(self, error: FloatArray, response: FloatArray, gain: float) -> FloatArray:
-        """The secant ``Inv(r + gain beta(f) e) - Inv(r)`` of the flight-aware inverse.
-
-        Both terms give the pans their flight paths where the target (``r + e``) has its
-        wheels in flight, so the step is continuous in the gain: linear parts give
-        ``gain Inv(beta e)``, and in flight the path moves with its take-off and landing
-        instead of winding up a correction the rig cannot follow.
-        """
-        flights = self._inverter.flights(response + error)
-        if self.calibration is not None:
-            error = _shape_spectrum(error, self._inverter.fs, *self.gain_curve())
-        return (self._inverter.inverse(response + gain * error, flights=flights)
-                - self._inverter.inverse(response, flights=flights))
-
-    def describe(self) -> dict[str, Any]:
-        if self.calibration is None:
-            return {}
-        _f, gain = self.gain_curve()
-        return {
-            "calibration_parameters": dict(self.calibration.parameters),
-            "calibration_factors": self.calibration.factors(),
-            "unexplained_before": self.calibration.unexplained_before,
-            "unexplained_after": self.calibration.unexplained_after,
-            "gain_min": float(gain.min()),
-            "gain_median": float(np.median(gain)),
-        }
-
-    def resume(self, state: dict[str, Any]) -> None:
-        """Start the next calibration where the stored one ended, as the run would have."""
-        parameters = state.get("calibration_parameters")
-        if parameters is not None:
-            self._start = {str(k): float(v) for k, v in parameters.items()}
-
-
-class FrfInverse(LearningOperator):
-    """The classic operator: the inverse of a measured frequency response matrix.
-
-    Parameters
-    ----------
-    frequencies
-        Frequencies (Hz) of ``response``.
-    response
-        Measured drive-to-acceleration frequency response, (n_f, 4, 4).
-    settings
-        Band and tapers.
-    fs
-        Sample rate.
-    regularisation
-        Tikhonov term relative to the largest singular value squared at each frequency.
-    """
-
-    def __init__(self, frequencies: FloatArray, response: npt.NDArray[np.complex128],
-                 settings: InversionSettings, fs: float, regularisation: float = 1e-3) -> None:
-        self.frequencies = np.asarray(frequencies, dtype=np.float64)
-        self.response = np.asarray(response, dtype=np.complex128)
-        self._settings = settings
-        self._fs = fs
-        h = self.response
-        h_h = np.conj(np.transpose(h, (0, 2, 1)))
-        normal = h_h @ h
-        load = regularisation * np.linalg.norm(h, ord=2, axis=(1, 2)) ** 2
-        self._inverse = np.linalg.solve(normal + load[:, None, None] * np.eye(4), h_h)
-
-    def learn(self, pairs: Sequence[tuple[FloatArray, FloatArray]]) -> None:
-        """Nothing to learn: the measured FRF stays (re-estimating it from the iteration's
-        pairs stalls; see DESIGN.md)."""
-
-    def first_drive(self, target: FloatArray) -> FloatArray:
-        return self._apply_inverse(target)
-
-    def increment(self, error: FloatArray, response: FloatArray, gain: float) -> FloatArray:
-        return gain * self._apply_inverse(error)
-
-    def _apply_inverse(self, accelerations: FloatArray) -> FloatArray:
-        n = accelerations.shape[1]
-        window = cosine_taper(n, self._fs, self._settings.taper)
-        n_fft = int(2 ** np.ceil(np.log2(2 * n)))
-        spectrum = np.fft.rfft(accelerations * window, n_fft, axis=-1)
-        f = np.asarray(np.fft.rfftfreq(n_fft, 1.0 / self._fs), dtype=np.float64)
-        inverse = np.stack([
-            np.stack([_interpolate_complex(f, self.frequencies, self._inverse[:, i, j])
-                      for j in range(4)]) for i in range(4)
-        ])  # (4, 4, n_f)
-        low, high = self._settings.band
-        inverse[..., (f < low) | (f > high)] = 0.0
-        drive = np.fft.irfft(np.einsum("ijf,jf->if", inverse, spectrum), n_fft, axis=-1)[:, :n]
-        return drive * window
-
-    def describe(self) -> dict[str, Any]:
-        return {"frf_frequencies": int(self.frequencies.size)}
-
-
-def _interpolate_complex(x: FloatArray, xp: FloatArray, fp: npt.NDArray[np.complex128]
-                         ) -> npt.NDArray[np.complex128]:
-    return np.interp(x, xp, fp.real) + 1j * np.interp(x, xp, fp.imag)
-
-
-def _shape_spectrum(values: FloatArray, fs: float, frequencies: FloatArray,
-                    gain: FloatArray) -> FloatArray:
-    """Multiply each row's spectrum by a real, zero-phase gain curve (whole-signal FFT)."""
-    n = values.shape[1]
-    n_fft = int(2 ** np.ceil(np.log2(n)))
-    spectrum = np.fft.rfft(values, n_fft, axis=-1)
-    f = np.fft.rfftfreq(n_fft, 1.0 / fs)
-    spectrum *= np.interp(f, frequencies, gain)
-    return np.fft.irfft(spectrum, n_fft, axis=-1)[:, :n]
-
-
-def pink_noise_drive(n_samples: int, fs: float, rms: float, band: tuple[float, float],
-                     seed: int = 0) -> FloatArray:
-    """Four independent pink (1/f) noise drives, band-limited, tapered, of a given rms (m)."""
-    rng = np.random.default_rng(seed)
-    n_fft = int(2 ** np.ceil(np.log2(n_samples)))
-    f = np.fft.rfftfreq(n_fft, 1.0 / fs)
-    shape = np.zeros_like(f)
-    inside = (f >= band[0]) & (f <= band[1])
-    shape[inside] = 1.0 / np.sqrt(f[inside])
-    spectrum = (rng.standard_normal((4, f.size)) + 1j * rng.standard_normal((4, f.size))) * shape
-    noise = np.fft.irfft(spectrum, n_fft, axis=-1)[:, :n_samples]
-    noise *= cosine_taper(n_samples, fs, 1.0)
-    scaled: FloatArray = noise * (rms / noise.std(axis=-1, keepdims=True))
-    return scaled
-
-
-def measure_frf(rig: RigBackend, model: RigModel, settings: IterationSettings, *,
-                duration: float = 120.0, rms: float = 0.004, seed: int = 0
-                ) -> tuple[FloatArray, npt.NDArray[np.complex128]]:
-    """Measure the rig's drive-to-acceleration FRF with pink noise (H1 estimate, Welch).
-
-    Returns
-    -------
-    frequencies, response
-        (n_f,) inside the band and (n_f, 4, 4).
-    """
-    fs = model.rig.sample_rate
-    drive = pink_noise_drive(int(duration * fs), fs, rms, settings.band, seed)
-    history = TimeHistory(drive, fs, DRIVE_CHANNELS, ("m",) * 4, {"kind": "frf excitation"})
-    response = rig.play(history).select(CONTROL_CHANNELS).values
-    spectra = PairSpectra.from_pair(drive, response, fs, settings.band)
-    h1 = spectra.cross @ np.linalg.inv(spectra.drive)
-    return spectra.frequencies, h1
-
-
-# -- the loop -------------------------------------------------------------------------------
+# -- records --------------------------------------------------------------------------------
 
 @dataclass(frozen=True)
 class IterationRecord:
@@ -398,6 +164,14 @@ class IterationRecord:
 
 
 @dataclass(frozen=True)
+class IdentificationRun:
+    """The identification run a method asked for: its drive, and its response once played."""
+
+    drive: TimeHistory
+    response: TimeHistory | None = None
+
+
+@dataclass(frozen=True)
 class StepResult:
     """What the loop decided after a response."""
 
@@ -412,20 +186,119 @@ class StepResult:
     best_iteration: int
     operator: dict[str, Any]
 
-    def as_dict(self) -> dict[str, Any]:
-        """The JSON object ``session step --json`` prints (without ``next_drive``'s path)."""
-        return {
-            "iteration": self.iteration, "converged": self.converged, "stopped": self.stopped,
-            "verdict": self.verdict, "best_iteration": self.best_iteration,
-            "channels": {n: m.as_dict() for n, m in self.metrics.items()},
-        }
 
+# -- the policy -----------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Decision:
+    """The policy's word after a run: stop with a verdict, or step from ``base`` at
+    ``gain_scale`` of the method's gain."""
+
+    stop: bool
+    converged: bool = False
+    verdict: str = ""
+    base: int | None = None
+    gain_scale: float = 1.0
+
+
+@dataclass(frozen=True)
+class IterationPolicy:
+    """When the loop stops and where it steps from.
+
+    Rules, in order:
+
+    1. *acceptance*: every control channel's RMS error at most ``rms_tolerance`` and its damage
+       ratio inside ``damage_band`` -> converged;
+    2. *iteration limit*: ``max_iterations`` runs made -> stop;
+    3. *step back*: an error above the best run's by more than :attr:`growth_tolerance` ->
+       step from the best run at :attr:`step_back_factor` of the gain scale the current
+       drive was made with;
+    4. *gain floor*: a gain scale below :attr:`gain_floor` -> no further progress, stop;
+    5. *stall*: the best error not better by :attr:`stall_improvement` (relative) than the
+       best before the last :attr:`stall_window` runs -> no further progress, stop;
+    6. otherwise step from the current run at its gain scale.
+
+    Parameters
+    ----------
+    growth_tolerance, step_back_factor, gain_floor, stall_window, stall_improvement
+        As the rules say.
+    """
+
+    growth_tolerance: float = 0.02
+    step_back_factor: float = 0.5
+    gain_floor: float = 0.1
+    stall_window: int = 3
+    stall_improvement: float = 0.01
+
+    @staticmethod
+    def accepted(metrics: dict[str, ChannelMetrics], settings: IterationSettings) -> bool:
+        """Rule 1 for one run's metrics.
+
+        Parameters
+        ----------
+        metrics
+            Per control channel.
+        settings
+            Tolerance and damage band.
+        """
+        low, high = settings.damage_band
+        return all(metrics[c].rms_error <= settings.rms_tolerance
+                   and low <= metrics[c].damage_ratio <= high for c in CONTROL_CHANNELS)
+
+    def decide(self, records: Sequence[IterationRecord],
+               settings: IterationSettings) -> Decision:
+        """Apply the rules to the measured runs (the last one just measured).
+
+        Parameters
+        ----------
+        records
+            Every run so far, each with its metrics.
+        settings
+            Acceptance and the iteration limit.
+        """
+        current = records[-1]
+        best = min(records, key=lambda r: r.max_rms_error)
+        k = current.iteration
+        summary = (f"max RMS error {current.max_rms_error:.2%}, damage ratios "
+                   f"{_damage_span(current.metrics)}")
+        if self.accepted(current.metrics, settings):
+            return Decision(True, True, f"converged at iteration {k}: {summary}")
+        if k + 1 >= settings.max_iterations:
+            return Decision(True, verdict=(
+                f"iteration limit ({settings.max_iterations} runs) reached; best is iteration "
+                f"{best.iteration} with max RMS error {best.max_rms_error:.2%}"))
+        if (current is not best
+                and current.max_rms_error > best.max_rms_error * (1 + self.growth_tolerance)):
+            base, scale = best, current.gain_scale * self.step_back_factor
+            logger.info("error grew at iteration %d: stepping back to %d with gain scale %.3g",
+                        k, best.iteration, scale)
+        else:
+            base, scale = current, current.gain_scale
+        if scale < self.gain_floor:
+            return Decision(True, verdict=(
+                f"no further progress: the error grows even at {scale:.2g} of the gain; best "
+                f"is iteration {best.iteration} with {best.max_rms_error:.2%}"))
+        if len(records) > self.stall_window:
+            earlier = min(r.max_rms_error for r in records[: -self.stall_window])
+            if best.max_rms_error > (1 - self.stall_improvement) * earlier:
+                return Decision(True, verdict=(
+                    f"no further progress over {self.stall_window} iterations; best is "
+                    f"iteration {best.iteration} with {best.max_rms_error:.2%}"))
+        return Decision(False, verdict=summary, base=base.iteration, gain_scale=scale)
+
+
+def _damage_span(metrics: dict[str, ChannelMetrics]) -> str:
+    ratios = [metrics[c].damage_ratio for c in CONTROL_CHANNELS]
+    return f"{min(ratios):.3f}-{max(ratios):.3f}"
+
+
+# -- the loop -------------------------------------------------------------------------------
 
 class DriveIteration:
     """The iteration's state: target, operator and every rig run so far.
 
-    It is rebuilt exactly from the stored runs (:meth:`restore`), so a session can be killed
-    and resumed at any point.
+    It is rebuilt exactly from the stored runs and the operator's state (:meth:`restore`), so
+    a session can be killed and resumed at any point.
 
     Parameters
     ----------
@@ -435,48 +308,97 @@ class DriveIteration:
         Target at the rig's rate with the four ``acc_z_*`` channels (others are monitored).
     settings
         Iteration settings.
-    frf
-        ``(frequencies, response)`` measured on the rig: required for ``method="frf"``.
+    policy
+        When to stop and where to step from.
     """
 
-    stall_window = 3  # iterations without a 1 % relative improvement of the best: no progress
-
     def __init__(self, model: RigModel, target: TimeHistory, settings: IterationSettings,
-                 frf: tuple[FloatArray, npt.NDArray[np.complex128]] | None = None) -> None:
+                 policy: IterationPolicy | None = None) -> None:
         self.model = model
         self.settings = settings
+        self.policy = policy or IterationPolicy()
         self._inverter = Inverter(model, settings.inversion)
         self._target_control = self._inverter.control_values(target)
         self.target = target
         self.records: list[IterationRecord] = []
-        self.operator = self._make_operator(frf)
+        self.identification: IdentificationRun | None = None
+        self.operator: LearningOperator = make_operator(
+            settings.method, model, settings.inversion, settings.first_drive_scale,
+            target.n_samples)
 
-    def _make_operator(self, frf: tuple[FloatArray, npt.NDArray[np.complex128]] | None
-                       ) -> LearningOperator:
-        inversion = self.settings.inversion
-        if self.settings.method == "model":
-            return ModelInverse(self.model, inversion)
-        if self.settings.method == "calibrated":
-            return CalibratedInverse(self.model, inversion)
-        if frf is None:
-            raise InputError("method 'frf' needs a measured frequency response (measure_frf)")
-        return FrfInverse(frf[0], frf[1], inversion, self._inverter.fs)
+    @property
+    def fs(self) -> float:
+        """The rig's rate (Hz)."""
+        return self._inverter.fs
 
-    # -- drives ---------------------------------------------------------------------------
+    @property
+    def rig_runs(self) -> int:
+        """Rig runs measured so far, an identification run included."""
+        identified = self.identification is not None and self.identification.response is not None
+        return int(identified) + sum(r.response is not None for r in self.records)
 
-    def first_drive(self, drive: TimeHistory | None = None) -> tuple[TimeHistory, str]:
-        """``d0 = Inv(target)``, or ``drive`` where one is given (a retargeted drive),
-        recorded as iteration 0, and a note on what was done.
+    # -- identification -------------------------------------------------------------------
 
-        Where the first drive would leave the rig's limits it is cut back locally
-        (:func:`~rigdrive.inverse.step_within_limits`; the note says how much of it). A
-        given drive is taken as it is (no scale, no cut-back), once
-        :func:`~rigdrive.guards.check_first_drive` accepts it.
+    @property
+    def needs_identification(self) -> bool:
+        """The method wants an identification run that has not been measured yet."""
+        return (self.operator.identification_seconds > 0
+                and (self.identification is None or self.identification.response is None))
+
+    def identification_drive(self) -> TimeHistory:
+        """The identification run's drive (made once), inside the rig's limits.
 
         Raises
         ------
         InputError
-            If ``drive`` does not cover the target (channels, rate, length).
+            If the method wants none.
+        DriveLimitError
+            If it cannot be kept inside the limits.
+        """
+        if self.identification is None:
+            values = self.operator.identification_drive()
+            drive = self._guarded(np.zeros_like(values), values, -1, "the identification drive")
+            self.identification = IdentificationRun(drive)
+        return self.identification.drive
+
+    def record_identification(self, response: TimeHistory) -> None:
+        """Take the identification run's response; the first drive can be made next.
+
+        Raises
+        ------
+        InputError
+            If no identification run is awaiting its response, or the response does not
+            cover its drive.
+        """
+        if self.identification is None or self.identification.response is not None:
+            raise InputError("no identification run is awaiting its response")
+        drive = self.identification.drive
+        if response.n_samples != drive.n_samples:
+            raise InputError(f"the identification response has {response.n_samples} samples, "
+                             f"its drive {drive.n_samples}")
+        self.operator.identify(drive.values, self._inverter.control_values(response))
+        self.identification = IdentificationRun(drive, response)
+
+    # -- drives ---------------------------------------------------------------------------
+
+    def first_drive(self, drive: TimeHistory | None = None) -> tuple[TimeHistory, str]:
+        """The operator's first drive, or ``drive`` where one is given (a retargeted drive),
+        recorded as iteration 0, and a note on what was done.
+
+        The operator's drive goes through the loop's limit guard (the note says how much of
+        it was cut back); a given drive is taken as it is, once
+        :func:`~rigdrive.guards.check_first_drive` accepts it.
+
+        Parameters
+        ----------
+        drive
+            A drive to start from instead.
+
+        Raises
+        ------
+        InputError
+            If ``drive`` does not cover the target (channels, rate, length), the first drive
+            exists already, or an identification run is still to be measured.
         DriveLimitError
             If it cannot be brought inside the limits (``drive``: if it leaves them).
         """
@@ -486,28 +408,66 @@ class DriveIteration:
             given = check_first_drive(drive, self.target, self.model)
             self.records.append(IterationRecord(0, given, 1.0, None))
             return given, f"first drive given: {given.meta.get('source') or 'by the caller'}"
+        if self.needs_identification:
+            raise InputError("the identification run comes first: play "
+                             "identification_drive() and record_identification()")
         values = self.operator.first_drive(self._target_control)
-        values *= self.settings.first_drive_scale
-        zero = self._drive_history(np.zeros_like(values), 0)
-        limited = step_within_limits(zero, values, self.model)
+        guarded = self._guarded(np.zeros_like(values), values, 0, "the first drive")
+        self.records.append(IterationRecord(0, guarded, 1.0, None))
+        note = guarded.meta.get("note", "first drive inside the rig's limits")
+        return guarded, str(note)
+
+    def _guarded(self, base: FloatArray, step: FloatArray, iteration: int,
+                 what: str) -> TimeHistory:
+        """``base + step`` through the limit guard (see the module).
+
+        Raises
+        ------
+        DriveLimitError
+            If it cannot be kept inside the limits.
+        """
+        base_drive = self._drive_history(base, iteration)
+        proposal = project_into_limits(base_drive.with_values(base + step), self.model)
+        limited = step_within_limits(base_drive, proposal.values - base, self.model)
         if limited.violations:
-            raise DriveLimitError("the first drive cannot be brought inside the rig's limits: "
+            raise DriveLimitError(f"{what} cannot be kept inside the rig's limits: "
                                   + "; ".join(map(str, limited.violations)))
-        drive = limited.drive
-        note = "first drive inside the rig's limits"
+        meta = dict(limited.drive.meta)
         if limited.reduced_fraction > 0:
-            note = (f"first drive cut back over {limited.reduced_fraction:.1%} of its samples "
-                    "to stay inside the rig's limits (the iteration works its way up)")
-            logger.warning(note)
-        self.records.append(IterationRecord(0, drive, 1.0, None))
-        return drive, note
+            meta["note"] = (f"{what} cut back over {limited.reduced_fraction:.1%} of its samples "
+                            "to stay inside the rig's limits")
+        return TimeHistory(limited.drive.values, self.fs, DRIVE_CHANNELS, ("m",) * 4, meta)
 
     def _drive_history(self, values: FloatArray, iteration: int) -> TimeHistory:
-        return TimeHistory(values, self._inverter.fs, DRIVE_CHANNELS, ("m",) * 4,
-                           {"kind": "drive", "iteration": iteration})
+        kind = "identification" if iteration < 0 else "drive"
+        meta: dict[str, Any] = {"kind": kind}
+        if iteration >= 0:
+            meta["iteration"] = iteration
+        return TimeHistory(values, self.fs, DRIVE_CHANNELS, ("m",) * 4, meta)
+
+    def control_values(self, history: TimeHistory) -> FloatArray:
+        """A target's or response's four control channels (4, n), validated (channels, unit,
+        rate).
+
+        Parameters
+        ----------
+        history
+            Target or response.
+
+        Raises
+        ------
+        InputError
+            Naming what does not fit.
+        """
+        return self._inverter.control_values(history)
 
     def validate_response(self, response: TimeHistory) -> None:
         """Check a response against the target's time base and channels.
+
+        Parameters
+        ----------
+        response
+            A rig response.
 
         Raises
         ------
@@ -529,6 +489,11 @@ class DriveIteration:
     def record_response(self, response: TimeHistory) -> StepResult:
         """Record the response to the current drive and decide the next one.
 
+        Parameters
+        ----------
+        response
+            The rig's response to the current drive.
+
         Raises
         ------
         InputError
@@ -539,17 +504,29 @@ class DriveIteration:
             raise InputError("no drive is awaiting a response")
         self.validate_response(response)
         current = self.records[-1]
-        metrics = self.metrics(response)
-        current = IterationRecord(current.iteration, current.drive, current.gain_scale,
-                                  current.base, response, metrics)
-        self.records[-1] = current
-        return self._decide()
+        self.records[-1] = IterationRecord(current.iteration, current.drive, current.gain_scale,
+                                           current.base, response, self.metrics(response))
+        self._learn_pending()
+        return self._next()
+
+    def _learn_pending(self) -> None:
+        """Let the operator learn every measured pair it has not seen (in order)."""
+        measured = [r for r in self.records if r.response is not None]
+        for record in measured[self.operator.pairs_learned:]:
+            assert record.response is not None
+            self.operator.learn(record.drive.values,
+                                self._inverter.control_values(record.response))
 
     def metrics(self, response: TimeHistory) -> dict[str, ChannelMetrics]:
         """RMS error and damage ratio of every target channel the response has.
 
         Judged between the fades: the drive is brought to rest over ``taper`` seconds at
         either end by design, so what the target does there cannot be asked of the rig.
+
+        Parameters
+        ----------
+        response
+            A rig response on the target's time base.
         """
         span = slice(round(self.settings.taper * self.target.fs),
                      self.target.n_samples - round(self.settings.taper * self.target.fs))
@@ -560,70 +537,58 @@ class DriveIteration:
         return compare(inner_target, inner_response, channels, band=self.settings.band,
                        slope=self.settings.basquin_slope)
 
-    def _accepted(self, record: IterationRecord) -> bool:
-        low, high = self.settings.damage_band
-        return all(record.metrics[c].rms_error <= self.settings.rms_tolerance
-                   and low <= record.metrics[c].damage_ratio <= high for c in CONTROL_CHANNELS)
-
-    def _decide(self) -> StepResult:
+    def _next(self) -> StepResult:
         records = self.records
         current = records[-1]
         k = current.iteration
         best = min(records, key=lambda r: r.max_rms_error)
-        summary = (f"max RMS error {current.max_rms_error:.2%}, damage ratios "
-                   f"{_damage_span(current.metrics)}")
+        decision = self.policy.decide(records, self.settings)
 
         def stop(verdict: str, converged: bool = False) -> StepResult:
             return StepResult(k, current.metrics, converged, True, verdict, None, 0.0, None,
                               best.iteration, self.operator.describe())
 
-        if self._accepted(current):
-            return stop(f"converged at iteration {k}: {summary}", converged=True)
-        if k + 1 >= self.settings.max_iterations:
-            return stop(f"iteration limit ({self.settings.max_iterations} runs) reached; best is "
-                        f"iteration {best.iteration} with max RMS error {best.max_rms_error:.2%}")
-        if current is not best and current.max_rms_error > best.max_rms_error * 1.02:
-            base, scale = best, current.gain_scale * 0.5
-            logger.info("error grew at iteration %d: stepping back to %d with gain scale %.3g",
-                        k, best.iteration, scale)
-        else:
-            base, scale = current, current.gain_scale
-        if scale < 0.1:
-            return stop(f"no further progress: the error grows even at {scale:.2g} of the gain; "
-                        f"best is iteration {best.iteration} with {best.max_rms_error:.2%}")
-        if len(records) > self.stall_window:
-            earlier = min(r.max_rms_error for r in records[: -self.stall_window])
-            if best.max_rms_error > 0.99 * earlier:
-                return stop(f"no further progress over {self.stall_window} iterations; best is "
-                            f"iteration {best.iteration} with {best.max_rms_error:.2%}")
-        pairs = [(r.drive.values, self._inverter.control_values(r.response))
-                 for r in records if r.response is not None]
-        self.operator.learn(pairs)
+        if decision.stop:
+            return stop(decision.verdict, decision.converged)
+        assert decision.base is not None
+        base = records[decision.base]
         assert base.response is not None
-        response = self._inverter.control_values(base.response)
-        error = self._target_control - response
-        step = self.operator.increment(error, response, self.settings.effective_gain * scale)
-        limited = step_within_limits(base.drive, step, self.model)
-        if limited.violations:
-            return stop("the next drive cannot be kept inside the rig's limits: "
-                        + "; ".join(map(str, limited.violations)))
-        drive = self._drive_history(limited.drive.values, k + 1)
-        if limited.reduced_fraction > 0:
-            summary += (f"; step cut back over {limited.reduced_fraction:.1%} of the samples "
-                        "for the rig's limits")
-        records.append(IterationRecord(k + 1, drive, scale, base.iteration))
+        error = self._target_control - self._inverter.control_values(base.response)
+        previous = None
+        if current.base is not None:  # the error the step that made this run corrected
+            before = records[current.base].response
+            assert before is not None
+            previous = self._target_control - self._inverter.control_values(before)
+        gain = self.settings.effective_gain * decision.gain_scale
+        step = self.operator.increment(error, gain, previous)
+        try:
+            drive = self._guarded(base.drive.values, step, k + 1, "the next drive")
+        except DriveLimitError as exc:
+            return stop(str(exc))
+        verdict = decision.verdict
+        if "note" in drive.meta:
+            verdict += "; " + str(drive.meta["note"])
+        records.append(IterationRecord(k + 1, drive, decision.gain_scale, base.iteration))
         return StepResult(k, current.metrics, False, False,
-                          f"iteration {k}: {summary}; next drive from iteration "
-                          f"{base.iteration} at gain {self.settings.effective_gain * scale:.3g}",
-                          drive, scale, base.iteration, best.iteration, self.operator.describe())
+                          f"iteration {k}: {verdict}; next drive from iteration "
+                          f"{base.iteration} at gain {gain:.3g}",
+                          drive, decision.gain_scale, base.iteration, best.iteration,
+                          self.operator.describe())
 
     def restore(self, records: Sequence[IterationRecord],
-                operator_state: dict[str, Any] | None = None) -> None:
+                identification: IdentificationRun | None = None,
+                operator_state: dict[str, npt.NDArray[Any]] | None = None) -> None:
         """Take over stored runs (a resumed session) instead of starting anew.
 
-        The operator learns from them again when the next drive is decided, starting from
-        ``operator_state`` (what the last decision's ``StepResult.operator`` held), so the
-        state is exactly what it was when the session stopped.
+        Parameters
+        ----------
+        records
+            The stored runs, first to last.
+        identification
+            The identification run, where the method has one.
+        operator_state
+            What the operator had learnt (:meth:`LearningOperator.state`) when it was stored;
+            pairs beyond what it covers are learnt again, so the state is exactly what it was.
 
         Raises
         ------
@@ -635,9 +600,14 @@ class DriveIteration:
         for record in records:
             if record.response is not None:
                 self.validate_response(record.response)
-        self.records = list(records)
+        self.identification = identification
         if operator_state:
-            self.operator.resume(operator_state)
+            self.operator.load_state(operator_state)
+        elif identification is not None and identification.response is not None:
+            self.operator.identify(identification.drive.values,
+                                   self._inverter.control_values(identification.response))
+        self.records = list(records)
+        self._learn_pending()
 
     @property
     def best(self) -> IterationRecord:
@@ -646,32 +616,33 @@ class DriveIteration:
         return min(run, key=lambda r: r.max_rms_error) if run else self.records[-1]
 
 
-def _damage_span(metrics: dict[str, ChannelMetrics]) -> str:
-    ratios = [metrics[c].damage_ratio for c in CONTROL_CHANNELS]
-    return f"{min(ratios):.3f}-{max(ratios):.3f}"
-
-
 def run_iteration(model: RigModel, target: TimeHistory, rig: RigBackend,
                   settings: IterationSettings,
                   on_step: Callable[[IterationRecord, StepResult], None] | None = None,
-                  frf: tuple[FloatArray, npt.NDArray[np.complex128]] | None = None,
                   first_drive: TimeHistory | None = None
                   ) -> tuple[DriveIteration, StepResult]:
-    """The whole loop against a rig backend, in memory.
+    """The whole loop against a rig backend, in memory (an identification run first, where
+    the method wants one).
 
     Parameters
     ----------
+    model, target, settings
+        As :class:`DriveIteration`.
+    rig
+        Plays the drives.
     on_step
         Called after each rig run with the run's record and the decision (progress).
     first_drive
-        Start from this drive instead of the model's inverse (:meth:`DriveIteration.first_drive`).
+        Start from this drive instead of the operator's (:meth:`DriveIteration.first_drive`).
 
     Raises
     ------
     DriveLimitError
         If the first drive cannot be brought inside the rig's limits.
     """
-    iteration = DriveIteration(model, target, settings, frf)
+    iteration = DriveIteration(model, target, settings)
+    if first_drive is None and iteration.needs_identification:
+        iteration.record_identification(rig.play(iteration.identification_drive()))
     drive, _ = iteration.first_drive(first_drive)
     while True:
         result = iteration.record_response(rig.play(drive))

@@ -197,7 +197,7 @@ img { max-width: 100%; }
 
 def _heading(session: Session, manifest: dict[str, Any]) -> str:
     state = session.state
-    verdict = session.verdict or f"still iterating: iteration {session.current.iteration} " \
+    verdict = session.verdict or f"still iterating: iteration {session.runs_made} " \
         "awaits its response"
     rows = {
         "session": str(session.path), "created": manifest.get("created", ""),

@@ -6,9 +6,13 @@ Layout::
     DIR/manifest.json          model and its hash, target, settings, per-iteration metrics,
                                sha256 of every file: the commit point of each step
     DIR/target.rsp             the target as prepared (SI units, the rig's rate)
+    DIR/identify/drive.drv     an identification run, for a method that wants one (frf)
+    DIR/identify/response.rsp  its response
     DIR/iter_000/drive.drv     the first drive, as the rig plays it
     DIR/iter_000/response.rsp  its response
     DIR/iter_001/drive.drv     ...
+    DIR/learned.npz            what the learning operator learnt (pooled pair spectra, the
+                               measured response): a step adds only its new pair
 
 Drives and responses are RPC III files of float32 samples, the controller's own format
 (drives: TIME_TYPE DRIVE, full scale = the rig's stroke), so the rig can play a drive straight
@@ -51,10 +55,22 @@ import numpy as np
 import drivefiles
 from drivefiles import DriveFileError, TimeHistory, atomic_path
 from rig_models import RigModel, model_from_dict, model_to_dict
-from rigdrive.errors import DriveLimitError, RigdriveError, SessionError, SessionLockedError
+from rigdrive.errors import (
+    DriveLimitError,
+    InputError,
+    RigdriveError,
+    SessionError,
+    SessionLockedError,
+)
 from rigdrive.guards import check_target_span, refuse_session_output
 from rigdrive.inverse import CONTROL_CHANNELS, DRIVE_CHANNELS, check_limits, predicted_pan
-from rigdrive.iteration import DriveIteration, IterationRecord, IterationSettings, StepResult
+from rigdrive.iteration import (
+    DriveIteration,
+    IdentificationRun,
+    IterationRecord,
+    IterationSettings,
+    StepResult,
+)
 from rigdrive.metrics import ChannelMetrics
 from rigdrive.preprocess import load_drive, write_drive
 from rigdrive.rigs import RigBackend
@@ -66,11 +82,13 @@ TARGET_FILE = "target.rsp"
 DRIVE_FILE = "drive.drv"
 RESPONSE_FILE = "response.rsp"
 LOCK_FILE = ".rigdrive.lock"
+IDENTIFY_FOLDER = "identify"
+LEARNED_FILE = "learned.npz"
 FORMAT = "rigdrive-session"
 VERSION = 2
 #: Version 1: the same layout with CSV files.
 READABLE_VERSIONS = (1, 2)
-STATES = ("awaiting_response", "converged", "stopped")
+STATES = ("awaiting_identification", "awaiting_response", "converged", "stopped")
 #: A response whose control channels differ from the target's by less than this (relative
 #: RMS) is the target itself: no rig reproduces a field measurement to a millionth.
 SAME_AS_TARGET = 1e-6
@@ -123,7 +141,8 @@ def is_session_file(folder: str | os.PathLike[str], path: str | os.PathLike[str]
     if not candidate.is_relative_to(root) or candidate == root:
         return False
     first = candidate.relative_to(root).parts[0]
-    return (first in (MANIFEST, LOCK_FILE, TARGET_FILE, "target.csv", "identify")
+    return (first in (MANIFEST, LOCK_FILE, TARGET_FILE, "target.csv", IDENTIFY_FOLDER,
+                      LEARNED_FILE)
             or re.fullmatch(r"iter_\d{3,}", first) is not None)
 
 
@@ -233,7 +252,7 @@ class IterationEntry:
     def step_json(self, session: Path, next_drive: str | None) -> dict[str, Any]:
         """The object ``session step --json`` prints for this iteration."""
         return {
-            "iteration": self.iteration, "converged": self.converged,
+            "iteration": self.iteration, "identification": False, "converged": self.converged,
             "verdict": self.verdict or "", "channels": self.metrics or {},
             "next_drive": str(session / next_drive) if next_drive else None,
         }
@@ -377,7 +396,13 @@ class Session:
         check_target_span(stored_target, settings.band, settings.taper)
         iteration = DriveIteration(model, stored_target, settings)
         iteration.metrics(stored_target)  # the metrics refuse a dead control channel
-        drive, note = iteration.first_drive(first_drive)
+        identify = first_drive is None and iteration.needs_identification
+        if identify:
+            drive = iteration.identification_drive()
+            note = (f"identification run: {drive.duration:g} s of uncorrelated noise on every "
+                    "actuator; its response gives the first drive")
+        else:
+            drive, note = iteration.first_drive(first_drive)
         model_data = model_to_dict(model)
         manifest: dict[str, Any] = {
             "format": FORMAT, "version": VERSION, "created": _now(), "updated": _now(),
@@ -393,7 +418,8 @@ class Session:
                        "checksum": control_checksum(stored_target),
                        **({"editing": target_editing} if target_editing else {})},
             "settings": settings.as_dict(),
-            "iterations": [], "files": {}, "state": "awaiting_response",
+            "iterations": [], "files": {},
+            "state": "awaiting_identification" if identify else "awaiting_response",
             "verdict": None, "best_iteration": None,
         }
         session = cls(folder, manifest)
@@ -407,7 +433,10 @@ class Session:
                 raise SessionError(f"{folder}: a session exists already")
             with session._writing(lock):
                 session._store(stored_target, TARGET_FILE)
-                session._write_drive(IterationEntry(0, "", 1.0, None, note), drive)
+                if identify:
+                    session._write_identification(drive, note)
+                else:
+                    session._write_drive(IterationEntry(0, "", 1.0, None, note), drive)
                 session._commit()
         except BaseException:
             session._remove_written(made)
@@ -426,8 +455,9 @@ class Session:
         for name in self._manifest["files"]:
             with contextlib.suppress(OSError):
                 (self.path / name).unlink()
-        with contextlib.suppress(OSError):
-            (self.path / iteration_folder(0)).rmdir()
+        for folder in (iteration_folder(0), IDENTIFY_FOLDER):
+            with contextlib.suppress(OSError):
+                (self.path / folder).rmdir()
 
     # -- reading ------------------------------------------------------------------------
 
@@ -450,7 +480,7 @@ class Session:
 
     @property
     def state(self) -> str:
-        """``awaiting_response``, ``converged`` or ``stopped``."""
+        """``awaiting_identification``, ``awaiting_response``, ``converged`` or ``stopped``."""
         return str(self._manifest["state"])
 
     @property
@@ -466,8 +496,52 @@ class Session:
 
     @property
     def current(self) -> IterationEntry:
-        """The last iteration (awaiting its response unless the session stopped)."""
+        """The last iteration (awaiting its response unless the session stopped).
+
+        Raises
+        ------
+        SessionError
+            If the session still awaits its identification run (no iteration yet).
+        """
+        if not self._manifest["iterations"]:
+            raise SessionError(f"{self.path}: the session awaits its identification run "
+                               f"({self.next_drive_name}); no iteration yet")
         return self.entries[-1]
+
+    @property
+    def runs_made(self) -> int:
+        """Iterations whose drive was played and measured (the identification run aside)."""
+        return sum(e.get("response") is not None for e in self._manifest["iterations"])
+
+    @property
+    def identification(self) -> dict[str, Any] | None:
+        """The identification run as the manifest holds it (drive, response, checksum), where
+        the method has one."""
+        entry = self._manifest.get("identification")
+        return None if entry is None else dict(entry)
+
+    @property
+    def next_drive_name(self) -> str | None:
+        """The drive to play next, relative to the folder (None once the session stopped)."""
+        if self.state == "awaiting_identification":
+            return str(self._manifest["identification"]["drive"])
+        if self.state != "awaiting_response":
+            return None
+        return self.entries[-1].drive
+
+    def identification_drive(self) -> TimeHistory:
+        """The identification run's drive.
+
+        Raises
+        ------
+        SessionError
+            If the session has none.
+        """
+        entry = self.identification
+        if entry is None:
+            raise SessionError(f"{self.path}: the session has no identification run")
+        drive, _ = load_drive(self._file(entry["drive"]))
+        return self._on_time_base(drive)
 
     def _read(self, name: str) -> TimeHistory:
         """A stored target or response."""
@@ -499,6 +573,9 @@ class Session:
     def kept_response(self) -> Path | None:
         """A response to the current drive that was measured but not committed (a run or
         step interrupted while it computed the next drive), if there is one."""
+        if self.state == "awaiting_identification":
+            file = self.path / IDENTIFY_FOLDER / RESPONSE_FILE
+            return file if file.is_file() else None
         current = self.current
         if self.state != "awaiting_response" or current.response is not None:
             return None
@@ -515,12 +592,22 @@ class Session:
         """Per measured iteration, the object ``session step --json`` printed for it."""
         entries = self.entries
         out = []
+        identification = self.identification
+        if identification is not None and identification.get("response"):
+            out.append(self._identification_json(entries[0].drive if entries else None))
         for i, entry in enumerate(entries):
             if entry.response is None:
                 continue
             following = entries[i + 1].drive if i + 1 < len(entries) else None
             out.append(entry.step_json(self.path, following))
         return out
+
+    def _identification_json(self, next_drive: str | None) -> dict[str, Any]:
+        """The object ``session step --json`` prints for the identification step."""
+        identification = self._manifest["identification"]
+        return {"iteration": None, "identification": True, "converged": False,
+                "verdict": identification.get("note", ""), "channels": {},
+                "next_drive": str(self.path / next_drive) if next_drive else None}
 
     # -- stepping -----------------------------------------------------------------------
 
@@ -533,10 +620,10 @@ class Session:
             If the session has stopped, or ``limit`` is below the runs already made.
         """
         with self._writing():
-            if self.state != "awaiting_response":
+            if self.state not in ("awaiting_response", "awaiting_identification"):
                 raise SessionError(f"{self.path}: the session has {self.state}: {self.verdict}")
-            if limit <= self.current.iteration:
-                raise SessionError(f"{self.path}: runs made so far: {self.current.iteration}; "
+            if limit <= self.runs_made:
+                raise SessionError(f"{self.path}: runs made so far: {self.runs_made}; "
                                    f"the limit must exceed that, got {limit}")
             settings = dict(self._manifest["settings"], max_iterations=limit)
             IterationSettings.from_dict(settings)
@@ -544,18 +631,27 @@ class Session:
             self._commit()
 
     def _iteration(self) -> DriveIteration:
-        """The loop's state rebuilt from the stored runs."""
+        """The loop's state rebuilt from the stored runs and what the operator learnt
+        (:data:`LEARNED_FILE`: only pairs it does not cover are learnt again)."""
         iteration = DriveIteration(self.model, self.target(), self.settings)
         records = []
-        operator_state = None
         for entry in self.entries:
-            if entry.operator:
-                operator_state = entry.operator
             response = self.response(entry.iteration)
             metrics = {n: ChannelMetrics(**m) for n, m in (entry.metrics or {}).items()}
             records.append(IterationRecord(entry.iteration, self.drive(entry.iteration),
                                            entry.gain_scale, entry.base, response, metrics))
-        iteration.restore(records, operator_state)
+        identification = None
+        stored = self.identification
+        if stored is not None:
+            response_name = stored.get("response")
+            identification = IdentificationRun(
+                self.identification_drive(),
+                self._read(response_name) if response_name else None)
+        state = None
+        if LEARNED_FILE in self._manifest["files"]:
+            with np.load(self._file(LEARNED_FILE)) as archive:
+                state = {name: archive[name] for name in archive.files}
+        iteration.restore(records, identification, state)
         return iteration
 
     def step(self, response: TimeHistory, iteration: int | None = None,
@@ -594,8 +690,15 @@ class Session:
         with self._writing():
             return self._step(response, iteration, source)
 
-    def _step(self, response: TimeHistory, iteration: int | None,
-              source: str) -> tuple[StepResult, str | None]:
+    def _step(self, response: TimeHistory, iteration: int | None, source: str,
+              loop: DriveIteration | None = None) -> tuple[StepResult, str | None]:
+        """One step, on ``loop`` where the caller keeps one alive (:meth:`run`), else on
+        the loop rebuilt from the folder."""
+        if self.state == "awaiting_identification":
+            if iteration is not None:
+                raise SessionError(f"{self.path}: the response is for iteration {iteration}, "
+                                   "but the session awaits its identification run")
+            return self._step_identification(response, source, loop)
         if self.state != "awaiting_response":
             raise SessionError(f"{self.path}: the session has {self.state}: {self.verdict}")
         current = self.current
@@ -604,7 +707,7 @@ class Session:
                 f"{self.path}: the response is for iteration {iteration}, but the current "
                 f"drive is iteration {current.iteration}"
             )
-        loop = self._iteration()
+        loop = loop or self._iteration()
         loop.validate_response(response)
         stored = stored_values(response)
         self._check_echo(stored, loop)
@@ -613,6 +716,7 @@ class Session:
         response_name = f"{folder}/{RESPONSE_FILE}"
         self._store(stored, response_name)
         result = loop.record_response(stored)
+        self._store_learned(loop)
         entry = IterationEntry(
             current.iteration, current.drive, current.gain_scale, current.base, current.note,
             response_name, {n: m.as_dict() for n, m in result.metrics.items()},
@@ -626,33 +730,64 @@ class Session:
             next_entry = IterationEntry(current.iteration + 1, "", result.next_gain_scale,
                                         result.next_base, result.verdict)
             next_name = self._write_drive(next_entry, result.next_drive)
+            _keep_stored_drive(loop)
         else:
             self._manifest["state"] = "converged" if result.converged else "stopped"
             self._manifest["verdict"] = result.verdict
         self._commit()
         return result, next_name
 
+    def _step_identification(self, response: TimeHistory, source: str,
+                             loop: DriveIteration | None) -> tuple[StepResult, str]:
+        """Record the identification run's response and write the first drive."""
+        loop = loop or self._iteration()
+        assert loop.identification is not None
+        drive = loop.identification.drive
+        if (abs(response.fs - drive.fs) > 1e-9 * drive.fs
+                or response.n_samples != drive.n_samples):
+            raise InputError(
+                f"the identification response has {response.n_samples} samples at "
+                f"{response.fs:g} Hz; its drive has {drive.n_samples} at {drive.fs:g} Hz: a "
+                "response must cover its drive sample by sample")
+        loop.control_values(response)  # channels and units, as of any response
+        stored = stored_values(response)
+        _check_follows(stored, [drive], self.model, self.path, "the identification run")
+        checksum = control_checksum(stored)
+        if checksum == self._manifest["target"].get("checksum"):
+            raise SessionError(f"{self.path}: the response's control channels are the "
+                               "target's: hand in what the rig measured")
+        response_name = f"{IDENTIFY_FOLDER}/{RESPONSE_FILE}"
+        self._store(stored, response_name)
+        loop.record_identification(stored)
+        first, note = loop.first_drive()
+        identification = dict(self._manifest["identification"], response=response_name,
+                              checksum=checksum, source=source)
+        self._manifest["identification"] = identification
+        next_name = self._write_drive(IterationEntry(0, "", 1.0, None, note), first)
+        _keep_stored_drive(loop)
+        self._store_learned(loop)
+        self._manifest["state"] = "awaiting_response"
+        self._commit()
+        verdict = f"identification run recorded ({source or 'response'}); {note}"
+        result = StepResult(-1, {}, False, False, verdict, first, 1.0, None, -1,
+                            loop.operator.describe())
+        return result, next_name
+
+    def _store_learned(self, loop: DriveIteration) -> None:
+        """Write what the operator learnt (atomically, registered with its checksum)."""
+        state = loop.operator.state()
+        if not state:
+            return
+        with atomic_path(self.path / LEARNED_FILE) as temporary:
+            with open(temporary, "wb") as handle:
+                np.savez(handle, **state)
+        self._register(LEARNED_FILE)
+
     def _check_echo(self, response: TimeHistory, loop: DriveIteration) -> None:
         """A response that carries the drive it was made with (pan or drive channels) must
         carry the current drive, not an earlier one."""
-        if all(f"pan_{w[-2:]}" in response.names for w in DRIVE_CHANNELS):
-            measured = response.select([f"pan_{w[-2:]}" for w in DRIVE_CHANNELS]).values
-            expected = [predicted_pan(r.drive, self.model) for r in loop.records]
-        elif all(n in response.names for n in DRIVE_CHANNELS):
-            measured = response.select(DRIVE_CHANNELS).values
-            expected = [r.drive.values for r in loop.records]
-        else:
-            return
-        mismatch = [float(np.sqrt(np.mean((measured - e) ** 2)))
-                    / (float(np.sqrt(np.mean(e**2))) or 1.0) for e in expected]
-        current = len(expected) - 1
-        closest = int(np.argmin(mismatch))
-        if mismatch[current] > 0.5 or closest != current:
-            raise SessionError(
-                f"{self.path}: the response's pan positions do not follow the drive of "
-                f"iteration {current} (mismatch {mismatch[current]:.0%} of its rms; "
-                f"iteration {closest}'s drive fits best): it is the response to another drive"
-            )
+        _check_follows(response, [r.drive for r in loop.records], self.model, self.path,
+                       f"iteration {len(loop.records) - 1}")
 
     def _check_new(self, response: TimeHistory, loop: DriveIteration) -> str:
         """Refuse a response that says nothing new: one the session holds already (by the
@@ -690,54 +825,64 @@ class Session:
         instead of playing the drive again (:attr:`kept_response`).
         """
         with self._writing():
-            if self.state != "awaiting_response":
+            if self.state not in ("awaiting_response", "awaiting_identification"):
                 raise SessionError(f"{self.path}: the session has {self.state}: "
                                    f"{self.verdict}")
+            loop = self._iteration()  # one loop for the whole run: nothing is read twice
             while True:
-                k = self.current.iteration
+                identifying = self.state == "awaiting_identification"
+                k = None if identifying else self.current.iteration
                 kept = self.kept_response
                 if kept is not None:
-                    logger.warning("stepping the response to iteration %d measured before an "
-                                   "interruption: %s", k, kept)
-                    result = self._step_kept(kept, k)
+                    logger.warning("stepping the response to %s measured before an "
+                                   "interruption: %s", _run_name(k), kept)
+                    result = self._step_kept(kept, k, loop)
                 else:
-                    response = rig.play(self.drive(k))
+                    drive = self.identification_drive() if identifying else self.drive(k)
+                    response = rig.play(drive)
                     try:
-                        result, _ = self._step(response, None, f"rig {rig.name}")
+                        result, _ = self._step(response, None, f"rig {rig.name}", loop)
                     except BaseException as error:
                         self._keep(response, k, error)
                         raise
+                if identifying:
+                    logger.info(result.verdict)
+                    continue
                 if on_step is not None:
                     on_step(self.entries[result.iteration], result)
                 if result.stopped:
                     return result
 
-    def _step_kept(self, kept: Path, iteration: int) -> StepResult:
+    def _step_kept(self, kept: Path, iteration: int | None,
+                   loop: DriveIteration) -> StepResult:
         try:
             response = drivefiles.read(kept)
             result, _ = self._step(response, iteration, f"{kept.name} kept from an "
-                                                        "interrupted run")
+                                                        "interrupted run", loop)
         except (RigdriveError, DriveFileError) as error:
             raise SessionError(
                 f"{kept}: the response kept from an interrupted run cannot be stepped "
-                f"({error}); delete it to play the drive of iteration {iteration} again"
+                f"({error}); delete it to play the drive of {_run_name(iteration)} again"
             ) from error
         return result
 
-    def _keep(self, response: TimeHistory, iteration: int, error: BaseException) -> None:
+    def _keep(self, response: TimeHistory, iteration: int | None,
+              error: BaseException) -> None:
         """After a failed step: keep the rig's response where the next run finds it, and say
-        so (in the error for input errors, in the log for the rest)."""
-        name = f"{iteration_folder(iteration)}/{RESPONSE_FILE}"
+        so (in the error for input errors, in the log for the rest). ``iteration`` None: the
+        identification run."""
+        folder = IDENTIFY_FOLDER if iteration is None else iteration_folder(iteration)
+        name = f"{folder}/{RESPONSE_FILE}"
         kept = self.path / name
         if not kept.is_file():
             try:
                 self._write_file(stored_values(response), name)
             except (OSError, DriveFileError) as failure:
-                logger.error("the rig's response to iteration %d could not be kept: %s",
-                             iteration, failure)
+                logger.error("the rig's response to %s could not be kept: %s",
+                             _run_name(iteration), failure)
                 return
-        message = (f"the rig's response to iteration {iteration} is kept in {kept}; the next "
-                   "`session run` steps it first")
+        message = (f"the rig's response to {_run_name(iteration)} is kept in {kept}; the "
+                   "next `session run` steps it first")
         if isinstance(error, RigdriveError | DriveFileError):
             error.args = (f"{error}; {message}",)
         else:
@@ -869,6 +1014,12 @@ class Session:
             iterations.append(stored_entry.as_dict())
         return name
 
+    def _write_identification(self, drive: TimeHistory, note: str) -> None:
+        name = f"{IDENTIFY_FOLDER}/{DRIVE_FILE}"
+        self._store(stored_values(drive), name)
+        self._manifest["identification"] = {"drive": name, "response": None, "checksum": None,
+                                            "note": note}
+
     def _register(self, name: str) -> None:
         self._manifest["files"][name] = sha256(self.path / name)
 
@@ -881,6 +1032,47 @@ class Session:
         with atomic_path(manifest_path) as temporary:
             temporary.write_text(text)
         self._on_disk = text.encode()
+
+
+def _run_name(iteration: int | None) -> str:
+    return "the identification run" if iteration is None else f"iteration {iteration}"
+
+
+def _keep_stored_drive(loop: DriveIteration) -> None:
+    """The loop's newest drive as the session stored it (float32): what the rig plays is what
+    the loop works on, whether it goes on in memory or is rebuilt from the folder."""
+    record = loop.records[-1]
+    loop.records[-1] = dataclasses.replace(record, drive=stored_values(record.drive))
+
+
+def _check_follows(response: TimeHistory, drives: list[TimeHistory], model: RigModel,
+                   where: Path, what: str) -> None:
+    """A response that carries the drive it was made with (pan or drive channels) must carry
+    the last of ``drives`` (``what``): within half its rms, and closer than to any other.
+
+    Raises
+    ------
+    SessionError
+        Naming the drive that fits best.
+    """
+    if all(f"pan_{w[-2:]}" in response.names for w in DRIVE_CHANNELS):
+        measured = response.select([f"pan_{w[-2:]}" for w in DRIVE_CHANNELS]).values
+        expected = [predicted_pan(d, model) for d in drives]
+    elif all(n in response.names for n in DRIVE_CHANNELS):
+        measured = response.select(DRIVE_CHANNELS).values
+        expected = [d.values for d in drives]
+    else:
+        return
+    mismatch = [float(np.sqrt(np.mean((measured - e) ** 2)))
+                / (float(np.sqrt(np.mean(e**2))) or 1.0) for e in expected]
+    current = len(expected) - 1
+    closest = int(np.argmin(mismatch))
+    if mismatch[current] > 0.5 or closest != current:
+        raise SessionError(
+            f"{where}: the response's pan positions do not follow the drive of {what} "
+            f"(mismatch {mismatch[current]:.0%} of its rms; drive {closest} of the session "
+            "fits best): it is the response to another drive"
+        )
 
 
 def _json_default(value: Any) -> Any:
@@ -947,13 +1139,18 @@ def _parse_manifest(raw: bytes, where: Path) -> dict[str, Any]:
         raise corrupt("'target' must name a registered file and its sample rate")
     if not isinstance(target.get("editing", {}), dict):
         raise corrupt("'target.editing' must be an editing summary (an object)")
-    _check_iterations(manifest["iterations"], files, corrupt)
-    iterations = manifest["iterations"]
     state = manifest["state"]
     if state not in STATES:
         raise corrupt(f"'state' is {state!r}, not one of {', '.join(STATES)}")
-    if (state == "awaiting_response") != (iterations[-1].get("response") is None):
-        raise corrupt(f"'state' {state!r} does not fit the last iteration")
+    _check_identification(manifest.get("identification"), files, state, corrupt)
+    iterations = manifest["iterations"]
+    if state == "awaiting_identification":
+        if iterations:
+            raise corrupt("'iterations' must be empty while the identification run is awaited")
+    else:
+        _check_iterations(iterations, files, corrupt)
+        if (state == "awaiting_response") != (iterations[-1].get("response") is None):
+            raise corrupt(f"'state' {state!r} does not fit the last iteration")
     best = manifest.get("best_iteration")
     measured = [e["iteration"] for e in iterations if e.get("response") is not None]
     if best is None and measured:
@@ -977,6 +1174,21 @@ def _check_model(model: Any, where: Path,
             f"{where}: the model in the manifest is not the one the session started with (its "
             "sha256 differs): the manifest was edited, so its limits cannot be trusted")
     model_from_dict(model["data"], f"{where}: model")
+
+
+def _check_identification(entry: Any, files: dict[str, Any], state: str,
+                          corrupt: Callable[[str], SessionError]) -> None:
+    if entry is None:
+        if state == "awaiting_identification":
+            raise corrupt("'identification' is missing although it is awaited")
+        return
+    if not isinstance(entry, dict) or entry.get("drive") not in files:
+        raise corrupt("'identification' must name its registered drive")
+    response = entry.get("response")
+    if (response is None) != (state == "awaiting_identification"):
+        raise corrupt(f"'identification.response' does not fit the state {state!r}")
+    if response is not None and response not in files:
+        raise corrupt("'identification.response' names no registered file")
 
 
 def _check_iterations(iterations: Any, files: dict[str, Any],

@@ -1,10 +1,10 @@
-"""Drive iteration on a simulated rig the model gets wrong: convergence, step-back, stop rules,
-named errors."""
+"""Drive iteration: the loop's policy rule by rule; the three methods on a simulated rig and on
+reference rigs the model does not describe, counted in rig runs; identification; limits;
+restore; named errors."""
 
 from __future__ import annotations
 
 import dataclasses
-import itertools
 from collections.abc import Callable
 
 import numpy as np
@@ -12,122 +12,249 @@ import pytest
 
 from drivefiles import TimeHistory
 from rig_models import RigModel, scale_parameters
+from rigdrive import learning
 from rigdrive.errors import InputError
-from rigdrive.inverse import CONTROL_CHANNELS
+from rigdrive.inverse import CONTROL_CHANNELS, DRIVE_CHANNELS, check_limits
 from rigdrive.iteration import (
     DriveIteration,
+    IterationPolicy,
     IterationRecord,
     IterationSettings,
     StepResult,
     run_iteration,
 )
-from rigdrive.rigs import SimulatedRig
+from rigdrive.metrics import ChannelMetrics
+from rigdrive.rigs import ReferenceRig, RigDraw, SimulatedRig, draw_reference_rig, reference_target
 
 RIG_SEED = 3
 MakeTarget = Callable[..., tuple[TimeHistory, TimeHistory]]
+#: A drawn reference rig kept out of the method's development (draws 0-3 were used).
+HELD_OUT_DRAW = 5
 
 
 def errors(iteration: DriveIteration) -> list[float]:
     return [r.max_rms_error for r in iteration.records if r.response is not None]
 
 
-def assert_accepted(record: IterationRecord, settings: IterationSettings) -> None:
-    low, high = settings.damage_band
-    for channel in CONTROL_CHANNELS:
-        metrics = record.metrics[channel]
-        assert metrics.rms_error <= settings.rms_tolerance, (channel, metrics)
-        assert low <= metrics.damage_ratio <= high, (channel, metrics)
+def runs_to(iteration: DriveIteration, level: float) -> int | None:
+    """Rig runs (an identification run included) until the error is at most ``level``."""
+    offset = int(iteration.identification is not None)
+    for k, error in enumerate(errors(iteration)):
+        if error <= level:
+            return offset + k + 1
+    return None
 
 
-def assert_converges(model: RigModel, target: TimeHistory, truth: RigModel) -> None:
-    settings = IterationSettings(max_iterations=6)
-    seen: list[tuple[int, StepResult]] = []
-    iteration, result = run_iteration(
-        model, target, SimulatedRig(truth, seed=RIG_SEED), settings,
-        on_step=lambda record, step: seen.append((record.iteration, step)))
-    history = errors(iteration)
-    assert result.converged and result.stopped, result.verdict
-    assert result.verdict.startswith(f"converged at iteration {result.iteration}")
-    assert result.next_drive is None
-    final = iteration.records[result.iteration]
-    assert final.max_rms_error <= 0.05
-    assert_accepted(final, settings)
-    # Every run but the last missed the acceptance (else the loop would have stopped there).
-    assert len(history) == result.iteration + 1 <= settings.max_iterations
-    # The error falls run by run over the first three iterations (or until it converged).
-    first_runs = history[:4]
-    assert len(first_runs) >= 2
-    assert all(b < a for a, b in itertools.pairwise(first_runs)), history
-    # Progress is reported once per run, in order.
-    assert [k for k, _ in seen] == list(range(len(history)))
-    assert seen[-1][1] is result
-    assert result.best_iteration == int(np.argmin(history))
+# -- the policy, rule by rule ---------------------------------------------------------------
 
+_DRIVE = TimeHistory(np.zeros((4, 8)), 1024.0, DRIVE_CHANNELS, ("m",) * 4)
+
+
+def run_record(k: int, error: float, *, damage: float = 1.0, gain_scale: float = 1.0,
+               base: int | None = None) -> IterationRecord:
+    metrics = {c: ChannelMetrics(error * (1.0 if c == "acc_z_FL" else 0.5), damage)
+               for c in CONTROL_CHANNELS}
+    return IterationRecord(k, _DRIVE, gain_scale, base if base is not None or k == 0 else k - 1,
+                           _DRIVE, metrics)
+
+
+def history(*errors_: float) -> list[IterationRecord]:
+    return [run_record(k, e) for k, e in enumerate(errors_)]
+
+
+SETTINGS = IterationSettings(max_iterations=10, rms_tolerance=0.05, damage_band=(0.8, 1.25))
+POLICY = IterationPolicy()
+
+
+def test_policy_accepts_a_run_inside_tolerance_and_damage_band() -> None:
+    decision = POLICY.decide(history(0.3, 0.04), SETTINGS)
+    assert decision.stop and decision.converged
+    assert decision.verdict.startswith("converged at iteration 1")
+
+
+@pytest.mark.parametrize("damage", [0.79, 1.26])
+def test_policy_does_not_accept_a_damage_ratio_outside_the_band(damage: float) -> None:
+    records = [run_record(0, 0.3), run_record(1, 0.04, damage=damage)]
+    decision = POLICY.decide(records, SETTINGS)
+    assert not decision.converged and not decision.stop
+    assert decision.base == 1
+
+
+def test_policy_stops_at_the_iteration_limit() -> None:
+    decision = POLICY.decide(history(0.5, 0.4), dataclasses.replace(SETTINGS, max_iterations=2))
+    assert decision.stop and not decision.converged
+    assert decision.verdict.startswith("iteration limit (2 runs) reached; best is iteration 1")
+
+
+def test_policy_steps_back_from_the_best_run_when_the_error_grew() -> None:
+    records = history(0.5, 0.2, 0.3)
+    decision = POLICY.decide(records, SETTINGS)
+    assert not decision.stop
+    assert decision.base == 1 and decision.gain_scale == pytest.approx(0.5)
+
+
+def test_policy_steps_on_from_a_run_within_the_growth_tolerance() -> None:
+    records = history(0.5, 0.2, 0.2 * (1 + POLICY.growth_tolerance / 2))
+    decision = POLICY.decide(records, SETTINGS)
+    assert not decision.stop and decision.base == 2 and decision.gain_scale == 1.0
+
+
+def test_policy_stops_below_the_gain_floor() -> None:
+    records = [run_record(0, 0.5), run_record(1, 0.2),
+               run_record(2, 0.3, gain_scale=1.5 * POLICY.gain_floor, base=1)]
+    decision = POLICY.decide(records, SETTINGS)
+    assert decision.stop and not decision.converged
+    assert decision.verdict.startswith("no further progress: the error grows even at")
+
+
+def test_policy_stops_when_the_best_error_stalls() -> None:
+    stalled = history(0.5, 0.2, 0.1995, 0.1992, 0.1991)
+    decision = POLICY.decide(stalled, SETTINGS)
+    assert decision.stop and "no further progress over 3 iterations" in decision.verdict
+    improving = history(0.5, 0.2, 0.19, 0.18, 0.17)
+    assert not POLICY.decide(improving, SETTINGS).stop
+
+
+# -- convergence, counted in rig runs -------------------------------------------------------
 
 def test_lift_off_happens_in_the_target(target: TimeHistory) -> None:
     lift_off = target.meta["lift_off_fraction"]
     assert lift_off["RL"] > 0 or lift_off["RR"] > 0
 
 
-def test_iteration_converges_on_a_rig_the_model_gets_wrong(
+def test_the_default_converges_on_a_rig_the_model_gets_wrong_in_three_rig_runs(
         nominal: RigModel, truth: RigModel, target: TimeHistory) -> None:
-    assert_converges(nominal, target, truth)
+    """A 20 s target is too short to measure the rig in its own run: an identification run
+    first, then the measured inverse; 5 % at the third rig run."""
+    seen: list[tuple[int, StepResult]] = []
+    loop, result = run_iteration(nominal, target, SimulatedRig(truth, seed=RIG_SEED),
+                                 IterationSettings(max_iterations=6),
+                                 on_step=lambda record, step: seen.append((record.iteration,
+                                                                          step)))
+    assert result.converged and result.stopped, result.verdict
+    assert loop.identification is not None and loop.identification.response is not None
+    assert loop.rig_runs == 3, errors(loop)
+    assert result.next_drive is None
+    assert [k for k, _ in seen] == list(range(len(errors(loop))))
+    assert result.best_iteration == int(np.argmin(errors(loop)))
 
 
-def test_iteration_converges_with_actuator_lag(nominal: RigModel,
-                                               make_target: MakeTarget) -> None:
-    lagging = scale_parameters(nominal, mass=1.15, inertia=1.12, tyre_stiffness=0.85,
-                               tyre_damping=1.2, actuator_frequency=0.7, actuator_delay=1.5,
-                               name="lagging rig")
-    assert lagging.rig.actuator is not None and nominal.rig.actuator is not None
-    assert lagging.rig.actuator.delay == pytest.approx(1.5 * nominal.rig.actuator.delay)
-    target, response = make_target(lagging)
-    assert max(response.meta["lift_off_fraction"].values()) > 0
-    assert_converges(nominal, target, lagging)
+@pytest.fixture(scope="module")
+def held_out() -> RigDraw:
+    return draw_reference_rig(HELD_OUT_DRAW)
 
 
-def test_a_gain_too_high_for_the_rig_steps_back_instead_of_diverging(
+@pytest.mark.parametrize(("kind", "level"), [("smooth", 0.02), ("merry_go_round", 0.05)])
+def test_on_a_reference_rig_the_default_needs_fewer_rig_runs_than_the_textbook_method(
+        held_out: RigDraw, kind: str, level: float) -> None:
+    """The rig differs from its model file in structure (cab, frame, axle bushings, servo
+    valves, tyre law): the default reaches the level in fewer rig runs than textbook RPC, the
+    identification runs counted, and ends no higher."""
+    target = reference_target(held_out, kind, 30.0, seed=HELD_OUT_DRAW)
+    settings = IterationSettings(max_iterations=5, rms_tolerance=0.005, damage_band=(0.99, 1.01))
+    loops = {}
+    for method in ("adaptive", "frf"):
+        loops[method], _ = run_iteration(
+            held_out.model, target, ReferenceRig(held_out.tractor, seed=9),
+            dataclasses.replace(settings, method=method))
+    default, textbook = runs_to(loops["adaptive"], level), runs_to(loops["frf"], level)
+    assert default is not None, errors(loops["adaptive"])
+    assert textbook is None or default < textbook, (errors(loops["adaptive"]),
+                                                    errors(loops["frf"]))
+    assert loops["adaptive"].best.max_rms_error <= loops["frf"].best.max_rms_error
+
+
+def test_the_coherence_weighted_gain_matters(held_out: RigDraw,
+                                             monkeypatch: pytest.MonkeyPatch) -> None:
+    """Without its gain by frequency and confidence (the fit's coherence per output), the
+    default's second measured drive is clearly worse."""
+    target = reference_target(held_out, "smooth", 30.0, seed=HELD_OUT_DRAW)
+    settings = IterationSettings(max_iterations=2, rms_tolerance=0.001,
+                                 damage_band=(0.999, 1.001))
+
+    def second_drive_error() -> float:
+        loop, _ = run_iteration(held_out.model, target, ReferenceRig(held_out.tractor, seed=9),
+                                settings)
+        return errors(loop)[-1]
+
+    weighted = second_drive_error()
+    solve = learning.LocalFrf.solve
+
+    def without_coherence(self: learning.LocalFrf) -> tuple[np.ndarray, np.ndarray]:
+        response, coherence = solve(self)
+        return response, np.ones_like(coherence)
+
+    monkeypatch.setattr(learning.LocalFrf, "solve", without_coherence)
+    flat = second_drive_error()
+    assert weighted < 0.8 * flat, (weighted, flat)
+
+
+def test_the_papers_loop_at_full_gain_steps_back_instead_of_diverging(
         nominal: RigModel, make_target: MakeTarget) -> None:
-    """The paper's operator at full gain on a rig 30 % off: the error grows, and the loop
-    returns to its best drive with half the gain, again and again, instead of running away."""
     far_off = scale_parameters(nominal, mass=1.3, inertia=1.3, tyre_stiffness=0.7,
                                tyre_damping=1.4, actuator_frequency=0.7, name="far-off rig")
     target, _ = make_target(far_off)
     settings = IterationSettings(method="model", gain=1.0, max_iterations=8)
     iteration, result = run_iteration(nominal, target, SimulatedRig(far_off, seed=RIG_SEED),
                                       settings)
-    history = errors(iteration)
+    history_ = errors(iteration)
     assert not result.converged and result.stopped
-    assert (result.verdict.startswith("iteration limit")
-            or result.verdict.startswith("no further progress")), result.verdict
-    stepped_back = [r for r in iteration.records[1:] if r.gain_scale < 1]
-    assert stepped_back, "the gain was never lowered"
+    assert any(r.gain_scale < 1 for r in iteration.records[1:]), "the gain was never lowered"
     for record in iteration.records[1:]:
         assert record.base is not None
-        earlier = history[:record.iteration]
-        best_so_far = int(np.argmin(earlier))
-        if record.gain_scale < iteration.records[record.base].gain_scale:
-            # A step back: from the best drive so far, with a lower gain.
-            assert record.base == best_so_far, (record.iteration, record.base, earlier)
-        else:
-            assert record.base == record.iteration - 1
-    first = history[0]
-    assert min(history) <= first
-    assert iteration.best.max_rms_error == min(history)
-    assert max(history) < 2 * first, f"the error ran away: {history}"
+        if record.gain_scale < iteration.records[record.base].gain_scale:  # a step back
+            assert record.base == int(np.argmin(history_[:record.iteration]))
+    assert iteration.best.max_rms_error == min(history_)
+    assert max(history_) < 2 * history_[0], f"the error ran away: {history_}"
 
 
-def test_the_iteration_limit_stops_the_loop_with_its_verdict(
+def test_every_drive_of_every_method_stays_inside_the_rig_limits(
         nominal: RigModel, truth: RigModel, target: TimeHistory) -> None:
-    settings = IterationSettings(max_iterations=2)
-    iteration, result = run_iteration(nominal, target, SimulatedRig(truth, seed=RIG_SEED),
-                                      settings)
-    assert result.stopped and not result.converged
-    assert result.verdict.startswith("iteration limit (2 runs) reached")
-    assert f"best is iteration {result.best_iteration}" in result.verdict
-    assert len(iteration.records) == 2 and result.next_drive is None
-    assert all(r.response is not None for r in iteration.records)
-    assert errors(iteration)[1] < errors(iteration)[0]
+    for method in ("adaptive", "frf", "model"):
+        loop, _ = run_iteration(nominal, target, SimulatedRig(truth, seed=RIG_SEED),
+                                IterationSettings(method=method, max_iterations=3))
+        drives = [r.drive for r in loop.records]
+        if loop.identification is not None:
+            drives.append(loop.identification.drive)
+        for drive in drives:
+            assert check_limits(drive, nominal) == (), method
+
+
+# -- identification -------------------------------------------------------------------------
+
+def test_the_textbook_method_identifies_first(nominal: RigModel, truth: RigModel,
+                                              target: TimeHistory) -> None:
+    loop = DriveIteration(nominal, target, IterationSettings(method="frf"))
+    assert loop.needs_identification and loop.rig_runs == 0
+    with pytest.raises(InputError, match="identification run comes first"):
+        loop.first_drive()
+    drive = loop.identification_drive()
+    assert drive.duration == pytest.approx(learning.TEXTBOOK_IDENTIFICATION_SECONDS)
+    assert check_limits(drive, nominal) == ()
+    correlation = np.corrcoef(drive.values)
+    assert np.max(np.abs(correlation - np.eye(4))) < 0.1  # uncorrelated actuators
+    with pytest.raises(InputError, match="samples"):
+        loop.record_identification(target)  # 20 s, not the identification's 120 s
+    loop.record_identification(SimulatedRig(truth, seed=RIG_SEED).play(drive))
+    assert not loop.needs_identification and loop.rig_runs == 1
+    with pytest.raises(InputError, match="no identification run is awaiting"):
+        loop.record_identification(SimulatedRig(truth, seed=RIG_SEED).play(drive))
+    first, _ = loop.first_drive()
+    assert check_limits(first, nominal) == ()
+
+
+def test_a_long_target_measures_the_rig_in_its_first_run(nominal: RigModel,
+                                                        target: TimeHistory) -> None:
+    """A target of a minute or more needs no identification run: its first drive carries
+    the identification noise (uncorrelated across the actuators, unlike the model's inverse)."""
+    repeats = int(np.ceil(learning.COMBINED_MIN_SECONDS / target.duration))
+    long = target.with_values(np.tile(target.values, repeats))
+    loop = DriveIteration(nominal, long, IterationSettings(first_drive_scale=0.0))
+    assert not loop.needs_identification
+    first, _ = loop.first_drive()
+    assert check_limits(first, nominal) == ()
+    correlation = np.corrcoef(first.values)
+    assert np.max(np.abs(correlation - np.eye(4))) < 0.1
 
 
 # -- settings and responses that do not fit -------------------------------------------------
@@ -144,6 +271,8 @@ def test_the_iteration_limit_stops_the_loop_with_its_verdict(
     ({"damage_band": (0.0, 1.25)}, "damage_band"),
     ({"band": (50.0, 0.5)}, "band"),
     ({"taper": -1.0}, "taper"),
+    ({"first_drive_scale": -0.1}, "first_drive_scale"),
+    ({"first_drive_scale": 1.5}, "first_drive_scale"),
 ])
 def test_iteration_settings_refuse_what_cannot_work(changes: dict[str, object],
                                                     match: str) -> None:
@@ -158,12 +287,12 @@ def test_settings_survive_their_json_form() -> None:
     assert IterationSettings.from_dict(settings.as_dict()) == settings
     assert settings.effective_gain == 0.5
     assert IterationSettings().effective_gain == 1.0
-    assert IterationSettings(method="model").effective_gain == 0.7
+    assert IterationSettings(method="frf").effective_gain == 0.7
 
 
-def test_method_frf_needs_a_measured_response(nominal: RigModel, target: TimeHistory) -> None:
-    with pytest.raises(InputError, match="frf"):
-        DriveIteration(nominal, target, IterationSettings(method="frf"))
+def test_a_retired_method_continues_as_its_successor() -> None:
+    stored = dict(IterationSettings().as_dict(), method="calibrated")
+    assert IterationSettings.from_dict(stored).method == "adaptive"
 
 
 @pytest.fixture
@@ -213,9 +342,8 @@ def test_a_response_in_g_is_refused(awaiting: tuple[DriveIteration, TimeHistory]
 def test_a_second_response_to_the_same_drive_is_refused(
         awaiting: tuple[DriveIteration, TimeHistory]) -> None:
     iteration, response = awaiting
-    settings = iteration.settings
     single = DriveIteration(iteration.model, iteration.target,
-                            IterationSettings(method=settings.method, max_iterations=1))
+                            IterationSettings(method="model", max_iterations=1))
     single.first_drive()
     result = single.record_response(response)
     assert result.stopped and result.verdict.startswith("iteration limit")
@@ -225,62 +353,37 @@ def test_a_second_response_to_the_same_drive_is_refused(
         single.first_drive()
 
 
+@pytest.mark.parametrize("with_state", [True, False])
 def test_a_loop_restored_from_its_runs_decides_the_same_next_drive(
-        nominal: RigModel, truth: RigModel, target: TimeHistory) -> None:
-    """What a resumed session does: rebuild the loop from the stored runs and hand in the
-    last response. The next drive must be the one the uninterrupted loop made (restore()
-    promises the state "exactly what it was")."""
-    settings = IterationSettings(max_iterations=3, rms_tolerance=0.01)
-    decisions = []
-    uninterrupted, _ = run_iteration(nominal, target, SimulatedRig(truth, seed=RIG_SEED),
-                                     settings, lambda _, result: decisions.append(result))
-    assert len(uninterrupted.records) == 3
-    last_response = uninterrupted.records[1].response
-    assert last_response is not None
+        nominal: RigModel, truth: RigModel, target: TimeHistory, with_state: bool) -> None:
+    """What a resumed session does: rebuild the loop from the stored runs (and what the
+    operator learnt, or learning it again) and hand in the last response: the next drive is
+    the one the uninterrupted loop made, bit for bit."""
+    settings = IterationSettings(max_iterations=3, rms_tolerance=0.001)
+    states = []
+    uninterrupted = DriveIteration(nominal, target, settings)
+    rig = SimulatedRig(truth, seed=RIG_SEED)
+    uninterrupted.record_identification(rig.play(uninterrupted.identification_drive()))
+    drive, _ = uninterrupted.first_drive()
+    result = uninterrupted.record_response(rig.play(drive))
+    states.append(uninterrupted.operator.state())
+    assert result.next_drive is not None
+    last_response = rig.play(result.next_drive)
+    expected = uninterrupted.record_response(last_response).next_drive
+    assert expected is not None
     stored = [uninterrupted.records[0],
               dataclasses.replace(uninterrupted.records[1], response=None, metrics={})]
     resumed = DriveIteration(nominal, target, settings)
-    resumed.restore(stored, decisions[0].operator)
-    result = resumed.record_response(last_response)
-    assert result.next_drive is not None
-    expected = uninterrupted.records[2].drive.values
-    np.testing.assert_allclose(result.next_drive.values, expected, rtol=0,
-                               atol=1e-9 * np.abs(expected).max())
-    assert result.next_base == uninterrupted.records[2].base
-    assert result.next_gain_scale == uninterrupted.records[2].gain_scale
+    resumed.restore(stored, uninterrupted.identification, states[0] if with_state else None)
+    again = resumed.record_response(last_response)
+    assert again.next_drive is not None
+    np.testing.assert_array_equal(again.next_drive.values, expected.values)
 
 
-def test_the_first_drive_is_the_inverse_at_the_first_drive_scale(
-        nominal: RigModel, target: TimeHistory) -> None:
-    full = DriveIteration(nominal, target, IterationSettings(first_drive_scale=1.0))
-    gentle = DriveIteration(nominal, target, IterationSettings(first_drive_scale=0.5))
-    full_drive, _ = full.first_drive()
-    gentle_drive, _ = gentle.first_drive()
-    # Where neither was cut back for the rig's limits, the gentle one is exactly half.
-    inside = np.abs(full_drive.values) < 0.5 * nominal.rig.stroke
-    np.testing.assert_allclose(gentle_drive.values[inside], 0.5 * full_drive.values[inside],
-                               rtol=0, atol=1e-9)
-    with pytest.raises(InputError, match="first_drive_scale"):
-        IterationSettings(first_drive_scale=0.0)
-
-
-def test_a_small_gain_makes_a_small_step_where_wheels_fly(
-        nominal: RigModel, truth: RigModel, target: TimeHistory,
-        target_run: tuple[TimeHistory, TimeHistory]) -> None:
-    """The secant step through the flight-aware inverse is continuous in the gain: the
-    flight paths are judged on the target, not on each term, so a hundredth of the gain
-    gives about a hundredth of the step even where the target has its wheels in flight."""
-    _, truth_response = target_run
-    assert max(truth_response.meta["lift_off_fraction"].values()) > 0
+def test_a_given_first_drive_is_played_as_it_is(nominal: RigModel,
+                                                target: TimeHistory) -> None:
+    first = TimeHistory(np.zeros((4, target.n_samples)), target.fs, DRIVE_CHANNELS, ("m",) * 4)
     loop = DriveIteration(nominal, target, IterationSettings())
-    drive, _ = loop.first_drive()
-    response = SimulatedRig(truth, seed=RIG_SEED).play(drive)
-    operator = loop.operator
-    control = loop._inverter.control_values
-    pairs = [(drive.values, control(response))]
-    operator.learn(pairs)
-    error = control(target) - control(response)
-    full = operator.increment(error, control(response), 1.0)
-    small = operator.increment(error, control(response), 0.01)
-    ratio = np.sqrt(np.mean(small**2)) / np.sqrt(np.mean(full**2))
-    assert 0.005 < ratio < 0.02, ratio
+    drive, note = loop.first_drive(first)
+    np.testing.assert_array_equal(drive.values, first.values)
+    assert note.startswith("first drive given")

@@ -716,9 +716,12 @@ def test_an_input_error_after_a_rig_run_says_where_the_response_is(
 # -- sessions written before (version 1, CSV) ------------------------------------------------
 
 def as_version_1(folder: Path) -> None:
-    """Turn a session into what rigdrive wrote before: CSV files, version 1, no hashes."""
+    """Turn a session into what rigdrive wrote before: CSV files, version 1, no hashes, no
+    stored operator state (the loop learns its pairs again)."""
     manifest = json.loads(manifest_bytes(folder))
     renamed = {}
+    if manifest["files"].pop("learned.npz", None):
+        (folder / "learned.npz").unlink()
     for name in list(manifest["files"]):
         csv_name = name.replace("target.rsp", "target.csv").replace(
             "drive.drv", "drive.csv").replace("response.rsp", "response.csv")

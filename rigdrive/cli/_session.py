@@ -38,8 +38,11 @@ def _refuse_inputs_in_session(directory: Path, *inputs: str | Path | None) -> No
               help="Target accelerations (.csv, .rsp, .dac, .mf4, .mdf, .tdms, ...).")
 @map_option
 @units_option
-@click.option("--method", type=click.Choice(["calibrated", "model"]), default="calibrated",
-              show_default=True, help="Learning operator (see rigdrive.iteration).")
+@click.option("--method", type=click.Choice(["adaptive", "frf", "model"]), default="adaptive",
+              show_default=True,
+              help="Learning operator (rigdrive.learning): adaptive (rigdrive's; the first run "
+                   "also measures the rig), frf (the classic method: an identification run "
+                   "first), model (the paper's).")
 @click.option("--gain", type=float, default=None, help="Gain (default: the method's).")
 @click.option("--max-iter", type=click.IntRange(min=1), default=10, show_default=True,
               help="Rig runs at most.")
@@ -48,19 +51,23 @@ def _refuse_inputs_in_session(directory: Path, *inputs: str | Path | None) -> No
 @click.option("--slope", type=float, default=5.0, show_default=True, help="Basquin exponent.")
 @band_option
 @click.option("--taper", type=float, default=1.0, show_default=True, help="Fades in s.")
-@click.option("--first-scale", type=float, default=0.5, show_default=True,
-              help="Scale of the first drive (the first run on an uncalibrated model).")
+@click.option("--first-scale", type=float, default=0.25, show_default=True,
+              help="Share of the model's inverse in the adaptive method's first run (beside "
+                   "its identification noise).")
 @click.option("--first-drive", type=click.Path(path_type=Path, dir_okay=False), default=None,
               help="Start from this drive (e.g. from `rigdrive retarget`) instead of the "
                    "model's inverse: at the rig's rate, the target's length, inside the "
                    "rig's limits; played as it is (--first-scale does not apply).")
+@click.option("--json", "as_json", is_flag=True,
+              help="Print one JSON object: the drive to play next (next_drive).")
 @click.pass_context
 def start(context: click.Context, directory: Path, model_file: str, target: Path,
           channel_map: str | None, units: str | None, method: str,
           gain: float | None, max_iter: int, rms_tolerance: float,
           damage_band: tuple[float, float], slope: float, band: tuple[float, float],
-          taper: float, first_scale: float, first_drive: Path | None) -> None:
-    """Create a session and write the first drive DIR/iter_000/drive.drv.
+          taper: float, first_scale: float, first_drive: Path | None, as_json: bool) -> None:
+    """Create a session and write the drive to play first: DIR/iter_000/drive.drv, or for
+    the frf method the identification run's DIR/identify/drive.drv.
 
     A target from `rigdrive edit` brings its editing summary along (shown by `rigdrive
     report`).
@@ -93,8 +100,16 @@ def start(context: click.Context, directory: Path, model_file: str, target: Path
                              target_source=str(target), target_report=report.as_dict(),
                              model_file=rig_model.source, first_drive=given,
                              target_editing=editing)
-    click.echo(created.current.note)
-    click.echo(f"session {directory}: first drive {directory / created.current.drive}")
+    next_drive = directory / str(created.next_drive_name)
+    identifying = created.state == "awaiting_identification"
+    if as_json:
+        click.echo(json.dumps({"next_drive": str(next_drive), "identification": identifying}))
+        return
+    identification = created.identification
+    click.echo(identification["note"] if identifying and identification
+               else created.current.note)
+    what = "identification drive" if identifying else "first drive"
+    click.echo(f"session {directory}: {what} {next_drive}")
 
 
 @session.command()
@@ -115,6 +130,13 @@ def step(directory: Path, response: Path, iteration: int | None, channel_map: st
     with Session.open_for_writing(directory) as opened:
         history, _ = load_target(response, opened.model, channel_map, units)
         result, next_drive = opened.step(history, iteration, source=str(response))
+        if result.iteration < 0:  # the identification run
+            if as_json:
+                click.echo(json.dumps(opened.status()[0]))
+            else:
+                click.echo(result.verdict)
+                click.echo(f"next drive: {directory / str(next_drive)}")
+            return
         entry = opened.entries[result.iteration]
     if as_json:
         click.echo(json.dumps(entry.step_json(directory, next_drive)))
@@ -154,18 +176,18 @@ def run(directory: Path, rig_kind: str, sim_model: str | None, seed: int | None,
 
     with Session.open_for_writing(directory) as opened:
         # Everything is checked before the manifest changes or the rig moves.
-        if opened.state != "awaiting_response":
+        if opened.state not in ("awaiting_response", "awaiting_identification"):
             raise SessionError(f"{directory}: the session has {opened.state}: "
                                f"{opened.verdict}")
-        if max_iter is not None and max_iter <= opened.current.iteration:
+        if max_iter is not None and max_iter <= opened.runs_made:
             raise InputError(f"--max-iter {max_iter}: runs made so far: "
-                             f"{opened.current.iteration}; the limit must exceed that")
+                             f"{opened.runs_made}; the limit must exceed that")
         rig = _make_rig(opened, rig_kind, sim_model, seed, interface, channel, bitrate)
         if max_iter is not None:
             opened.set_max_iterations(max_iter)
         channels = [c for c in opened.target().names if c.startswith("acc_z")]
         total = opened.settings.max_iterations
-        with tqdm(total=total, initial=opened.current.iteration, desc="iterations", unit="run",
+        with tqdm(total=total, initial=opened.runs_made, desc="iterations", unit="run",
                   leave=False) as bar:
             def on_step(entry: Any, result: Any) -> None:
                 bar.update(1)
@@ -214,7 +236,7 @@ def status(directory: Path, as_json: bool) -> None:
     click.echo(metrics_table(opened.entries, channels))
     state = opened.state.replace("_", " ")
     click.echo(f"state: {state}" + (f": {opened.verdict}" if opened.verdict else
-                                    f" (drive {directory / opened.current.drive})"))
+                                    f" (drive {directory / str(opened.next_drive_name)})"))
     if opened.best_iteration is not None:
         click.echo(f"best: iteration {opened.best_iteration}")
     kept = opened.kept_response

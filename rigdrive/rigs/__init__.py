@@ -3,10 +3,14 @@
 :class:`RigBackend` is the interface; :class:`SimulatedRig` the nonlinear simulated four-poster
 (numba is imported when the first rig is built and compiles its kernel on the first
 ``advance``, from an on-disk cache after the first process; importing this package compiles
-nothing).
+nothing); :class:`ReferenceRig` a simulated four-poster richer than any model file, with
+families of them drawn from seeds (:func:`draw_reference_rig`), each with the model file an
+engineer would write, and targets made on them (:func:`reference_target`): what convergence is
+judged on.
 """
 
 from rigdrive.rigs._base import RigBackend
+from rigdrive.rigs._family import RigDraw, draw_reference_rig, reference_target
 from rigdrive.rigs._field import (
     FieldSimulator,
     WheelPaths,
@@ -15,6 +19,7 @@ from rigdrive.rigs._field import (
     wheel_offsets,
     wheel_radii,
 )
+from rigdrive.rigs._reference import ReferenceRig, ReferenceTractor
 from rigdrive.rigs._simulated import (
     DRIVE_CHANNELS,
     RESPONSE_CHANNELS,
@@ -24,7 +29,8 @@ from rigdrive.rigs._simulated import (
 )
 
 __all__ = [
-    "DRIVE_CHANNELS", "RESPONSE_CHANNELS", "RESPONSE_UNITS", "FieldSimulator", "RigBackend",
-    "RigStep", "SimulatedRig", "WheelPaths", "check_speed", "field_model", "wheel_offsets",
+    "DRIVE_CHANNELS", "RESPONSE_CHANNELS", "RESPONSE_UNITS", "FieldSimulator", "ReferenceRig",
+    "ReferenceTractor", "RigBackend", "RigDraw", "RigStep", "SimulatedRig", "WheelPaths",
+    "check_speed", "draw_reference_rig", "field_model", "reference_target", "wheel_offsets",
     "wheel_radii",
 ]

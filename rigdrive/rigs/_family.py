@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from drivefiles import TimeHistory
 from rig_models import (
     WHEELS,
     Actuator,
@@ -31,6 +32,7 @@ from rig_models import (
     model_from_dict,
     model_to_dict,
 )
+from rigdrive.errors import InputError
 from rigdrive.rigs._reference import (
     BarWithBushing,
     Body,
@@ -105,15 +107,16 @@ def _bandwidth(actuator: ServoActuator, tyre_stiffness: float, static_pressure: 
     omega_v = 2 * np.pi * a.valve_frequency
     f = np.linspace(0.5, 200.0, 4000)
     s = 2j * np.pi * f
-    # spool = omega_v (Kp (c - w) - Kf p) / (s + omega_v); p = gain (flow spool - A s w) /
-    # (s + gain leak); pan: (m s^2 + c s + k) w = A p.
+    # Laplace domain, per unit pan motion w: the pan's load gives the pressure
+    # p = (m s^2 + c s + k) w / A; the oil column, p = gain (flow spool - A s w) / (s + gain
+    # leak), the spool; the valve, spool = omega_v (Kp (c - w) - Kf p) / (s + omega_v), the
+    # command c.
     valve = omega_v / (s + omega_v)
     column = gain / (s + gain * a.leakage)
-    load = a.pan_mass * s**2 + a.pan_damping * s + tyre_stiffness
-    # w (load + A column A s + A column flow valve Kf ... ) solved for w / c:
-    pressure_per_w = load / a.piston_area
+    pressure_per_w = (a.pan_mass * s**2 + a.pan_damping * s + tyre_stiffness) / a.piston_area
     spool_per_w = (pressure_per_w / column + a.piston_area * s) / flow
-    command_per_w = (spool_per_w / valve + a.pressure_feedback * pressure_per_w) / a.position_gain + 1
+    command_per_w = 1 + (spool_per_w / valve
+                         + a.pressure_feedback * pressure_per_w) / a.position_gain
     magnitude = np.abs(1.0 / command_per_w)
     below = np.nonzero(magnitude < 1 / np.sqrt(2))[0]
     return float(f[below[0]]) if below.size else float(f[-1])
@@ -229,11 +232,10 @@ def draw_reference_rig(seed: int, *, sample_rate: float = 1024.0) -> RigDraw:
     rear_load = total * 9.81 / 2 - front_load
     bandwidth = {"F": u(24.0, 36.0), "R": u(20.0, 34.0)}
     delay = {"F": u(1.2e-3, 3.0e-3), "R": u(1.2e-3, 3.0e-3)}
+    loads = {name: front_load if name.startswith("F") else rear_load for name in WHEELS}
     actuators = {
-        name: _design_actuator(
-            rng, bandwidth[name[0]] * u(0.95, 1.05), wheels[name].stiffness,
-            front_load if name.startswith("F") else rear_load,
-            delay[name[0]] * u(0.9, 1.1))
+        name: _design_actuator(rng, bandwidth[name[0]] * u(0.95, 1.05), wheels[name].stiffness,
+                               loads[name], delay[name[0]] * u(0.9, 1.1))
         for name in WHEELS
     }
     tractor = ReferenceTractor(
@@ -245,11 +247,9 @@ def draw_reference_rig(seed: int, *, sample_rate: float = 1024.0) -> RigDraw:
         roll_stop_deg=8.0, stop_stiffness=2e6, wheels=wheels, actuators=actuators, bars=bars,
         sample_rate=sample_rate, stroke=0.125,
     )
-    bandwidths = {
-        name: _bandwidth(actuators[name], wheels[name].stiffness,
-                         (front_load if name.startswith("F") else rear_load) / actuators[name].piston_area)
-        for name in WHEELS
-    }
+    bandwidths = {name: _bandwidth(actuators[name], wheels[name].stiffness,
+                                   loads[name] / actuators[name].piston_area)
+                  for name in WHEELS}
     return RigDraw(seed, tractor, engineer_model(tractor, bandwidths, rng))
 
 
@@ -318,6 +318,7 @@ def engineer_model(tractor: ReferenceTractor, bandwidths: dict[str, float],
 
 
 #: Target kinds of :func:`reference_target`: road, speed (km/h) and amplitude.
+#: ``roughness`` is ISO 8608's ``Gd(n0)`` (m^3).
 TARGET_KINDS: dict[str, dict[str, float]] = {
     # ISO 8608 class C (Gd(n0) = 256e-6 m^3), no obstacles: the wheels stay on their pans.
     "smooth": {"speed": 12.0, "obstacle_height": 0.0, "roughness": 256e-6, "scale": 1.0},
@@ -326,3 +327,45 @@ TARGET_KINDS: dict[str, dict[str, float]] = {
     # ISO 8608 class E at 1.5 times its amplitude: lift-off spread over the whole record.
     "rough": {"speed": 10.0, "obstacle_height": 0.0, "roughness": 4096e-6, "scale": 1.5},
 }
+
+
+def reference_target(draw: RigDraw, kind: str, duration: float = 120.0, *,
+                     seed: int = 0) -> TimeHistory:
+    """A field-like target made on a drawn reference rig: a road's wheel paths played on it.
+
+    The road (:func:`rigdrive.tracks.track_drive` at the kind's speed, roughness and
+    obstacles, scaled) is played on the reference rig with its own sensor noise; the hub
+    accelerations are the target. The drive that made it lies inside the engineer's model's
+    limits, so the target is reachable.
+
+    Parameters
+    ----------
+    draw
+        The rig (the tractor, and the engineer's model for the wheel positions).
+    kind
+        One of :data:`TARGET_KINDS`.
+    duration
+        Seconds.
+    seed
+        Road and sensor-noise seed.
+
+    Raises
+    ------
+    InputError
+        If ``kind`` is unknown.
+    """
+    from rigdrive.rigs._reference import ReferenceRig
+    from rigdrive.tracks import track_drive
+
+    if kind not in TARGET_KINDS:
+        raise InputError(f"target kind must be one of {sorted(TARGET_KINDS)}, got {kind!r}")
+    options = dict(TARGET_KINDS[kind])
+    scale = options.pop("scale")
+    speed = options.pop("speed") / 3.6
+    road = track_drive(draw.model, duration, speed=speed, seed=seed, **options)
+    response = ReferenceRig(draw.tractor, seed=1000 + seed).play(
+        road.with_values(road.values * scale))
+    target = response.select([n for n in response.names if n.startswith("acc_")])
+    meta = {"source": f"{kind} road on {draw.tractor.name}",
+            "lift_off_fraction": response.meta["lift_off_fraction"]}
+    return TimeHistory(target.values, target.fs, target.names, target.units, meta)

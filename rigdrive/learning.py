@@ -1,0 +1,408 @@
+"""Learning operators: what turns the error of a rig run into the next drive's correction.
+
+Three operators, chosen by ``IterationSettings.method``:
+
+- ``"adaptive"`` (rigdrive's default, :class:`AdaptiveInverse`): the rig's frequency response
+  is *measured*, not assumed. The first run plays a gentle share of the model file's inverse
+  with uncorrelated identification noise on every actuator
+  (:func:`~rigdrive.frf.identification_noise`, inside the rig's limits), so that one run both
+  starts the iteration and measures the rig: no run is spent on identification alone. (A
+  target shorter than a minute cannot resolve the body's modes in its own length: it gets
+  two minutes of that noise in an identification run first, and the measured inverse as its
+  first drive.) Every
+  run's drive/response pair is added to a leakage-robust local fit of the response
+  (:class:`~rigdrive.frf.LocalFrf`, the model file's response its prior), and the correction
+  is the Tikhonov inverse of that measured response applied to the error, each output's error
+  weighted by the fit's multiple coherence there (the share of its response the linear fit
+  explains: where lift-off or noise dominate, the step is smaller). The step covers the
+  control band with half-cosine edges a quarter beyond it, because the metrics' band-pass still
+  sees errors there.
+- ``"frf"`` (:class:`FrfInverse`): the classic method as its textbook has it (RPC): an
+  identification run of 120 s of uncorrelated pink noise of 3 mm rms, Welch H1 with 8 s Hann
+  segments and 50 % overlap, the Tikhonov inverse (1e-3 of the largest singular value
+  squared) as zero-phase FIR filters by overlap-add, the full inverse as the first drive and
+  a gain of 0.7; it learns nothing after the identification. The noise is taken back inside
+  the rig's limits (:func:`~rigdrive.inverse.project_into_limits`): rigdrive plays nothing
+  beyond them.
+- ``"model"`` (:class:`ModelInverse`): the paper's operator, the model file's linear inverse.
+
+Operators keep what they learnt as arrays (:meth:`LearningOperator.state`), so a session
+stores it and a step resumed from the command line adds only its new pair.
+"""
+
+from __future__ import annotations
+
+import abc
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from rig_models import RigModel
+from rigdrive.errors import InputError
+from rigdrive.frf import (
+    LOCAL_HALF_WIDTH,
+    CrossSpectra,
+    FirFilterBank,
+    FrequencyFilter,
+    LocalFrf,
+    identification_noise,
+    pink_noise_drive,
+    tikhonov_inverse,
+)
+from rigdrive.inverse import InversionSettings, Inverter, cosine_taper
+
+FloatArray = npt.NDArray[np.float64]
+State = dict[str, npt.NDArray[Any]]
+
+#: Width of the correction's half-cosine edges beyond the control band, relative to it.
+BAND_ROLL_OFF = 0.25
+#: Gain of the adaptive correction per third-octave band and output by the progress made
+#: there (:meth:`AdaptiveInverse._band_scheduled`): error power ratios to the previous step.
+BAND_PROGRESS = 0.5
+BAND_STALL_RATIO = 0.9
+BAND_GAIN_FLOOR = 0.5
+#: Targets at least this long (s) measure the rig in their first run; shorter ones get an
+#: identification run of :data:`IDENTIFICATION_SECONDS` first (a short record cannot resolve
+#: the body's lightly damped modes).
+COMBINED_MIN_SECONDS = 60.0
+IDENTIFICATION_SECONDS = 120.0
+#: The textbook identification run.
+TEXTBOOK_IDENTIFICATION_SECONDS = 120.0
+TEXTBOOK_IDENTIFICATION_RMS = 0.003
+
+
+class LearningOperator(abc.ABC):
+    """What turns control-channel accelerations (4, n) into drives (4, n).
+
+    Parameters
+    ----------
+    model
+        The model file's rig.
+    settings
+        Band and fades.
+    """
+
+    #: Seconds of identification run the operator wants before its first drive (0: none).
+    identification_seconds: float = 0.0
+
+    def __init__(self, model: RigModel, settings: InversionSettings) -> None:
+        self.model = model
+        self.settings = settings
+        self.fs = float(model.rig.sample_rate)
+
+    def identification_drive(self) -> FloatArray:
+        """The drive of the identification run (only if :attr:`identification_seconds`)."""
+        raise InputError(f"the {type(self).__name__} needs no identification run")
+
+    def identify(self, drive: FloatArray, response: FloatArray) -> None:  # noqa: B027
+        """Take the identification run's drive and control-channel response (4, n)."""
+
+    @abc.abstractmethod
+    def first_drive(self, target: FloatArray) -> FloatArray:
+        """The drive of the first iteration for control-channel ``target`` (4, n)."""
+
+    def learn(self, drive: FloatArray, response: FloatArray) -> None:  # noqa: B027
+        """Take note of one more (drive, control-channel response) pair; nothing by default."""
+
+    @abc.abstractmethod
+    def increment(self, error: FloatArray, gain: float,
+                  previous_error: FloatArray | None = None) -> FloatArray:
+        """Drive increment (4, n) that corrects the control-channel ``error`` (4, n) at
+        ``gain``; ``previous_error`` is the error the previous step corrected (None at the
+        first), for operators that adapt their gain to the progress made."""
+
+    def state(self) -> State:
+        """What the operator learnt, as arrays (stored by sessions); empty by default."""
+        return {}
+
+    def load_state(self, state: State) -> None:  # noqa: B027
+        """Take up a :meth:`state` (a resumed session); nothing by default."""
+
+    @property
+    def pairs_learned(self) -> int:
+        """How many drive/response pairs :meth:`learn` has taken."""
+        return 0
+
+    def describe(self) -> dict[str, Any]:
+        """A JSON-ready summary of what the operator learnt (kept per iteration)."""
+        return {}
+
+    def _faded(self, values: FloatArray) -> FloatArray:
+        return values * cosine_taper(values.shape[1], self.fs, self.settings.taper)
+
+
+class ModelInverse(LearningOperator):
+    """The paper's operator: the model file's linear inverse, whatever the rig does."""
+
+    def __init__(self, model: RigModel, settings: InversionSettings) -> None:
+        super().__init__(model, settings)
+        self._inverter = Inverter(model, settings)
+
+    def first_drive(self, target: FloatArray) -> FloatArray:
+        return self._inverter.inverse(target, unilateral=False)
+
+    def increment(self, error: FloatArray, gain: float,
+                  previous_error: FloatArray | None = None) -> FloatArray:
+        return gain * self._inverter.inverse(error, unilateral=False)
+
+
+class FrfInverse(LearningOperator):
+    """The classic operator: the inverse of a frequency response measured once, with pink
+    noise, before the first drive (see the module)."""
+
+    identification_seconds = TEXTBOOK_IDENTIFICATION_SECONDS
+
+    def __init__(self, model: RigModel, settings: InversionSettings) -> None:
+        super().__init__(model, settings)
+        self._bank: FirFilterBank | None = None
+        self._state: State = {}
+
+    def identification_drive(self) -> FloatArray:
+        from drivefiles import TimeHistory
+        from rigdrive.inverse import DRIVE_CHANNELS, project_into_limits
+
+        noise = pink_noise_drive(round(self.identification_seconds * self.fs), self.fs,
+                                 TEXTBOOK_IDENTIFICATION_RMS, self.settings.band)
+        history = TimeHistory(noise, self.fs, DRIVE_CHANNELS, ("m",) * 4)
+        return project_into_limits(history, self.model).values
+
+    def identify(self, drive: FloatArray, response: FloatArray) -> None:
+        spectra = CrossSpectra.from_pair(drive, response, self.fs)
+        self.load_state({"frequencies": spectra.frequencies, "response": spectra.h1()})
+
+    def _inverse(self) -> FirFilterBank:
+        if self._bank is None:
+            raise InputError("the classic FRF method needs its identification run first")
+        return self._bank
+
+    def first_drive(self, target: FloatArray) -> FloatArray:
+        return self._faded(self._inverse().apply(self._faded(target)))
+
+    def increment(self, error: FloatArray, gain: float,
+                  previous_error: FloatArray | None = None) -> FloatArray:
+        return gain * self._faded(self._inverse().apply(self._faded(error)))
+
+    def state(self) -> State:
+        return {name: value.copy() for name, value in self._state.items()}
+
+    def load_state(self, state: State) -> None:
+        frequencies = np.asarray(state["frequencies"], dtype=np.float64)
+        response = np.asarray(state["response"], dtype=np.complex128)
+        self._bank = FirFilterBank(frequencies, tikhonov_inverse(response), self.settings.band)
+        self._state = {"frequencies": frequencies, "response": response}
+
+    def describe(self) -> dict[str, Any]:
+        return {"frf_frequencies": int(self._state["frequencies"].size)} if self._state else {}
+
+
+class AdaptiveInverse(LearningOperator):
+    """rigdrive's operator: the measured response's inverse, weighted by coherence (see the
+    module).
+
+    Parameters
+    ----------
+    model
+        The model file's rig: the first drive and the prior of the measured response.
+    settings
+        Band and fades.
+    first_drive_scale
+        Share of the model's inverse in the first run (beside the identification noise).
+    target_samples
+        Length of the target: one shorter than :data:`COMBINED_MIN_SECONDS` is too short to
+        measure the rig in the same run, and gets an identification run of
+        :data:`IDENTIFICATION_SECONDS` of noise first.
+    """
+
+    def __init__(self, model: RigModel, settings: InversionSettings,
+                 first_drive_scale: float = 0.25, target_samples: int | None = None) -> None:
+        super().__init__(model, settings)
+        self.first_drive_scale = first_drive_scale
+        low, high = settings.band
+        self.estimate_band = (low / (1 + BAND_ROLL_OFF), high * (1 + BAND_ROLL_OFF))
+        # A record resolves the band's low edge with its fit window of LOCAL_HALF_WIDTH bins
+        # when it lasts 1.5 LOCAL_HALF_WIDTH / low_edge seconds or more.
+        resolving = 1.5 * LOCAL_HALF_WIDTH / self.estimate_band[0]
+        if target_samples is not None and target_samples < self.fs * max(COMBINED_MIN_SECONDS,
+                                                                         resolving):
+            self.identification_seconds = max(IDENTIFICATION_SECONDS, resolving)
+        self._frf: LocalFrf | None = None
+        self._identified = False
+        self._skipped = 0
+        self._filter: FrequencyFilter | None = None
+        self._coherence: npt.NDArray[np.float64] | None = None
+        low_edge, high_edge = self.estimate_band
+        count = int(np.ceil(3 * np.log2(high_edge / low_edge)))
+        self._band_edges = np.geomspace(low_edge, high_edge, count + 1)
+        self._band_gain = np.ones((4, count))
+
+    def identification_drive(self) -> FloatArray:
+        if not self.identification_seconds:
+            return super().identification_drive()
+        return identification_noise(round(self.identification_seconds * self.fs), self.model,
+                                    self.settings.band)
+
+    def identify(self, drive: FloatArray, response: FloatArray) -> None:
+        self._local_frf(drive.shape[1]).add(drive, response)
+        self._identified = True
+        self._filter = None
+
+    def first_drive(self, target: FloatArray) -> FloatArray:
+        if self._identified:
+            first: FloatArray = self._faded(
+                self.correction_filter().apply(self._faded(target), self.fs))
+            return first
+        model_part = self.first_drive_scale * Inverter(self.model, self.settings).inverse(target)
+        noise = identification_noise(target.shape[1], self.model, self.settings.band)
+        combined: FloatArray = model_part + noise
+        return combined
+
+    def _local_frf(self, n_samples: int) -> LocalFrf:
+        if self._frf is None:
+            self._frf = LocalFrf.for_record(n_samples, self.fs, self.estimate_band, self.model)
+        return self._frf
+
+    def learn(self, drive: FloatArray, response: FloatArray) -> None:
+        """Add the pair to the fit (a record shorter than the fit's window, after a longer
+        identification run, adds nothing and is only counted)."""
+        frf = self._local_frf(drive.shape[1])
+        if drive.shape[1] * frf.half_width >= self.fs:
+            frf.add(drive, response)
+        else:
+            self._skipped += 1
+        self._filter = None
+
+    def correction_filter(self) -> FrequencyFilter:
+        """Error -> drive increment: ``H^+ diag(coherence)`` of the pairs so far.
+
+        Raises
+        ------
+        InputError
+            If no pair was learnt yet.
+        """
+        if self._filter is None:
+            if self._frf is None:
+                raise InputError("no drive/response pair learnt yet")
+            response, coherence = self._frf.solve()
+            inverse = tikhonov_inverse(response)
+            self._coherence = coherence
+            self._filter = FrequencyFilter(self._frf.frequencies,
+                                           inverse * coherence[:, None, :],
+                                           self.settings.band, BAND_ROLL_OFF)
+        return self._filter
+
+    def increment(self, error: FloatArray, gain: float,
+                  previous_error: FloatArray | None = None) -> FloatArray:
+        faded = self._faded(error)
+        if previous_error is not None:
+            faded = self._band_scheduled(faded, self._faded(previous_error))
+        step = self.correction_filter().apply(faded, self.fs)
+        return gain * self._faded(step)
+
+    def _band_powers(self, values: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """``(spectrum, frequencies, power per output and third-octave band)``."""
+        spectrum = np.fft.rfft(values, axis=-1)
+        f = np.fft.rfftfreq(values.shape[-1], 1.0 / self.fs)
+        edges = self._band_edges
+        index = np.clip(np.searchsorted(edges, f) - 1, 0, edges.size - 2)
+        power = np.stack([np.bincount(index, np.abs(row) ** 2, minlength=edges.size - 1)
+                          for row in spectrum])
+        return spectrum, f, power
+
+    def _band_scheduled(self, error: FloatArray, previous: FloatArray) -> FloatArray:
+        """``error`` with each output's third-octave bands weighted by the progress made
+        there since the previous correction: full gain where the error power fell below
+        :data:`BAND_PROGRESS` of what it was, :data:`BAND_GAIN_FLOOR` where it fell by less
+        than :data:`BAND_STALL_RATIO` (noise, or what the rig cannot follow), linear in
+        between. At the noise floor a gain of one doubles a run's noise power in the next
+        run's error; at a half, a third of it is added."""
+        spectrum, f, power = self._band_powers(error)
+        _, _, before = self._band_powers(previous)
+        ratio = power / np.maximum(before, 1e-300)
+        gain = np.interp(ratio, (BAND_PROGRESS, BAND_STALL_RATIO), (1.0, BAND_GAIN_FLOOR))
+        self._band_gain = gain
+        edges = self._band_edges
+        centres = np.sqrt(edges[:-1] * edges[1:])
+        log_f = np.log(np.maximum(f, edges[0]))
+        weights = np.stack([np.interp(log_f, np.log(centres), row) for row in gain])
+        scheduled: FloatArray = np.fft.irfft(spectrum * weights, error.shape[-1], axis=-1)
+        return scheduled
+
+    @property
+    def pairs_learned(self) -> int:
+        return (0 if self._frf is None
+                else self._frf.pairs - int(self._identified) + self._skipped)
+
+    def state(self) -> State:
+        if self._frf is None:
+            return {}
+        frf = self._frf
+        return {"half_width": np.array(frf.half_width), "pairs": np.array(frf.pairs),
+                "identified": np.array(self._identified), "skipped": np.array(self._skipped),
+                "normal": frf.normal.copy(),
+                "right": frf.right.copy(), "response_power": frf.response_power.copy(),
+                "bins_seen": frf.bins_seen.copy()}
+
+    def load_state(self, state: State) -> None:
+        if not state:
+            return
+        frf = LocalFrf(self.fs, self.estimate_band, self.model, float(state["half_width"]))
+        for name in ("normal", "right", "response_power", "bins_seen"):
+            stored = np.asarray(state[name])
+            if stored.shape != getattr(frf, name).shape:
+                raise InputError(f"stored operator state '{name}' has shape {stored.shape}, "
+                                 f"expected {getattr(frf, name).shape}")
+            setattr(frf, name, stored.astype(getattr(frf, name).dtype))
+        frf.pairs = int(state["pairs"])
+        self._frf = frf
+        self._identified = bool(state["identified"])
+        self._skipped = int(state["skipped"])
+        self._filter = None
+
+    def describe(self) -> dict[str, Any]:
+        if self._frf is None:
+            return {}
+        self.correction_filter()
+        assert self._coherence is not None
+        inside = ((self._frf.frequencies >= self.settings.band[0])
+                  & (self._frf.frequencies <= self.settings.band[1]))
+        coherence = self._coherence[inside]
+        return {"pairs": self._frf.pairs, "coherence_median": float(np.median(coherence)),
+                "coherence_min": float(coherence.min()),
+                "band_gain_min": float(self._band_gain.min())}
+
+
+METHODS: tuple[str, ...] = ("adaptive", "frf", "model")
+#: The gain each method is run at by default.
+DEFAULT_GAIN: dict[str, float] = {"adaptive": 1.0, "frf": 0.7, "model": 0.7}
+
+
+def make_operator(method: str, model: RigModel, settings: InversionSettings,
+                  first_drive_scale: float, target_samples: int | None = None
+                  ) -> LearningOperator:
+    """The operator of ``method`` (one of :data:`METHODS`).
+
+    Parameters
+    ----------
+    method
+        ``"adaptive"``, ``"frf"`` or ``"model"``.
+    model, settings
+        The model file's rig; band and fades.
+    first_drive_scale
+        Share of the model's inverse in the adaptive method's first run.
+    target_samples
+        Length of the target (the adaptive method measures the rig in an identification run
+        first when it is short).
+
+    Raises
+    ------
+    InputError
+        If ``method`` is unknown.
+    """
+    if method == "adaptive":
+        return AdaptiveInverse(model, settings, first_drive_scale, target_samples)
+    if method == "frf":
+        return FrfInverse(model, settings)
+    if method == "model":
+        return ModelInverse(model, settings)
+    raise InputError(f"method must be one of {METHODS}, got {method!r}")
