@@ -270,7 +270,7 @@ def test_a_session_gives_its_best_runs_pans_and_is_left_as_it_was(
 
 def test_a_session_without_a_measured_run_or_of_another_tractor_is_refused(
         tmp_path: Path, nominal: RigModel, target: TimeHistory) -> None:
-    fresh = Session.create(tmp_path / "fresh", nominal, target, IterationSettings())
+    fresh = Session.create(tmp_path / "fresh", nominal, target, IterationSettings(method="model"))
     with pytest.raises(SessionError, match="no measured run yet"):
         session_paths(fresh, nominal)
     other = load_model("mid_size_tractor_front_ballast")

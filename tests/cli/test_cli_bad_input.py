@@ -14,6 +14,7 @@ import hashlib
 import json
 import os
 import shutil
+import tempfile
 import tomllib
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
@@ -99,7 +100,8 @@ def ws(tmp_path_factory: pytest.TempPathFactory, target: TimeHistory, nominal: R
 
     # S: started, awaiting its first response; T: stepped once (iteration 1 awaits).
     p["S"] = root / "S"
-    session = Session.create(p["S"], nominal, target, IterationSettings(max_iterations=3))
+    session = Session.create(p["S"], nominal, target,
+                             IterationSettings(method="model", max_iterations=3))
     response = SimulatedRig(truth, seed=RIG_SEED).play(session.drive(0))
     p["r0"] = drivefiles.write_csv(response, root / "r0.csv")
     p["r0_short"] = drivefiles.write_csv(response.with_values(response.values[:, :-2048]),
@@ -486,8 +488,7 @@ def test_fuzzed_rpc3_files_give_success_or_one_line_and_nothing_written(
         record = data.draw(st.integers(0, n_params - 1)) * 128
         raw[record + 32:record + 128] = data.draw(HEADER_VALUES).encode("latin-1")[:96].ljust(
             96, b"\0")
-    work = tmp_path / f"example_{data.draw(st.integers(0, 10**9))}"
-    work.mkdir()
+    work = Path(tempfile.mkdtemp(prefix="example_", dir=tmp_path))  # one per example
     mutated = work / "mutated.rsp"
     mutated.write_bytes(bytes(raw))
     for args in (["info", str(mutated)],

@@ -19,7 +19,7 @@ from rigdrive.inverse import invert
 from rigdrive.rigs import SimulatedRig
 
 RunCli = Callable[[list[str]], tuple[int, str, str]]
-STEP_KEYS = {"iteration", "converged", "verdict", "channels", "next_drive"}
+STEP_KEYS = {"iteration", "identification", "converged", "verdict", "channels", "next_drive"}
 RIG_SEED = 3
 
 
@@ -87,12 +87,24 @@ def test_invert_of_a_missing_file_exits_2(run_cli: RunCli, tmp_path: Path) -> No
 
 def test_session_start_step_status_export_end_to_end(
         run_cli: RunCli, target_csv: Path, truth: RigModel, tmp_path: Path) -> None:
+    """The default method on a 20 s target: an identification run first (start and every step
+    print the drive to play next), then the iterations."""
     folder = tmp_path / "session"
     code, out, err = run_cli(["session", "start", str(folder), "--model", "mid_size_tractor",
-                              "--target", str(target_csv), "--max-iter", "3"])
+                              "--target", str(target_csv), "--max-iter", "3", "--json"])
     assert code == 0, err
+    started = json.loads(out)
+    identify = folder / "identify" / "drive.drv"
+    assert started == {"next_drive": str(identify), "identification": True}
+    response = play_to_file(truth, identify, tmp_path / "identification.csv")
+    code, out, err = run_cli(["session", "step", str(folder), "--response", str(response),
+                              "--json"])
+    assert code == 0, err
+    identified = json.loads(out)
+    assert set(identified) == STEP_KEYS and identified["identification"] is True
+    assert identified["iteration"] is None and identified["channels"] == {}
     drive = folder / "iter_000" / "drive.drv"
-    assert drive.is_file() and str(drive) in out
+    assert identified["next_drive"] == str(drive) and drive.is_file()
 
     steps = []
     for k in range(3):
@@ -101,7 +113,7 @@ def test_session_start_step_status_export_end_to_end(
                                   "--iteration", str(k), "--json"])
         assert code == 0, err
         step = json.loads(out)
-        assert set(step) == STEP_KEYS
+        assert set(step) == STEP_KEYS and step["identification"] is False
         assert step["iteration"] == k
         assert set(step["channels"]) >= {"acc_z_FL", "acc_z_FR", "acc_z_RL", "acc_z_RR"}
         for metrics in step["channels"].values():
@@ -120,7 +132,7 @@ def test_session_start_step_status_export_end_to_end(
 
     code, out, err = run_cli(["session", "status", str(folder), "--json"])
     assert code == 0, err
-    assert json.loads(out) == steps
+    assert json.loads(out) == [identified, *steps]
 
     code, out, err = run_cli(["session", "status", str(folder)])
     assert code == 0, err
@@ -138,9 +150,12 @@ def test_session_start_step_status_export_end_to_end(
 
 @pytest.fixture
 def started(run_cli: RunCli, target_csv: Path, tmp_path: Path) -> Path:
+    """A session awaiting its first drive's response (the paper's operator: no
+    identification run)."""
     folder = tmp_path / "session"
     code, _, err = run_cli(["session", "start", str(folder), "--model", "mid_size_tractor",
-                            "--target", str(target_csv), "--max-iter", "2"])
+                            "--target", str(target_csv), "--max-iter", "2", "--method",
+                            "model"])
     assert code == 0, err
     return folder
 

@@ -47,7 +47,7 @@ def new_session(tmp_path: Path, model: RigModel,
 
     def make(max_iterations: int) -> Session:
         return Session.create(tmp_path / f"session_{max_iterations}", model, target,
-                              IterationSettings(max_iterations=max_iterations))
+                              IterationSettings(method="model", max_iterations=max_iterations))
 
     return make
 
@@ -57,7 +57,8 @@ def run_session(tmp_path_factory: pytest.TempPathFactory, model: RigModel, truth
                 target: TimeHistory) -> Path:
     """A session run to its limit of 3 iterations (read-only: copy it before damaging it)."""
     folder = tmp_path_factory.mktemp("gui") / "session"
-    session = Session.create(folder, model, target, IterationSettings(max_iterations=3))
+    session = Session.create(folder, model, target,
+                             IterationSettings(method="model", max_iterations=3))
     session.run(SimulatedRig(truth, seed=3))
     return folder
 
