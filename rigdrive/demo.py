@@ -1,12 +1,15 @@
 """The embedded demo: a merry-go-round target made on a rig the model gets wrong, inverted with
 the shipped model and iterated on that rig until it reproduces the target.
 
-The "field" here is the simulated rig itself, run with parameters 10-20 % off the shipped
+The demo's rig is the shipped model with scaled parameters, which flatters every model-based
+method; convergence on rigs the model does not describe is what
+``benchmarks/bench_convergence.py`` measures. The "field" here is the simulated rig itself, run with parameters 10-20 % off the shipped
 model (masses and inertias +15 %/+12 %, tyre stiffness -15 %, tyre damping +20 %, actuator
 bandwidth -15 %), over pan motion made from a synthetic merry-go-round track at 7.5 km/h
 (Fuchs et al. 2025, section 3.1). Lift-off, progressive tyres, servo lag and sensor noise are
-all in it. Optionally the same loop runs with the classic measured-FRF inverse and with the
-paper's fixed model inverse on the same rig, side by side.
+all in it. Optionally the same loop runs with the classic method (RPC: an identification run,
+then the measured FRF's inverse) and with the paper's fixed model inverse on the same rig, side
+by side, counted in rig runs.
 """
 
 from __future__ import annotations
@@ -50,14 +53,24 @@ class DemoResult:
     out: Path
     session: Session
     lift_off: dict[str, float]
-    history: dict[str, list[float]] = field(default_factory=dict)  # method -> max RMS error
+    #: method -> max control-channel RMS error per rig run (None: an identification run)
+    history: dict[str, list[float | None]] = field(default_factory=dict)
     files: list[Path] = field(default_factory=list)
 
     def first_below(self, method: str, level: float) -> int | None:
-        """First iteration whose max control-channel RMS error is at most ``level``."""
-        for iteration, error in enumerate(self.history.get(method, [])):
-            if error <= level:
-                return iteration
+        """The rig run (1 for the first, identification runs counted) whose max
+        control-channel RMS error is at most ``level`` first.
+
+        Parameters
+        ----------
+        method
+            A key of :attr:`history`.
+        level
+            Relative RMS error.
+        """
+        for run, error in enumerate(self.history.get(method, []), start=1):
+            if error is not None and error <= level:
+                return run
         return None
 
 
@@ -121,7 +134,7 @@ def run_demo(out: Path = DEFAULT_OUT, *, duration: float = 60.0, compare: bool =
     session = Session.create(out / "session", model, target, settings,
                              target_source="rigdrive demo: merry-go-round at 7.5 km/h")
     result = DemoResult(out, session, lift_off)
-    errors: list[float] = []
+    errors: list[float | None] = [None] if session.state == "awaiting_identification" else []
 
     def session_step(entry: IterationEntry, _: StepResult) -> None:
         assert entry.metrics is not None
@@ -143,7 +156,7 @@ def run_demo(out: Path = DEFAULT_OUT, *, duration: float = 60.0, compare: bool =
 
 def _compare(model: RigModel, truth: RigModel, target: TimeHistory,
              settings: IterationSettings, method: str,
-             on_step: Callable[[str, int, float], None] | None) -> list[float]:
+             on_step: Callable[[str, int, float], None] | None) -> list[float | None]:
     """The same loop with another learning operator, on the same rig and seed, in memory."""
     from dataclasses import replace
 
@@ -156,8 +169,9 @@ def _compare(model: RigModel, truth: RigModel, target: TimeHistory,
         if on_step is not None:
             on_step(label, record.iteration, errors[-1])
 
-    run_iteration(model, target, SimulatedRig(truth, seed=RIG_SEED), method_settings, step)
-    return errors
+    loop, _ = run_iteration(model, target, SimulatedRig(truth, seed=RIG_SEED),
+                            method_settings, step)
+    return ([None] if loop.identification is not None else []) + list(errors)
 
 
 def _plots(result: DemoResult, out: Path) -> list[Path]:
@@ -198,7 +212,8 @@ def _plots(result: DemoResult, out: Path) -> list[Path]:
     plt.close(figure)
 
     figure, (left, right) = plt.subplots(1, 2, figsize=(13, 5))
-    measured = [(e.iteration, e.metrics) for e in session.entries if e.metrics]
+    offset = 1 + int(session.identification is not None)  # the rig run of iteration 0
+    measured = [(e.iteration + offset, e.metrics) for e in session.entries if e.metrics]
     for name in CONTROL_CHANNELS:
         left.semilogy([k for k, _ in measured],
                       [100 * m[name]["rms_error"] for _, m in measured], "o-", label=name)
@@ -208,17 +223,19 @@ def _plots(result: DemoResult, out: Path) -> list[Path]:
               "model": "paper's loop (max channel)"}
     styles = {"rigdrive": "k-", "frf": "r--", "model": "m:"}
     for method, errors in result.history.items():
-        left.semilogy(range(len(errors)), [100 * e for e in errors], styles[method], lw=2,
-                      label=labels[method])
+        runs = [(k, 100 * e) for k, e in enumerate(errors, start=1) if e is not None]
+        left.semilogy([k for k, _ in runs], [e for _, e in runs], styles[method], lw=2,
+                      label=labels[method] + (" after its identification run"
+                                              if errors and errors[0] is None else ""))
     for level in (5, 2):
         left.axhline(level, color="grey", lw=0.8, ls="--")
     low, high = session.settings.damage_band
     right.axhspan(low, high, color="green", alpha=0.1, label="acceptance band")
-    left.set_xlabel("iteration")
+    left.set_xlabel("rig run (identification runs counted)")
     left.set_ylabel("RMS error %")
     left.legend(fontsize=8)
     left.grid(alpha=0.3, which="both")
-    right.set_xlabel("iteration")
+    right.set_xlabel("rig run")
     right.set_ylabel("pseudo-damage ratio (k = 5)")
     right.legend(fontsize=8)
     right.grid(alpha=0.3)

@@ -60,13 +60,20 @@ def demo(out: Path | None, duration: float, compare: bool, max_iter: int) -> Non
     if len(result.history) > 1:
         names = {"rigdrive": "rigdrive", "frf": "classic FRF", "model": "paper's loop"}
         longest = max(len(h) for h in result.history.values())
-        rows = [[k] + [f"{100 * h[k]:.2f}" if k < len(h) else "" for h in result.history.values()]
+
+        def cell(history: list[float | None], run: int) -> str:
+            if run >= len(history):
+                return ""
+            error = history[run]
+            return "identification" if error is None else f"{100 * error:.2f}"
+
+        rows = [[k + 1] + [cell(h, k) for h in result.history.values()]
                 for k in range(longest)]
-        click.echo("\nmax control-channel RMS error %, same rig and seed:")
-        click.echo(table(["iter"] + [names[m] for m in result.history], rows))
+        click.echo("\nmax control-channel RMS error % per rig run, same rig and seed:")
+        click.echo(table(["run"] + [names[m] for m in result.history], rows))
         for method in result.history:
             reached = [result.first_below(method, level) for level in (0.05, 0.02)]
-            said = [f"at iteration {k}" if k is not None else
+            said = [f"at rig run {k}" if k is not None else
                     f"not in {len(result.history[method])} runs" for k in reached]
             click.echo(f"{names[method]:>12}: <= 5 % {said[0]}, <= 2 % {said[1]}")
     click.echo(f"\nwrote {session.path} and")
