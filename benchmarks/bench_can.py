@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from drivefiles import TimeHistory
-from rig_models import load_model
+from rig_models import DRIVE_CHANNELS, load_model
 from rigdrive.can import CLASSIC, FD, POSITION_SCALE, CanRig, bus_load
 from rigdrive.rigs import SimulatedRig
 
@@ -30,7 +30,7 @@ def main() -> None:
     values = np.stack([0.01 * np.sin(2 * np.pi * (1.3 + k) * t) + 0.002 * np.sin(
         2 * np.pi * rng.uniform(5, 15) * t) for k in range(4)]) * taper
     values = np.round(values / POSITION_SCALE) * POSITION_SCALE
-    drive = TimeHistory(values, fs, ("drive_FL", "drive_FR", "drive_RL", "drive_RR"))
+    drive = TimeHistory(values, fs, DRIVE_CHANNELS)
     SimulatedRig(model, seed=0)  # compile the kernel outside the timings
 
     start = time.process_time()

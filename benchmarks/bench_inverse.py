@@ -24,10 +24,8 @@ from _timing import REPEATS, median_wall_and_cpu
 from scipy import signal
 
 from drivefiles import TimeHistory
-from rig_models import drive_frequency_response, load_model
+from rig_models import CONTROL_CHANNELS, DRIVE_CHANNELS, drive_frequency_response, load_model
 from rigdrive.inverse import (
-    CONTROL_CHANNELS,
-    DRIVE_CHANNELS,
     Inverter,
     check_limits,
     limit_usage,

@@ -29,9 +29,14 @@ import time
 from pathlib import Path
 
 from drivefiles import TimeHistory
-from rig_models import RigModel, load_model, scale_parameters
+from rig_models import (
+    ACCELERATION_CHANNELS,
+    CONTROL_CHANNELS,
+    RigModel,
+    load_model,
+    scale_parameters,
+)
 from rigdrive.fieldpath import ProfileSettings, profile_from_session, profile_from_target
-from rigdrive.inverse import CONTROL_CHANNELS
 from rigdrive.iteration import DriveIteration, IterationSettings
 from rigdrive.retarget import retarget
 from rigdrive.rigs import FieldSimulator, SimulatedRig
@@ -63,7 +68,7 @@ def longer_smaller(model: RigModel) -> RigModel:
 
 
 def accelerations(history: TimeHistory) -> TimeHistory:
-    return history.select([n for n in history.names if n.startswith("acc_")])
+    return history.select(ACCELERATION_CHANNELS)
 
 
 def main() -> None:

@@ -21,6 +21,7 @@ import numpy as np
 from _timing import REPEATS, median_seconds
 
 from drivefiles import TimeHistory, read_csv, read_rpc3, write_csv, write_rpc3
+from rig_models import ACCELERATION_CHANNELS
 
 FS = 1024.0
 SECONDS = 600
@@ -69,7 +70,7 @@ def one_step(folder: Path) -> None:
 
     model = load_model("mid_size_tractor")
     played = SimulatedRig(model, seed=1).play(track_drive(model, SECONDS))
-    target = played.select([n for n in played.names if n.startswith("acc_")])
+    target = played.select(ACCELERATION_CHANNELS)
     start = time.perf_counter()
     session = Session.create(folder / "session", model, target,
                              IterationSettings(max_iterations=3))

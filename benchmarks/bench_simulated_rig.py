@@ -18,8 +18,8 @@ from _timing import REPEATS, median_wall_and_cpu
 from scipy import signal
 
 from drivefiles import TimeHistory
-from rig_models import drive_frequency_response, load_model
-from rigdrive.rigs import DRIVE_CHANNELS, SimulatedRig
+from rig_models import DRIVE_CHANNELS, drive_frequency_response, load_model
+from rigdrive.rigs import SimulatedRig
 
 DURATION = 600.0  # s
 

@@ -1,8 +1,26 @@
 """Model files of tractors on the four-poster, and the matrices made from them.
 
-Imports numpy, scipy and control (lazily); nothing of ``rigdrive``.
+Imports numpy, scipy and control (lazily); nothing of ``rigdrive``. The channel names
+(:data:`DRIVE_CHANNELS`, :data:`CONTROL_CHANNELS`, ...) live here because the model's inputs
+and outputs carry them, and every package may import this one.
 """
 
+from rig_models._channels import (
+    ACCELERATION_CHANNELS,
+    ACCELERATION_UNIT,
+    CONTROL_CHANNELS,
+    DRIVE_CHANNELS,
+    FORCE_UNIT,
+    LATERAL_CHANNELS,
+    LENGTH_UNIT,
+    LONGITUDINAL_FORCE_CHANNELS,
+    PAN_CHANNELS,
+    QUANTITY_PREFIXES,
+    RESPONSE_CHANNELS,
+    RESPONSE_UNITS,
+    channel_quantity,
+    is_rigdrive_channel,
+)
 from rig_models._linear import (
     COORDINATES,
     LinearRig,
@@ -40,10 +58,49 @@ from rig_models._schema import (
 )
 
 __all__ = [
-    "COORDINATES", "FRONT_WHEELS", "GRAVITY", "WHEELS", "Actuator", "Chassis", "FrontAxle",
-    "ImplausibleModelError", "LateralBar", "LinearRig", "Mode", "ModelFileError", "Rig",
-    "RigModel", "Simulation", "Wheel", "actuator_response", "check_plausibility",
-    "drive_frequency_response", "force_input_model", "gravity_load", "hub_jacobians",
-    "linear_rig", "load_model", "model_from_dict", "model_to_dict", "pan_input_model",
-    "rig_modes", "scale_parameters", "shipped_models", "static_wheel_loads",
+    "ACCELERATION_CHANNELS",
+    "ACCELERATION_UNIT",
+    "CONTROL_CHANNELS",
+    "COORDINATES",
+    "DRIVE_CHANNELS",
+    "FORCE_UNIT",
+    "FRONT_WHEELS",
+    "GRAVITY",
+    "LATERAL_CHANNELS",
+    "LENGTH_UNIT",
+    "LONGITUDINAL_FORCE_CHANNELS",
+    "PAN_CHANNELS",
+    "QUANTITY_PREFIXES",
+    "RESPONSE_CHANNELS",
+    "RESPONSE_UNITS",
+    "WHEELS",
+    "Actuator",
+    "Chassis",
+    "FrontAxle",
+    "ImplausibleModelError",
+    "LateralBar",
+    "LinearRig",
+    "Mode",
+    "ModelFileError",
+    "Rig",
+    "RigModel",
+    "Simulation",
+    "Wheel",
+    "actuator_response",
+    "channel_quantity",
+    "check_plausibility",
+    "drive_frequency_response",
+    "force_input_model",
+    "gravity_load",
+    "hub_jacobians",
+    "is_rigdrive_channel",
+    "linear_rig",
+    "load_model",
+    "model_from_dict",
+    "model_to_dict",
+    "pan_input_model",
+    "rig_modes",
+    "scale_parameters",
+    "shipped_models",
+    "static_wheel_loads",
 ]

@@ -13,6 +13,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import numpy.typing as npt
 
+from rig_models._channels import ACCELERATION_CHANNELS, PAN_CHANNELS
 from rig_models._schema import FRONT_WHEELS, GRAVITY, WHEELS, ModelFileError, RigModel
 
 if TYPE_CHECKING:
@@ -175,7 +176,7 @@ def force_input_model(model: RigModel) -> control.StateSpace:
     d = np.vstack([np.zeros((2 * n, len(WHEELS))), acc @ b[n:]])
     return control.ss(
         a, b, c, d, inputs=[f"F_{w}" for w in WHEELS],
-        outputs=_state_names() + [f"acc_z_{w}" for w in WHEELS] + [f"acc_y_{w}" for w in WHEELS],
+        outputs=_state_names() + list(ACCELERATION_CHANNELS),
         states=_state_names(), name=f"{model.name} (tyre forces in)",
     )
 
@@ -201,7 +202,7 @@ def pan_input_model(model: RigModel) -> control.StateSpace:
     b = np.vstack([inverse_mass @ ct, kt - d_total @ inverse_mass @ ct])
     c = np.hstack([np.vstack([rig.hub_z, rig.hub_y]), np.zeros((2 * len(WHEELS), n))])
     return control.ss(
-        a, b, c, 0.0, inputs=[f"pan_{w}" for w in WHEELS],
+        a, b, c, 0.0, inputs=list(PAN_CHANNELS),
         outputs=[f"z_{w}" for w in WHEELS] + [f"y_{w}" for w in WHEELS],
         states=list(COORDINATES) + [f"p_{c}" for c in COORDINATES],
         name=f"{model.name} (pan displacements in)",

@@ -22,9 +22,14 @@ import numpy as np
 
 import drivefiles
 from drivefiles import TimeHistory
-from rig_models import RigModel, load_model, scale_parameters
+from rig_models import (
+    ACCELERATION_CHANNELS,
+    CONTROL_CHANNELS,
+    RigModel,
+    load_model,
+    scale_parameters,
+)
 from rigdrive.errors import InputError
-from rigdrive.inverse import CONTROL_CHANNELS
 from rigdrive.iteration import IterationSettings, StepResult, measure_frf, run_iteration
 from rigdrive.rigs import SimulatedRig
 from rigdrive.session import IterationEntry, Session
@@ -78,7 +83,7 @@ def make_target(model: RigModel, duration: float,
     truth = demo_rig_model(model)
     response = SimulatedRig(truth, seed=seed).play(track_drive(truth, duration, seed=seed,
                                                                obstacle_height=0.06))
-    target = response.select([n for n in response.names if n.startswith("acc_")])
+    target = response.select(ACCELERATION_CHANNELS)
     return (TimeHistory(target.values, target.fs, target.names, target.units,
                         {"source": "rigdrive demo: merry-go-round at 7.5 km/h"}),
             dict(response.meta["lift_off_fraction"]))

@@ -806,7 +806,8 @@ def _envelope(target: TimeHistory,
 def _check_limits(original: TimeHistory, edited: TimeHistory, model: RigModel,
                   band: tuple[float, float], taper: float) -> LimitCheck:
     """Invert both targets as ``session start`` would and compare their limit usage."""
-    from rigdrive.inverse import CONTROL_CHANNELS, InversionSettings, Inverter, limit_usage
+    from rig_models import CONTROL_CHANNELS
+    from rigdrive.inverse import InversionSettings, Inverter, limit_usage
     from rigdrive.preprocess import prepare_field_data
 
     inverter = Inverter(model, InversionSettings(band, taper))

@@ -51,11 +51,17 @@ import numpy.typing as npt
 
 import drivefiles
 from drivefiles import TimeHistory, atomic_path
-from rig_models import WHEELS, RigModel
-from rigdrive.errors import InputError, SessionError
-from rigdrive.inverse import (
+from rig_models import (
+    ACCELERATION_CHANNELS,
     CONTROL_CHANNELS,
     DRIVE_CHANNELS,
+    LENGTH_UNIT,
+    PAN_CHANNELS,
+    WHEELS,
+    RigModel,
+)
+from rigdrive.errors import InputError, SessionError
+from rigdrive.inverse import (
     InversionSettings,
     Inverter,
     cosine_taper,
@@ -83,7 +89,6 @@ BoolArray = npt.NDArray[np.bool_]
 #: sorting leaves behind are far steeper.
 DEFAULT_MAX_GRADIENT = 1.0
 
-PAN_CHANNELS: tuple[str, ...] = tuple(f"pan_{w}" for w in WHEELS)
 ROAD_FORMAT = "rigdrive-road"
 _SIDE = {"L": "left", "R": "right"}
 _FUSION_FLOOR = 1e-3  # weight of the faded ends of a path, so that one estimate always counts
@@ -609,7 +614,7 @@ def iterate_road(paths: TimeHistory, reference: TimeHistory, geometry: RoadGeome
     all_notes = (*notes, *road.meta["notes"])
     road = Road(road.start, road.step, road.elevation, road.tracks, road.track_y,
                 {**road.meta, "notes": list(all_notes), "evaluation": evaluation})
-    predicted = best.response.select([n for n in best.response.names if n.startswith("acc_")])
+    predicted = best.response.select(ACCELERATION_CHANNELS)
     return ProfileResult(road, predicted, dict(best.metrics), errors, best.iteration,
                          result.verdict, tuple(all_notes))
 
@@ -652,7 +657,7 @@ def profile_from_target(target: TimeHistory, model: RigModel, speed: float,
     geometry = RoadGeometry(model, speed, model.rig.sample_rate, settings, longitudinal)
     inverter = Inverter(field_model(model), settings.inversion)
     values = inverter.inverse(inverter.control_values(target))
-    paths = TimeHistory(values, inverter.fs, DRIVE_CHANNELS, ("m",) * len(DRIVE_CHANNELS),
+    paths = TimeHistory(values, inverter.fs, DRIVE_CHANNELS, (LENGTH_UNIT,) * len(DRIVE_CHANNELS),
                         {"kind": "wheel centre paths"})
     note = ("wheel centre paths from the target by the field model's inverse (no bars, no "
             "actuator; flights take a smooth path below the wheel)")
@@ -710,9 +715,9 @@ def session_paths(session: Session, model: RigModel) -> tuple[TimeHistory, TimeH
             values = np.vstack([np.interp(time - actuator.delay, time, row) for row in values])
         note = (f"wheel centre paths: the pan motion the position loop makes of session run "
                 f"{best}'s drive (its best; the response has no pan channels)")
-    paths = TimeHistory(values, drive.fs, DRIVE_CHANNELS, ("m",) * len(DRIVE_CHANNELS),
+    paths = TimeHistory(values, drive.fs, DRIVE_CHANNELS, (LENGTH_UNIT,) * len(DRIVE_CHANNELS),
                         {"kind": "wheel centre paths", "iteration": best})
-    accelerations = response.select([n for n in response.names if n.startswith("acc_")])
+    accelerations = response.select([n for n in response.names if n in ACCELERATION_CHANNELS])
     return paths, accelerations, note
 
 
@@ -908,7 +913,7 @@ def _road_in_metres(history: TimeHistory, path: Path) -> tuple[TimeHistory, list
         if not history.unit(name):
             raise InputError(f"{path}: column {name!r} has no unit; write '{name} [m]'")
     converted, notes = to_si(history)
-    wrong = [n for n in converted.names if converted.unit(n) != "m"]
+    wrong = [n for n in converted.names if converted.unit(n) != LENGTH_UNIT]
     if wrong:
         raise InputError(f"{path}: columns {', '.join(wrong)} are not lengths "
                          f"({', '.join(history.unit(n) for n in wrong)}); elevations are in m")

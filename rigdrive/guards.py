@@ -210,7 +210,8 @@ def check_first_drive(drive: TimeHistory, target: TimeHistory, model: RigModel) 
     """
     import math
 
-    from rigdrive.inverse import DRIVE_CHANNELS, check_limits
+    from rig_models import DRIVE_CHANNELS, LENGTH_UNIT
+    from rigdrive.inverse import check_limits
 
     source = drive.meta.get("source") or "the first drive"
     missing = [name for name in DRIVE_CHANNELS if name not in drive.names]
@@ -218,8 +219,9 @@ def check_first_drive(drive: TimeHistory, target: TimeHistory, model: RigModel) 
         raise InputError(f"{source}: not a drive: missing channels {', '.join(missing)}; "
                          f"it holds {', '.join(drive.names)}")
     selected = drive.select(DRIVE_CHANNELS)
-    if any(unit != "m" for unit in selected.units):
-        raise InputError(f"{source}: drive channels in {', '.join(selected.units)}, expected m")
+    if any(unit != LENGTH_UNIT for unit in selected.units):
+        raise InputError(f"{source}: drive channels in {', '.join(selected.units)}, "
+                         f"expected {LENGTH_UNIT}")
     if not math.isclose(drive.fs, target.fs, rel_tol=1e-9):
         raise InputError(f"{source}: the drive is at {drive.fs:g} Hz, the target and the rig "
                          f"at {target.fs:g} Hz")

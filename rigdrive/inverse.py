@@ -35,14 +35,28 @@ import numpy.typing as npt
 from scipy import signal
 
 from drivefiles import TimeHistory
-from rig_models import WHEELS, RigModel, linear_rig, static_wheel_loads
+from rig_models import (
+    ACCELERATION_UNIT,
+    CONTROL_CHANNELS,
+    DRIVE_CHANNELS,
+    LENGTH_UNIT,
+    WHEELS,
+    RigModel,
+    linear_rig,
+    static_wheel_loads,
+)
 from rigdrive.errors import DriveLimitError, InputError
 
-FloatArray = npt.NDArray[np.float64]
+__all__ = [
+    # The inverse's input and output channels, re-exported from rig_models on purpose: the
+    # inverse speaks in them (``control_channels=CONTROL_CHANNELS``, drives in DRIVE_CHANNELS).
+    "CONTROL_CHANNELS", "DRIVE_CHANNELS",
+    "InversionResult", "InversionSettings", "Inverter", "LimitViolation", "LimitedStep",
+    "check_limits", "cosine_taper", "invert", "limit_usage", "predicted_pan",
+    "step_within_limits",
+]
 
-CONTROL_CHANNELS: tuple[str, ...] = tuple(f"acc_z_{w}" for w in WHEELS)
-DRIVE_CHANNELS: tuple[str, ...] = tuple(f"drive_{w}" for w in WHEELS)
-ACCELERATION_UNIT = "m/s^2"
+FloatArray = npt.NDArray[np.float64]
 
 _VERTICAL = [0, 2, 3, 5]  # Z, phi, theta, alpha: what the four vertical hub channels see
 _LATERAL = [1, 4]  # Y, psi: restrained by the bars, seen by no vertical channel
@@ -710,7 +724,7 @@ class Inverter:
             differs from the rig's.
         """
         drive = self.inverse(self.control_values(target, control_channels))
-        history = TimeHistory(drive, self.fs, DRIVE_CHANNELS, ("m",) * len(DRIVE_CHANNELS),
+        history = TimeHistory(drive, self.fs, DRIVE_CHANNELS, (LENGTH_UNIT,) * len(DRIVE_CHANNELS),
                               {"model": self.model.name, "kind": "drive"})
         return InversionResult(history, check_limits(history, self.model))
 

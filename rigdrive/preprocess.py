@@ -24,6 +24,7 @@ import numpy as np
 
 import drivefiles
 from drivefiles import TimeHistory
+from rig_models import DRIVE_CHANNELS, LENGTH_UNIT, channel_quantity, is_rigdrive_channel
 from rigdrive.errors import InputError, UnitError
 
 if TYPE_CHECKING:
@@ -61,11 +62,6 @@ _UNIT_WORDS: dict[str, str] = {
     "meterspersecondsquared": "m/s^2", "metrespersecondsquared": "m/s^2",
     "inchespersecondsquared": "in/s^2", "m/s/s": "m/s^2", "m*s^-2": "m/s^2", "m s^-2": "m/s^2",
     "ms^-2": "m/s^2", "m/sec^2": "m/s^2", "mm/s/s": "mm/s^2", "gs": "g",
-}
-
-#: Quantities of rigdrive's channels, by name prefix, and the SI unit each must convert to.
-CHANNEL_QUANTITIES: dict[str, tuple[str, str]] = {
-    "acc_": ("acceleration", "m/s^2"), "drive_": ("length", "m"), "pan_": ("length", "m"),
 }
 
 #: Resampling ratios must be representable as p/q with q <= this, to 1e-6 relative.
@@ -111,19 +107,6 @@ def normalise_unit(unit: str) -> str:
         return text
     key = text.lower()
     return _UNIT_WORDS.get(key) or _UNIT_WORDS.get(key.replace(" ", "")) or text
-
-
-def channel_quantity(name: str) -> tuple[str, str] | None:
-    """``(quantity, SI unit)`` of a rigdrive channel name (``acc_z_FL``), None for others."""
-    return next((q for prefix, q in CHANNEL_QUANTITIES.items() if name.startswith(prefix)), None)
-
-
-def is_rigdrive_channel(name: str) -> bool:
-    """Whether ``name`` is one of rigdrive's channel names (``acc_z_FL``, ``drive_RR``, ...)."""
-    from rig_models import WHEELS
-
-    prefixes = ("acc_z_", "acc_y_", "drive_", "pan_")
-    return any(name == f"{p}{w}" for p in prefixes for w in WHEELS)
 
 
 MapSource = str | os.PathLike[str] | Mapping[str, str]
@@ -618,8 +601,6 @@ def load_drive(path: str | os.PathLike[str], *, fs: float | None = None,
     FileNotFoundError
         If the file does not exist.
     """
-    from rigdrive.inverse import DRIVE_CHANNELS
-
     history, mapping, report = read_mapped(path, channel_map, read_options)
     declared = {**map_file_units(channel_map), **(parse_units(units) if units else {})}
     notes, warnings = list(report.notes), list(report.warnings)
@@ -699,7 +680,6 @@ def check_output_files(path: str | os.PathLike[str], *, names: Sequence[str] | N
         Naming the file and what is wrong with it.
     """
     from rigdrive.guards import check_output
-    from rigdrive.inverse import DRIVE_CHANNELS
 
     inputs = list(inputs)
     try:
@@ -798,7 +778,7 @@ def write_drive(drive: TimeHistory, path: str | os.PathLike[str], *,
             drivefiles.WRITERS[suffix](written, temporaries[0])
         read_back = np.vstack([drivefiles.READERS[suffix](t).values for t in temporaries])
         played = TimeHistory(read_back / factor, drive.fs, drive.names,
-                             ("m",) * drive.n_channels, dict(drive.meta))
+                             (LENGTH_UNIT,) * drive.n_channels, dict(drive.meta))
         if model is not None:
             violations = check_limits(played, model)
             if violations:

@@ -22,8 +22,8 @@ import numpy as np
 import numpy.typing as npt
 
 from drivefiles import TimeHistory, atomic_path
+from rig_models import CONTROL_CHANNELS, DRIVE_CHANNELS, WHEELS
 from rigdrive.errors import InputError
-from rigdrive.inverse import CONTROL_CHANNELS
 from rigdrive.metrics import psd
 
 if TYPE_CHECKING:
@@ -91,9 +91,10 @@ def drive_channel(channel: str) -> str:
         If the channel's name does not end in a wheel (``_FL``, ``_FR``, ``_RL``, ``_RR``).
     """
     wheel = channel.rsplit("_", 1)[-1]
-    if wheel not in ("FL", "FR", "RL", "RR"):
-        raise InputError(f"channel {channel!r} names no wheel (expected a _FL/_FR/_RL/_RR suffix)")
-    return f"drive_{wheel}"
+    if wheel not in WHEELS:
+        raise InputError(f"channel {channel!r} names no wheel (expected a suffix "
+                         f"{'/'.join('_' + w for w in WHEELS)})")
+    return DRIVE_CHANNELS[WHEELS.index(wheel)]
 
 
 # -- the HTML report ---------------------------------------------------------------------------

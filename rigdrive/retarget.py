@@ -29,9 +29,8 @@ import numpy.typing as npt
 from scipy import signal
 
 from drivefiles import TimeHistory
-from rig_models import RigModel
+from rig_models import ACCELERATION_CHANNELS, DRIVE_CHANNELS, LENGTH_UNIT, RigModel
 from rigdrive.inverse import (
-    DRIVE_CHANNELS,
     InversionResult,
     InversionSettings,
     check_limits,
@@ -165,11 +164,11 @@ def retarget(road: Road, model: RigModel, speed: float,
     n = simulator.samples_on(road, speed) if n_samples is None else int(n_samples)
     fs = model.rig.sample_rate
     values = pan_command(paths, model, speed, n, settings)
-    drive = TimeHistory(values, fs, DRIVE_CHANNELS, ("m",) * len(DRIVE_CHANNELS),
+    drive = TimeHistory(values, fs, DRIVE_CHANNELS, (LENGTH_UNIT,) * len(DRIVE_CHANNELS),
                         {"model": model.name, "kind": "drive", "road": road.meta.get("file", ""),
                          "speed": speed})
     field_run = simulator.run(road, speed, n)
-    predicted = field_run.select([c for c in field_run.names if c.startswith("acc_")])
+    predicted = field_run.select(ACCELERATION_CHANNELS)
     notes = [f"{wheel} rolls on track {road.tracks[track]!r} "
              f"(y = {road.track_y[track]:+.3f} m), radius {radius:.3f} m"
              for (wheel, track), radius in zip(paths.tracks.items(),

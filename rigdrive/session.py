@@ -50,10 +50,17 @@ import numpy as np
 
 import drivefiles
 from drivefiles import DriveFileError, TimeHistory, atomic_path
-from rig_models import RigModel, model_from_dict, model_to_dict
+from rig_models import (
+    CONTROL_CHANNELS,
+    DRIVE_CHANNELS,
+    PAN_CHANNELS,
+    RigModel,
+    model_from_dict,
+    model_to_dict,
+)
 from rigdrive.errors import DriveLimitError, RigdriveError, SessionError, SessionLockedError
 from rigdrive.guards import check_target_span, refuse_session_output
-from rigdrive.inverse import CONTROL_CHANNELS, DRIVE_CHANNELS, check_limits, predicted_pan
+from rigdrive.inverse import check_limits, predicted_pan
 from rigdrive.iteration import DriveIteration, IterationRecord, IterationSettings, StepResult
 from rigdrive.metrics import ChannelMetrics
 from rigdrive.preprocess import load_drive, write_drive
@@ -635,8 +642,8 @@ class Session:
     def _check_echo(self, response: TimeHistory, loop: DriveIteration) -> None:
         """A response that carries the drive it was made with (pan or drive channels) must
         carry the current drive, not an earlier one."""
-        if all(f"pan_{w[-2:]}" in response.names for w in DRIVE_CHANNELS):
-            measured = response.select([f"pan_{w[-2:]}" for w in DRIVE_CHANNELS]).values
+        if all(n in response.names for n in PAN_CHANNELS):
+            measured = response.select(PAN_CHANNELS).values
             expected = [predicted_pan(r.drive, self.model) for r in loop.records]
         elif all(n in response.names for n in DRIVE_CHANNELS):
             measured = response.select(DRIVE_CHANNELS).values

@@ -25,9 +25,9 @@ import numpy.typing as npt
 from scipy import signal
 
 from drivefiles import TimeHistory
-from rig_models import WHEELS, RigModel
+from rig_models import DRIVE_CHANNELS, LENGTH_UNIT, WHEELS, RigModel
 from rigdrive.errors import InputError
-from rigdrive.inverse import DRIVE_CHANNELS, cosine_taper
+from rigdrive.inverse import cosine_taper
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -316,7 +316,7 @@ def track_drive(model: RigModel, duration: float, *, speed: float = 7.5 / 3.6,
     sos = signal.butter(4, band, btype="bandpass", fs=fs, output="sos")
     drive = signal.sosfiltfilt(sos, drive - drive.mean(axis=-1, keepdims=True), axis=-1)
     drive *= cosine_taper(t.size, fs, 2.0)
-    return TimeHistory(drive, fs, DRIVE_CHANNELS, ("m",) * len(WHEELS),
+    return TimeHistory(drive, fs, DRIVE_CHANNELS, (LENGTH_UNIT,) * len(WHEELS),
                        {"kind": "track drive", "speed": speed, "seed": seed})
 
 

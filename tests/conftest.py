@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from drivefiles import TimeHistory
-from rig_models import RigModel, load_model, scale_parameters
+from rig_models import ACCELERATION_CHANNELS, RigModel, load_model, scale_parameters
 from rigdrive.inverse import cosine_taper
 
 #: Third-party files for interop tests, beside the project as in CI (never copied into it).
@@ -31,7 +31,7 @@ RIG_SEED = 3  # sensor noise of the rig the iteration runs on
 
 def _acceleration_channels(history: TimeHistory) -> TimeHistory:
     """The hub accelerations of a simulated rig's response (what a field file holds)."""
-    return history.select([n for n in history.names if n.startswith("acc_")])
+    return history.select(ACCELERATION_CHANNELS)
 
 
 def _make_target(truth: RigModel, duration: float = TARGET_SECONDS, *,

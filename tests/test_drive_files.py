@@ -11,9 +11,8 @@ import pytest
 
 import drivefiles
 from drivefiles import TimeHistory
-from rig_models import RigModel
+from rig_models import DRIVE_CHANNELS, RigModel
 from rigdrive.errors import DriveLimitError, InputError, UnitError
-from rigdrive.inverse import DRIVE_CHANNELS
 from rigdrive.preprocess import load_drive, write_drive
 
 RunCli = Callable[[list[str]], tuple[int, str, str]]

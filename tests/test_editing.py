@@ -15,7 +15,7 @@ from scipy import signal
 
 import drivefiles
 from drivefiles import TimeHistory
-from rig_models import RigModel, load_model
+from rig_models import CONTROL_CHANNELS, RigModel, load_model
 from rigdrive.editing import (
     EditError,
     EditResult,
@@ -34,7 +34,6 @@ from rigdrive.metrics import band_limit, pseudo_damage, pseudo_damage_by_window
 BELGIAN_BLOCK = "kevin0jung_acc_Belgium_road_half_20Kph_Pass02_DATA7.rsp"
 
 FS = 1024.0
-WHEELS = ("FL", "FR", "RL", "RR")
 #: Rough stretches of the synthetic target (s); the rest is smooth road at 8 % of the level.
 ROUGH = ((10.0, 22.0), (40.0, 47.0), (70.0, 85.0), (100.0, 104.0))
 
@@ -68,7 +67,7 @@ def quiet_stretches_target(duration: float = 120.0, seed: int = 3,
     smoothing = np.hanning(513)
     level = np.convolve(level, smoothing / smoothing.sum(), mode="same")
     values = 5.0 * level * road / road.std() + body / body.std()
-    return TimeHistory(values, FS, tuple(f"acc_z_{w}" for w in WHEELS), ("m/s^2",) * 4)
+    return TimeHistory(values, FS, CONTROL_CHANNELS, ("m/s^2",) * 4)
 
 
 @pytest.fixture(scope="module")

@@ -16,7 +16,17 @@ from hypothesis.extra import numpy as hnp
 from scipy import signal
 
 from drivefiles import TimeHistory
-from rig_models import WHEELS, ModelFileError, RigModel, load_model, model_from_dict, model_to_dict
+from rig_models import (
+    ACCELERATION_CHANNELS,
+    CONTROL_CHANNELS,
+    PAN_CHANNELS,
+    WHEELS,
+    ModelFileError,
+    RigModel,
+    load_model,
+    model_from_dict,
+    model_to_dict,
+)
 from rigdrive.errors import InputError, SessionError
 from rigdrive.fieldpath import (
     DEFAULT_MAX_GRADIENT,
@@ -32,7 +42,6 @@ from rigdrive.fieldpath import (
     sidecar_path,
     write_road,
 )
-from rigdrive.inverse import CONTROL_CHANNELS
 from rigdrive.iteration import DriveIteration, IterationSettings
 from rigdrive.retarget import retarget
 from rigdrive.rigs import FieldSimulator, SimulatedRig, WheelPaths
@@ -44,7 +53,6 @@ SPEED = 7.5 / 3.6
 FS = MODEL.rig.sample_rate
 SECONDS = 40.0  # the ends of a road are faded with its source: long enough to not weigh
 N = round(SECONDS * FS)
-PATHS = tuple(f"pan_{w}" for w in WHEELS)
 
 
 def quiet(model: RigModel, *, linear: bool = False) -> RigModel:
@@ -56,7 +64,7 @@ def quiet(model: RigModel, *, linear: bool = False) -> RigModel:
 
 
 def accelerations(history: TimeHistory) -> TimeHistory:
-    return history.select([n for n in history.names if n.startswith("acc_")])
+    return history.select(ACCELERATION_CHANNELS)
 
 
 def longer_smaller(model: RigModel) -> RigModel:
@@ -150,13 +158,13 @@ def test_exact_wheel_paths_give_back_a_road_with_the_same_paths(linear_run: Time
     """Steps 2-5 inverted by the disc: the road made of four exact paths (front and rear
     fused) makes the same paths again, and the same accelerations."""
     model = quiet(MODEL, linear=True)
-    paths = linear_run.select(PATHS).values
+    paths = linear_run.select(PAN_CHANNELS).values
     made, notes = RoadGeometry(model, SPEED, FS).road(paths)
     assert made.tracks == ("left", "right") and made.track_y == (0.95, -0.95)
     assert any("FL and RL estimates fused" in note for note in notes)
     again = FieldSimulator(model).run(made, SPEED, N)
     inner = slice(round(FS), N - round(FS))
-    for name in PATHS:  # the paths are relative to where each started
+    for name in PAN_CHANNELS:  # the paths are relative to where each started
         realised = again.channel(name)[inner]
         expected = linear_run.channel(name)[inner]
         assert np.std(realised - expected) < 0.005 * np.std(expected)
@@ -214,7 +222,7 @@ def test_the_virtual_iteration_brings_the_accelerations_closer(road: Road) -> No
 
 def test_longitudinal_forces_shift_the_contact_points(linear_run: TimeHistory) -> None:
     model = quiet(MODEL, linear=True)
-    paths = linear_run.select(PATHS).values
+    paths = linear_run.select(PAN_CHANNELS).values
     plain, _ = RoadGeometry(model, SPEED, FS).road(paths)
     # A steady traction force of 3 kN on 300 kN/m tyres moves every contact 10 mm ahead.
     forces = LongitudinalForces(np.full((4, N), 3000.0), dict.fromkeys(WHEELS, 3e5))
@@ -258,7 +266,7 @@ def test_a_session_gives_its_best_runs_pans_and_is_left_as_it_was(
     paths, measured, note = session_paths(session, nominal)
     response = session.response(best)
     assert response is not None
-    np.testing.assert_array_equal(paths.values, response.select(PATHS).values)
+    np.testing.assert_array_equal(paths.values, response.select(PAN_CHANNELS).values)
     assert measured.names == tuple(n for n in response.names if n.startswith("acc_"))
     assert f"session run {best}" in note
     result = profile_from_session(folder, nominal, SPEED)
@@ -331,7 +339,7 @@ def test_the_retargeted_drive_moves_the_other_pans_along_their_own_wheel_paths(
     other = quiet(longer_smaller(MODEL))
     result = retarget(road, other, SPEED, n_samples=N)
     assert result.inversion.within_limits
-    pans = SimulatedRig(other).play(result.drive).select(PATHS).values
+    pans = SimulatedRig(other).play(result.drive).select(PAN_CHANNELS).values
     expected = WheelPaths(road, other).at(SPEED, np.arange(N) / FS)
     sos = signal.butter(4, (0.6, 40.0), btype="bandpass", fs=FS, output="sos")
     inner = slice(round(4 * FS), N - round(4 * FS))  # clear of the fades and the band's edge

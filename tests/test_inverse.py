@@ -11,11 +11,9 @@ import numpy as np
 import pytest
 
 from drivefiles import TimeHistory
-from rig_models import RigModel, actuator_response, load_model
+from rig_models import CONTROL_CHANNELS, DRIVE_CHANNELS, RigModel, actuator_response, load_model
 from rigdrive.errors import DriveLimitError, InputError
 from rigdrive.inverse import (
-    CONTROL_CHANNELS,
-    DRIVE_CHANNELS,
     InversionSettings,
     Inverter,
     check_limits,

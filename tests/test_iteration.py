@@ -11,9 +11,8 @@ import numpy as np
 import pytest
 
 from drivefiles import TimeHistory
-from rig_models import RigModel, scale_parameters
+from rig_models import CONTROL_CHANNELS, RigModel, scale_parameters
 from rigdrive.errors import InputError
-from rigdrive.inverse import CONTROL_CHANNELS
 from rigdrive.iteration import (
     DriveIteration,
     IterationRecord,

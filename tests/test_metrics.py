@@ -10,6 +10,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from drivefiles import TimeHistory
+from rig_models import CONTROL_CHANNELS
 from rigdrive.errors import InputError, UnitError
 from rigdrive.metrics import (
     DEFAULT_BAND,
@@ -24,7 +25,7 @@ from rigdrive.metrics import (
 )
 
 FS = 256.0
-CHANNELS = ("acc_z_FL", "acc_z_FR", "acc_z_RL", "acc_z_RR")
+CHANNELS = CONTROL_CHANNELS
 
 
 def reference_damage(signal: np.ndarray, slope: float) -> float:

@@ -9,6 +9,7 @@ import pytest
 
 import drivefiles
 from drivefiles import TimeHistory
+from rig_models import CONTROL_CHANNELS
 from rigdrive.errors import InputError, UnitError
 from rigdrive.preprocess import (
     STANDARD_GRAVITY,
@@ -20,8 +21,6 @@ from rigdrive.preprocess import (
     resample,
     to_si,
 )
-
-WHEELS = ("FL", "FR", "RL", "RR")
 
 
 def field_history(fs: float = 512.0, seconds: float = 4.0, unit: str = "g") -> TimeHistory:
@@ -184,7 +183,7 @@ def test_prepare_renames_converts_resamples_and_reports() -> None:
     history = field_history(fs=512.0, unit="g")
     channel_map = {"LF": "acc_z_FL", "RF": "acc_z_FR", "LR": "acc_z_RL", "RR": "acc_z_RR",
                    "LM": "acc_z_ML"}
-    required = [f"acc_z_{w}" for w in WHEELS]
+    required = CONTROL_CHANNELS
     prepared, report = prepare_field_data(
         history, fs=1024.0, channel_map=channel_map, required=required
     )

@@ -17,7 +17,13 @@ import pytest
 
 import drivefiles
 from drivefiles import TimeHistory
-from rig_models import ModelFileError, RigModel
+from rig_models import (
+    ACCELERATION_CHANNELS,
+    CONTROL_CHANNELS,
+    DRIVE_CHANNELS,
+    ModelFileError,
+    RigModel,
+)
 from rigdrive.errors import DriveLimitError, InputError, SessionError, SessionLockedError
 from rigdrive.iteration import DriveIteration, IterationSettings
 from rigdrive.rigs import SimulatedRig
@@ -177,7 +183,7 @@ def test_the_reference_run_improves_and_records_everything(uninterrupted: Sessio
     assert uninterrupted.verdict is not None
     assert uninterrupted.verdict.startswith("iteration limit (2 runs) reached")
     assert all(e.response is not None and e.metrics for e in entries)
-    errors = [max(m["rms_error"] for c, m in e.metrics.items() if c.startswith("acc_z"))
+    errors = [max(m["rms_error"] for c, m in e.metrics.items() if c in CONTROL_CHANNELS)
               for e in entries]
     assert errors[-1] < 0.5 * errors[0]
     assert uninterrupted.best_iteration == int(np.argmin(errors))
@@ -424,7 +430,7 @@ def test_write_drive_checks_the_limits_on_the_quantised_file(nominal: RigModel,
     fs = nominal.rig.sample_rate
     t = np.arange(round(20 * fs)) / fs
     drive = TimeHistory(np.tile(0.02 * np.sin(2 * np.pi * 0.7 * t), (4, 1)), fs,
-                        ("drive_FL", "drive_FR", "drive_RL", "drive_RR"), ("m",) * 4)
+                        DRIVE_CHANNELS, ("m",) * 4)
     assert not check_limits(drive, wide)  # as computed it is inside the limits
     with pytest.raises(DriveLimitError, match=r"as written .*\|acceleration\|"):
         write_drive(drive, tmp_path / "drive.drv", model=wide)
@@ -522,13 +528,13 @@ def test_the_same_response_without_its_pan_channels_is_refused(
     shutil.copytree(stepped_once_folder, folder)
     old = Session.open(folder).response(0)
     assert old is not None
-    accelerations_only = old.select([n for n in old.names if n.startswith("acc_")])
+    accelerations_only = old.select(ACCELERATION_CHANNELS)
     _refused(folder, accelerations_only, SessionError, "the one of iteration 0 again")
 
 
 def test_the_target_as_response_is_refused(fresh: Path, target: TimeHistory) -> None:
     _refused(fresh, target, SessionError, "control channels are the target's")
-    _refused(fresh, target.select(["acc_z_FL", "acc_z_FR", "acc_z_RL", "acc_z_RR"]),
+    _refused(fresh, target.select(CONTROL_CHANNELS),
              SessionError, "the target's")
 
 

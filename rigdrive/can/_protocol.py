@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import numpy.typing as npt
 
-from rig_models import WHEELS
+from rig_models import RESPONSE_CHANNELS, WHEELS
 
 if TYPE_CHECKING:
     import cantools.database
@@ -38,15 +38,18 @@ SEQUENCE_BITS = 20
 #: Sample indices on feedback frames are this many bits wide.
 SAMPLE_INDEX_BITS = 16
 
-#: Response channel names in the order :func:`feedback_columns` returns them.
-RESPONSE_NAMES: tuple[str, ...] = (
-    *(f"acc_z_{w}" for w in WHEELS), *(f"acc_y_{w}" for w in WHEELS), *(f"pan_{w}" for w in WHEELS)
-)
-RESPONSE_UNITS: tuple[str, ...] = ("m/s^2",) * 8 + ("m",) * 4
-#: DBC signal of each response channel (same order as :data:`RESPONSE_NAMES`).
-RESPONSE_SIGNALS: tuple[str, ...] = (
-    *(f"AccZ_{w}" for w in WHEELS), *(f"AccY_{w}" for w in WHEELS), *(f"Pan_{w}" for w in WHEELS)
-)
+#: The DBC's signal prefix for each response channel's prefix (``acc_z_FL`` -> ``AccZ_FL``).
+_SIGNAL_PREFIXES = {"acc_z_": "AccZ_", "acc_y_": "AccY_", "pan_": "Pan_"}
+
+
+def _response_signal(channel: str) -> str:
+    prefix = next(p for p in _SIGNAL_PREFIXES if channel.startswith(p))
+    return _SIGNAL_PREFIXES[prefix] + channel[len(prefix):]
+
+
+#: DBC signal of each response channel, in :data:`rig_models.RESPONSE_CHANNELS` order (the
+#: order the feedback frames are decoded into).
+RESPONSE_SIGNALS: tuple[str, ...] = tuple(_response_signal(c) for c in RESPONSE_CHANNELS)
 
 
 class Mode(enum.IntEnum):

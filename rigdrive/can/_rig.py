@@ -14,10 +14,10 @@ import can
 import numpy as np
 
 from drivefiles import TimeHistory
+from rig_models import DRIVE_CHANNELS, RESPONSE_CHANNELS, RESPONSE_UNITS
 from rigdrive.can._node import RigNode
-from rigdrive.can._protocol import CLASSIC, FD, MAX_POSITION, RESPONSE_NAMES, RESPONSE_UNITS
+from rigdrive.can._protocol import CLASSIC, FD, MAX_POSITION
 from rigdrive.can._streamer import (
-    DRIVE_NAMES,
     Streamer,
     StreamResult,
     StreamSettings,
@@ -281,7 +281,7 @@ class CanRig(RigBackend):
                 f"drive sample rate {drive.fs:g} Hz differs from the rig's {fs:g} Hz "
                 f"(rig.sample_rate of {self.model.source})"
             )
-        values = drive.select(DRIVE_NAMES).values
+        values = drive.select(DRIVE_CHANNELS).values
         with contextlib.ExitStack() as stack:
             listener = None
             if self.log is not None:
@@ -316,7 +316,7 @@ class CanRig(RigBackend):
                     "retries": result.retries, "worst_lateness": result.worst_lateness,
                     "ramp_in_samples": result.ramp_in_samples,
                     "ramp_out_samples": result.ramp_out_samples}}
-        return TimeHistory(response, drive.fs, RESPONSE_NAMES, RESPONSE_UNITS, meta)
+        return TimeHistory(response, drive.fs, RESPONSE_CHANNELS, RESPONSE_UNITS, meta)
 
 
 def check_log_path(path: Path, what: str = "log") -> None:

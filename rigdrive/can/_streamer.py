@@ -17,7 +17,7 @@ import can
 import numpy as np
 import numpy.typing as npt
 
-from rig_models import WHEELS
+from rig_models import DRIVE_CHANNELS, WHEELS
 from rigdrive.can._protocol import (
     CLASSIC,
     MAX_POSITION,
@@ -45,11 +45,8 @@ FloatArray = npt.NDArray[np.float64]
 ABORT_FAULTS = Fault.UNDERRUN | Fault.HEARTBEAT_LOST | Fault.EXTERNAL | Fault.SETPOINT_LIMIT
 
 
-DRIVE_NAMES: tuple[str, ...] = tuple(f"drive_{wheel}" for wheel in WHEELS)
-
-
 def check_drive_limits(values: FloatArray, fs: float, model: RigModel,
-                       names: tuple[str, ...] = DRIVE_NAMES) -> None:
+                       names: tuple[str, ...] = DRIVE_CHANNELS) -> None:
     """Refuse a drive outside the rig's limits or the setpoint frames' range.
 
     The limits are those of every drive rigdrive makes (:func:`rigdrive.inverse.check_limits`:

@@ -64,7 +64,7 @@ def echo_report(report: Any) -> None:
 def load_target(path: Path, model: Any, channel_map: str | None, units: str | None = None,
                 **read_options: str | None) -> Any:
     """Read a TARGET or RESPONSE file for ``model``'s rig, printing what was done to it."""
-    from rigdrive.inverse import CONTROL_CHANNELS
+    from rig_models import CONTROL_CHANNELS
     from rigdrive.preprocess import load_field_data
 
     history, report = load_field_data(path, fs=model.rig.sample_rate, channel_map=channel_map,

@@ -21,6 +21,7 @@ def demo(out: Path | None, duration: float, compare: bool, max_iter: int) -> Non
     shipped model and iterate on that rig until it reproduces the target."""
     from tqdm import tqdm
 
+    from rig_models import CONTROL_CHANNELS
     from rigdrive.cli._common import metrics_table, table
     from rigdrive.demo import DEFAULT_OUT, RIG_ERRORS, run_demo
     from rigdrive.guards import minimum_target_seconds
@@ -51,7 +52,7 @@ def demo(out: Path | None, duration: float, compare: bool, max_iter: int) -> Non
         for bar in bars:
             bar.close()
     session = result.session
-    channels = [c for c in session.target().names if c.startswith("acc_z")]
+    channels = [c for c in session.target().names if c in CONTROL_CHANNELS]
     click.echo("\nlift-off in the target: "
                + ", ".join(f"{w} {100 * f:.1f} %" for w, f in result.lift_off.items()))
     click.echo("\nrigdrive, per iteration (RMS error % and damage ratio per control channel):")

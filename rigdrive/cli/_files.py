@@ -135,7 +135,7 @@ def convert(source: Path, target: Path, channel_map: str | None, units: str | No
     if given and not rpc3_target:
         # InputError, not click.UsageError: the CLI reports it as one line with exit code 2.
         raise InputError(f"{', '.join(given)} only apply to RPC III targets "
-                         f"(.rsp .drv .tim .rpc), not {target.suffix!r}")
+                         f"({' '.join(drivefiles.RPC3_EXTENSIONS)}), not {target.suffix!r}")
     scales = _parse_full_scale(full_scale) if full_scale is not None else None
     options = csv_read_options(csv_sep, decimal)
     inputs: list[str | Path | None] = [source, channel_map, units]
@@ -179,7 +179,7 @@ def convert(source: Path, target: Path, channel_map: str | None, units: str | No
 
 
 def _is_drive(history: Any) -> bool:
-    from rigdrive.inverse import DRIVE_CHANNELS
+    from rig_models import DRIVE_CHANNELS
 
     return (str(history.meta.get("time_type", "")).upper() == "DRIVE"
             or all(name in DRIVE_CHANNELS for name in history.names))

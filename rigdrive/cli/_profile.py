@@ -53,7 +53,7 @@ def profile(source: Path, model_file: str, speed: float, output: Path,
     Reports how closely the model, rolling over the road, reproduces the source's
     accelerations; the road itself is not unique (Fuchs et al. 2025, Fig. 14).
     """
-    from rig_models import load_model
+    from rig_models import CONTROL_CHANNELS, load_model
     from rigdrive.fieldpath import (
         DEFAULT_MAX_GRADIENT,
         ProfileSettings,
@@ -95,7 +95,7 @@ def profile(source: Path, model_file: str, speed: float, output: Path,
     for note in result.notes:
         click.echo(f"  {note}")
     road_file, sidecar = write_road(result.road, output)
-    ratios = [m.damage_ratio for c, m in result.metrics.items() if c.startswith("acc_z")]
+    ratios = [m.damage_ratio for c, m in result.metrics.items() if c in CONTROL_CHANNELS]
     click.echo(result.verdict)
     click.echo(f"the model rolling over the road reproduces the source's accelerations within "
                f"{result.max_rms_error:.2%} RMS (max channel), damage ratios "
@@ -107,16 +107,16 @@ def profile(source: Path, model_file: str, speed: float, output: Path,
 
 
 def _longitudinal(target: Any, stiffness: float) -> Any:
-    from rig_models import WHEELS
+    from rig_models import FORCE_UNIT, LONGITUDINAL_FORCE_CHANNELS, WHEELS
     from rigdrive.errors import InputError
     from rigdrive.fieldpath import LongitudinalForces
 
-    names = [f"force_x_{w}" for w in WHEELS]
+    names = LONGITUDINAL_FORCE_CHANNELS
     missing = [n for n in names if n not in target.names]
     if missing:
         raise InputError(f"--longitudinal-stiffness needs the channels {', '.join(names)} (N) "
                          f"in the target; missing {', '.join(missing)} (map them with --map)")
-    wrong = [n for n in names if target.unit(n) != "N"]
+    wrong = [n for n in names if target.unit(n) != FORCE_UNIT]
     if wrong:
         raise InputError(f"channels {', '.join(wrong)} must be forces in N, got "
                          f"{', '.join(target.unit(n) or 'no unit' for n in wrong)}")

@@ -148,6 +148,7 @@ def run(directory: Path, rig_kind: str, sim_model: str | None, seed: int | None,
     """Run the whole loop against a rig, with progress and the per-iteration table."""
     from tqdm import tqdm
 
+    from rig_models import CONTROL_CHANNELS
     from rigdrive.cli._common import metrics_table
     from rigdrive.errors import SessionError
     from rigdrive.session import Session
@@ -163,7 +164,7 @@ def run(directory: Path, rig_kind: str, sim_model: str | None, seed: int | None,
         rig = _make_rig(opened, rig_kind, sim_model, seed, interface, channel, bitrate)
         if max_iter is not None:
             opened.set_max_iterations(max_iter)
-        channels = [c for c in opened.target().names if c.startswith("acc_z")]
+        channels = [c for c in opened.target().names if c in CONTROL_CHANNELS]
         total = opened.settings.max_iterations
         with tqdm(total=total, initial=opened.current.iteration, desc="iterations", unit="run",
                   leave=False) as bar:
@@ -203,6 +204,7 @@ def _make_rig(opened: Any, rig_kind: str, sim_model: str | None, seed: int | Non
 @click.option("--json", "as_json", is_flag=True, help="Print a JSON list instead of a table.")
 def status(directory: Path, as_json: bool) -> None:
     """Where a session stands, per iteration and channel."""
+    from rig_models import CONTROL_CHANNELS
     from rigdrive.cli._common import metrics_table
     from rigdrive.session import Session
 
@@ -210,7 +212,7 @@ def status(directory: Path, as_json: bool) -> None:
     if as_json:
         click.echo(json.dumps(opened.status()))
         return
-    channels = [c for c in opened.target().names if c.startswith("acc_z")]
+    channels = [c for c in opened.target().names if c in CONTROL_CHANNELS]
     click.echo(metrics_table(opened.entries, channels))
     state = opened.state.replace("_", " ")
     click.echo(f"state: {state}" + (f": {opened.verdict}" if opened.verdict else

@@ -14,8 +14,8 @@ from PySide6 import QtCore, QtGui, QtWidgets
 
 import drivefiles
 from drivefiles import DriveFileError, TimeHistory
+from rig_models import CONTROL_CHANNELS
 from rigdrive.errors import InputError, SessionError
-from rigdrive.inverse import CONTROL_CHANNELS
 from rigdrive.iteration import IterationSettings
 from rigdrive.metrics import psd
 from rigdrive.report import convergence, drive_channel

@@ -15,16 +15,9 @@ from rigdrive.rigs._field import (
     wheel_offsets,
     wheel_radii,
 )
-from rigdrive.rigs._simulated import (
-    DRIVE_CHANNELS,
-    RESPONSE_CHANNELS,
-    RESPONSE_UNITS,
-    RigStep,
-    SimulatedRig,
-)
+from rigdrive.rigs._simulated import RigStep, SimulatedRig
 
 __all__ = [
-    "DRIVE_CHANNELS", "RESPONSE_CHANNELS", "RESPONSE_UNITS", "FieldSimulator", "RigBackend",
-    "RigStep", "SimulatedRig", "WheelPaths", "check_speed", "field_model", "wheel_offsets",
-    "wheel_radii",
+    "FieldSimulator", "RigBackend", "RigStep", "SimulatedRig", "WheelPaths", "check_speed",
+    "field_model", "wheel_offsets", "wheel_radii",
 ]

@@ -24,9 +24,18 @@ import numpy as np
 import numpy.typing as npt
 
 from drivefiles import TimeHistory
-from rig_models import FRONT_WHEELS, WHEELS, LateralBar, ModelFileError, Rig, RigModel
+from rig_models import (
+    FRONT_WHEELS,
+    RESPONSE_CHANNELS,
+    RESPONSE_UNITS,
+    WHEELS,
+    LateralBar,
+    ModelFileError,
+    Rig,
+    RigModel,
+)
 from rigdrive.errors import InputError
-from rigdrive.rigs._simulated import RESPONSE_CHANNELS, RESPONSE_UNITS, SimulatedRig
+from rigdrive.rigs._simulated import SimulatedRig
 from rigdrive.tracks import Road
 
 FloatArray = npt.NDArray[np.float64]
@@ -225,7 +234,7 @@ class FieldSimulator:
         Returns
         -------
         TimeHistory
-            :data:`~rigdrive.rigs.RESPONSE_CHANNELS` at :attr:`fs`: hub accelerations and, as
+            :data:`~rig_models.RESPONSE_CHANNELS` at :attr:`fs`: hub accelerations and, as
             ``pan_*``, each wheel path relative to where it started (m). ``meta``: ``rig``
             (``"field"``), ``speed``, ``seed``, ``off_road`` (wheel -> metres beyond the road).
 

@@ -35,24 +35,28 @@ import numpy as np
 import numpy.typing as npt
 
 from drivefiles import TimeHistory
-from rig_models import WHEELS, RigModel, gravity_load, linear_rig, static_wheel_loads
+from rig_models import (
+    ACCELERATION_CHANNELS,
+    COORDINATES,
+    DRIVE_CHANNELS,
+    RESPONSE_CHANNELS,
+    RESPONSE_UNITS,
+    WHEELS,
+    RigModel,
+    gravity_load,
+    linear_rig,
+    static_wheel_loads,
+)
 from rigdrive.errors import InputError
 from rigdrive.rigs._base import RigBackend
 
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
 
-RESPONSE_CHANNELS: tuple[str, ...] = (
-    "acc_z_FL", "acc_z_FR", "acc_z_RL", "acc_z_RR",
-    "acc_y_FL", "acc_y_FR", "acc_y_RL", "acc_y_RR",
-    "pan_FL", "pan_FR", "pan_RL", "pan_RR",
-)
-RESPONSE_UNITS: tuple[str, ...] = ("m/s^2",) * 8 + ("m",) * 4
-DRIVE_CHANNELS: tuple[str, ...] = ("drive_FL", "drive_FR", "drive_RL", "drive_RR")
-
-_N_COORDINATES = 6
-_N_WHEELS = 4
-_N_ACCELERATIONS = 8
+_N_COORDINATES = len(COORDINATES)
+_N_WHEELS = len(WHEELS)
+# The response's rows: the accelerations (which carry sensor noise) first, then the pans.
+_N_ACCELERATIONS = len(ACCELERATION_CHANNELS)
 # Kernel state vector: q (6), q' (6), pan position w (4), pan velocity w' (4).
 _PAN = 2 * _N_COORDINATES
 _PAN_VELOCITY = _PAN + _N_WHEELS
@@ -67,8 +71,8 @@ class RigStep(NamedTuple):
     Attributes
     ----------
     response
-        ``(12, n)`` in :data:`RESPONSE_CHANNELS` order: hub accelerations (m/s^2, with sensor
-        noise) and pan positions (m).
+        ``(12, n)`` in :data:`~rig_models.RESPONSE_CHANNELS` order: hub accelerations (m/s^2,
+        with sensor noise) and pan positions (m).
     tyre_force
         ``(4, n)`` vertical tyre force per wheel (N, compression positive, the static load
         included); exactly 0 while a tyre is off its pan.
@@ -445,13 +449,13 @@ class SimulatedRig(RigBackend):
         ----------
         setpoints
             ``(4, n)`` drive commands in m relative to neutral, one column per controller
-            sample, in :data:`DRIVE_CHANNELS` order.
+            sample, in :data:`~rig_models.DRIVE_CHANNELS` order.
 
         Returns
         -------
         numpy.ndarray
-            ``(12, n)`` in :data:`RESPONSE_CHANNELS` order. ``advance(a)`` then ``advance(b)``
-            equals ``advance(concat(a, b))`` exactly, noise included.
+            ``(12, n)`` in :data:`~rig_models.RESPONSE_CHANNELS` order. ``advance(a)`` then
+            ``advance(b)`` equals ``advance(concat(a, b))`` exactly, noise included.
 
         Raises
         ------
@@ -515,13 +519,13 @@ class SimulatedRig(RigBackend):
         Parameters
         ----------
         drive
-            Channels :data:`DRIVE_CHANNELS` (m; others are ignored) at ``fs``.
+            Channels :data:`~rig_models.DRIVE_CHANNELS` (m; others are ignored) at ``fs``.
 
         Returns
         -------
         TimeHistory
-            :data:`RESPONSE_CHANNELS` on the drive's time base. ``meta``: ``rig``, ``seed``,
-            ``lift_off_fraction`` (per wheel, fraction of samples airborne),
+            :data:`~rig_models.RESPONSE_CHANNELS` on the drive's time base. ``meta``: ``rig``,
+            ``seed``, ``lift_off_fraction`` (per wheel, fraction of samples airborne),
             ``stroke_saturated_samples``, ``velocity_saturated_samples``, ``axle_stop_samples``.
 
         Raises

@@ -11,7 +11,7 @@ import pytest
 from can.interfaces import virtual
 
 from drivefiles import TimeHistory
-from rig_models import RigModel, load_model
+from rig_models import DRIVE_CHANNELS, RigModel, load_model
 from rigdrive.can import POSITION_SCALE
 
 MODEL_PATH = Path(__file__).resolve().parents[2] / "rig_models" / "mid_size_tractor.toml"
@@ -48,7 +48,7 @@ def _make_drive(model: RigModel, seconds: float = 1.0, *, start: float = 0.0,
     values = np.stack([amplitude * np.sin(2 * np.pi * (3 + 2 * k) * t + k) * taper
                        for k in range(4)]) + start
     values = np.round(values / POSITION_SCALE) * POSITION_SCALE
-    return TimeHistory(values, fs, ("drive_FL", "drive_FR", "drive_RL", "drive_RR"),
+    return TimeHistory(values, fs, DRIVE_CHANNELS,
                        ("m",) * 4)
 
 

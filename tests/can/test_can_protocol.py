@@ -18,8 +18,7 @@ from rigdrive.can import (
     frame_time_worst_case,
     load_database,
 )
-from rigdrive.can._protocol import RESPONSE_NAMES, AliveCounterCheck, crc8_rows, unwrap
-from rigdrive.rigs import RESPONSE_CHANNELS
+from rigdrive.can._protocol import AliveCounterCheck, crc8_rows, unwrap
 
 
 def test_crc8_sae_j1850_check_value_and_vectorised_form_agree() -> None:
@@ -85,10 +84,6 @@ def test_position_scaling_covers_the_stroke_at_better_than_a_hundredth_mm(
     codec = FrameCodec("SetpointAll")
     with pytest.raises(ValueError, match="Position_FL"):
         codec.to_raw("Position_FL", [MAX_POSITION + POSITION_SCALE])
-
-
-def test_feedback_names_follow_the_simulated_rig() -> None:
-    assert RESPONSE_NAMES == RESPONSE_CHANNELS
 
 
 def test_worst_case_frame_times() -> None:

@@ -26,7 +26,7 @@ from hypothesis import strategies as st
 
 import drivefiles
 from drivefiles import TimeHistory
-from rig_models import RigModel, model_from_dict
+from rig_models import ACCELERATION_CHANNELS, RigModel, model_from_dict
 from rigdrive.iteration import IterationSettings
 from rigdrive.rigs import SimulatedRig
 from rigdrive.session import MANIFEST, Session
@@ -105,7 +105,7 @@ def ws(tmp_path_factory: pytest.TempPathFactory, target: TimeHistory, nominal: R
     p["r0_short"] = drivefiles.write_csv(response.with_values(response.values[:, :-2048]),
                                          root / "r0_short.csv")
     p["r0_acc"] = drivefiles.write_csv(
-        response.select([n for n in response.names if n.startswith("acc_")]),
+        response.select(ACCELERATION_CHANNELS),
         root / "r0_acc.csv")
     p["T"] = root / "T"
     shutil.copytree(p["S"], p["T"])

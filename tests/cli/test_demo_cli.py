@@ -6,6 +6,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import drivefiles
+from rig_models import CONTROL_CHANNELS
 from rigdrive.session import Session
 
 
@@ -18,7 +19,7 @@ def test_the_demo_writes_a_session_drives_and_plots(
     session = Session.open(out / "session")
     assert [e.iteration for e in session.entries if e.metrics] == [0, 1]
     # The second run improves on the gentle first one, and the table shows both.
-    errors = [max(e.metrics[c]["rms_error"] for c in e.metrics if c.startswith("acc_z"))
+    errors = [max(e.metrics[c]["rms_error"] for c in CONTROL_CHANNELS)
               for e in session.entries if e.metrics]
     assert errors[1] < errors[0]
     assert "iteration limit" in stdout

@@ -15,6 +15,7 @@ from scipy import signal
 
 import drivefiles
 from drivefiles import TimeHistory
+from rig_models import CONTROL_CHANNELS
 from rigdrive.editing import load_edit_summary
 from rigdrive.metrics import band_limit
 
@@ -62,7 +63,7 @@ def test_edit_writes_short_target_summary_and_intervals(tmp_path: Path, field: P
     assert "round 1:" in err
     summary = load_edit_summary(short)
     assert summary is not None and summary["changed"]
-    assert summary["channels"] == ["acc_z_FL", "acc_z_FR", "acc_z_RL", "acc_z_RR"]
+    assert summary["channels"] == list(CONTROL_CHANNELS)
     edited = drivefiles.read(short)
     original = drivefiles.read(field)
     assert list(edited.names) == summary["channels"] and edited.units == ("g",) * 4

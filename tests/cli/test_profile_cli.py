@@ -12,7 +12,7 @@ import pytest
 
 import drivefiles
 from drivefiles import TimeHistory
-from rig_models import load_model
+from rig_models import ACCELERATION_CHANNELS, load_model
 from rigdrive.cli import COMMANDS
 from rigdrive.fieldpath import ProfileSettings, profile_from_target, read_road, write_road
 from rigdrive.retarget import retarget
@@ -34,7 +34,7 @@ def field_target(tmp_path_factory: pytest.TempPathFactory) -> Path:
     road = merry_go_round_road(SECONDS * SPEED_KMH / 3.6 + 10, obstacle_height=0.06,
                                obstacle_length=1.0)
     run = FieldSimulator(model, seed=1).run(road, SPEED_KMH / 3.6, round(SECONDS * 1024))
-    target = run.select([n for n in run.names if n.startswith("acc_")])
+    target = run.select(ACCELERATION_CHANNELS)
     return drivefiles.write_csv(target, tmp_path_factory.mktemp("field") / "field.csv")
 
 

@@ -13,7 +13,7 @@ import pytest
 
 import drivefiles
 from drivefiles import TimeHistory
-from rig_models import RigModel
+from rig_models import CONTROL_CHANNELS, RigModel
 from rigdrive.cli import COMMANDS
 from rigdrive.inverse import invert
 from rigdrive.rigs import SimulatedRig
@@ -103,7 +103,7 @@ def test_session_start_step_status_export_end_to_end(
         step = json.loads(out)
         assert set(step) == STEP_KEYS
         assert step["iteration"] == k
-        assert set(step["channels"]) >= {"acc_z_FL", "acc_z_FR", "acc_z_RL", "acc_z_RR"}
+        assert set(step["channels"]) >= set(CONTROL_CHANNELS)
         for metrics in step["channels"].values():
             assert set(metrics) == {"rms_error", "damage_ratio"}
         steps.append(step)
@@ -114,7 +114,7 @@ def test_session_start_step_status_export_end_to_end(
     final = steps[-1]
     assert final["next_drive"] is None
     assert final["converged"] or final["verdict"].startswith("iteration limit")
-    errors = [max(m["rms_error"] for c, m in s["channels"].items() if c.startswith("acc_z"))
+    errors = [max(m["rms_error"] for c, m in s["channels"].items() if c in CONTROL_CHANNELS)
               for s in steps]
     assert errors[-1] < errors[0]
 

@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 
 from drivefiles import TimeHistory
-from rig_models import RigModel, load_model, scale_parameters
+from rig_models import ACCELERATION_CHANNELS, RigModel, load_model, scale_parameters
 from rigdrive.iteration import IterationSettings
 from rigdrive.rigs import SimulatedRig
 from rigdrive.session import Session
@@ -37,7 +37,7 @@ def truth(model: RigModel) -> RigModel:
 def target(truth: RigModel) -> TimeHistory:
     """20 s of merry-go-round accelerations measured on the 'real' rig."""
     played = SimulatedRig(truth, seed=1).play(track_drive(truth, 20.0, obstacle_height=0.06))
-    return played.select([n for n in played.names if n.startswith("acc")])
+    return played.select(ACCELERATION_CHANNELS)
 
 
 @pytest.fixture

@@ -13,7 +13,16 @@ from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 from scipy import signal
 
-from rig_models import ModelFileError, RigModel, load_model, model_from_dict, model_to_dict
+from rig_models import (
+    ACCELERATION_CHANNELS,
+    CONTROL_CHANNELS,
+    DRIVE_CHANNELS,
+    ModelFileError,
+    RigModel,
+    load_model,
+    model_from_dict,
+    model_to_dict,
+)
 from rigdrive.errors import InputError
 from rigdrive.rigs import FieldSimulator, WheelPaths, field_model, wheel_offsets
 from rigdrive.tracks import Road, disc_envelope, disc_erosion, merry_go_round_road
@@ -83,7 +92,7 @@ def test_erosion_is_the_highest_road_under_an_envelope(profile: np.ndarray,
 
 def test_on_a_level_road_the_tractor_stays_in_equilibrium() -> None:
     run = FieldSimulator(linear_tyres(MODEL)).run(level_road(), SPEED, round(5 * FS))
-    accelerations = run.select([n for n in run.names if n.startswith("acc_")]).values
+    accelerations = run.select(ACCELERATION_CHANNELS).values
     assert np.max(np.abs(accelerations)) < 1e-9
     assert run.meta["rig"] == "field" and run.meta["off_road"] == {}
 
@@ -102,7 +111,7 @@ def test_at_small_amplitude_the_field_is_the_linear_field_model(
     run = FieldSimulator(model).run(road, SPEED, round(30 * FS))
     paths = run.select([f"pan_{w}" for w in ("FL", "FR", "RL", "RR")]).values
     expected = play_linear(field_model(model), paths)
-    measured = run.select(["acc_z_FL", "acc_z_FR", "acc_z_RL", "acc_z_RR"]).values
+    measured = run.select(CONTROL_CHANNELS).values
     inner = slice(round(2 * FS), round(28 * FS))
     error = band(measured - expected)[:, inner]
     reference = band(expected)[:, inner]
@@ -177,10 +186,10 @@ def test_with_the_rigs_bars_the_field_is_the_rig_playing_the_paths() -> None:
     barred = FieldSimulator(model, rig_bars=True).run(road, SPEED, n)
     free = FieldSimulator(model).run(road, SPEED, n)
     paths = TimeHistory(barred.select([f"pan_{w}" for w in ("FL", "FR", "RL", "RR")]).values,
-                        FS, ("drive_FL", "drive_FR", "drive_RL", "drive_RR"))
+                        FS, DRIVE_CHANNELS)
     no_actuator = dataclasses.replace(model, rig=dataclasses.replace(model.rig, actuator=None))
     rig = SimulatedRig(no_actuator).play(paths)
-    channels = ["acc_z_FL", "acc_z_FR", "acc_z_RL", "acc_z_RR"]
+    channels = CONTROL_CHANNELS
     inner = slice(round(2 * FS), n - round(2 * FS))
 
     def relative(a: np.ndarray, b: np.ndarray) -> np.ndarray:

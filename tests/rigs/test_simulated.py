@@ -13,7 +13,9 @@ from scipy import signal
 
 from drivefiles import TimeHistory
 from rig_models import (
+    DRIVE_CHANNELS,
     GRAVITY,
+    RESPONSE_CHANNELS,
     WHEELS,
     RigModel,
     drive_frequency_response,
@@ -22,7 +24,7 @@ from rig_models import (
     static_wheel_loads,
 )
 from rigdrive.errors import InputError
-from rigdrive.rigs import DRIVE_CHANNELS, RESPONSE_CHANNELS, RigBackend, SimulatedRig
+from rigdrive.rigs import RigBackend, SimulatedRig
 
 MODEL = load_model("mid_size_tractor")
 FS = MODEL.rig.sample_rate
