@@ -14,6 +14,7 @@ from _timing import REPEATS, median_seconds
 from scipy import signal
 
 from drivefiles import TimeHistory
+from rig_models import ACCELERATION_CHANNELS, GRAVITY
 from rigdrive.metrics import DEFAULT_BAND, band_limit, compare, psd_ratio_db, pseudo_damage
 
 FS = 1024.0
@@ -28,11 +29,12 @@ def field_like_signals(seed: int) -> np.ndarray:
     n_samples = round(DURATION * FS)
     sos = signal.butter(2, [1.0, 20.0], btype="bandpass", fs=FS, output="sos")
     road = signal.sosfilt(sos, rng.standard_normal((N_CHANNELS, n_samples)), axis=-1)
-    return np.asarray(3.0 * road / road.std() + 0.05 * rng.standard_normal(road.shape) + 9.81)
+    return np.asarray(3.0 * road / road.std() + 0.05 * rng.standard_normal(road.shape)
+                      + GRAVITY)
 
 
 def main() -> None:
-    names = tuple(f"acc_{axis}_{wheel}" for axis in "zy" for wheel in ("FL", "FR", "RL", "RR"))
+    names = ACCELERATION_CHANNELS
     target_values = field_like_signals(seed=1)
     response_values = 1.05 * target_values + 0.2 * field_like_signals(seed=2)
     target = TimeHistory(target_values, FS, names)

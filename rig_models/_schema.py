@@ -13,7 +13,9 @@ from typing import Any
 
 WHEELS: tuple[str, ...] = ("FL", "FR", "RL", "RR")
 FRONT_WHEELS: tuple[str, ...] = ("FL", "FR")
-GRAVITY = 9.81
+#: Standard acceleration of gravity, m/s^2 (exact by definition, 3rd CGPM 1901): the weight
+#: the model carries and the ``g`` of every unit conversion are the same number.
+GRAVITY = 9.80665
 
 
 class ModelFileError(ValueError):

@@ -38,6 +38,7 @@ from drivefiles import TimeHistory
 from rig_models import (
     ACCELERATION_UNIT,
     CONTROL_CHANNELS,
+    COORDINATES,
     DRIVE_CHANNELS,
     LENGTH_UNIT,
     WHEELS,
@@ -46,6 +47,7 @@ from rig_models import (
     static_wheel_loads,
 )
 from rigdrive.errors import DriveLimitError, InputError
+from rigdrive.preprocess import normalise_unit
 
 __all__ = [
     # The inverse's input and output channels, re-exported from rig_models on purpose: the
@@ -58,8 +60,31 @@ __all__ = [
 
 FloatArray = npt.NDArray[np.float64]
 
-_VERTICAL = [0, 2, 3, 5]  # Z, phi, theta, alpha: what the four vertical hub channels see
-_LATERAL = [1, 4]  # Y, psi: restrained by the bars, seen by no vertical channel
+#: Z, phi, theta, alpha: the coordinates the four vertical hub channels see.
+_VERTICAL = [COORDINATES.index(name) for name in ("Z", "phi", "theta", "alpha")]
+#: Y, psi: restrained by the bars, seen by no vertical channel.
+_LATERAL = [COORDINATES.index(name) for name in ("Y", "psi")]
+_N_COORDINATES = len(COORDINATES)
+
+# The band limit's filters and where their corners sit against the band's edges.
+#: High-pass corner / band's lower edge: the 4th-order Butterworth forward and backward,
+#: ``1 / (1 + 0.52^8)``, is 0.5 % below unity at the lower edge.
+_HIGHPASS_CORNER_RATIO = 0.52
+#: Low-pass corner / band's upper edge: the 8th-order Butterworth forward and backward,
+#: ``1 / (1 + 1.33^-16)``, is 1.0 % below unity at the upper edge.
+_LOWPASS_CORNER_RATIO = 1.33
+#: Highest low-pass corner as a fraction of the rig's rate: a digital Butterworth needs its
+#: corner below the Nyquist frequency (0.5); 0.45 leaves it a roll-off to work with.
+_HIGHEST_CORNER_FRACTION = 0.45
+#: The core runs at this many times the band's upper edge or more: the bilinear transform
+#: warps frequency by ``(w T)^2 / 12``, 0.8 % at a twentieth of the rate, so the round trip
+#: stays inside 1 %; faster controllers are decimated to it.
+_CORE_RATE_PER_BAND_EDGE = 20
+#: A block's margin lets the slowest transient decay by ``e^-16 = 1.1e-7`` of its start.
+_TRANSIENT_E_FOLDINGS = 16.0
+#: ... but at most this long (s): an undamped lateral mode (no bars, no damping) would ring
+#: forever.
+_LONGEST_MARGIN = 60.0
 _Result = TypeVar("_Result")
 
 
@@ -92,12 +117,15 @@ class InversionSettings:
 
         Placed so that the pair stays within 0.6 % of unity gain at the band's lower edge.
         """
-        return 0.52 * self.band[0]
+        return _HIGHPASS_CORNER_RATIO * self.band[0]
 
     @property
     def lowpass_corner(self) -> float:
-        """Corner (Hz) of the 8th-order Butterworth low-pass, applied forward and backward."""
-        return 1.33 * self.band[1]
+        """Corner (Hz) of the 8th-order Butterworth low-pass, applied forward and backward.
+
+        Placed so that the pair stays within about 1 % of unity gain at the band's upper edge.
+        """
+        return _LOWPASS_CORNER_RATIO * self.band[1]
 
 
 @dataclass(frozen=True)
@@ -421,15 +449,14 @@ class Inverter:
         self.settings = settings or InversionSettings()
         self.fs = float(model.rig.sample_rate)
         _low, high = self.settings.band
-        if self.settings.lowpass_corner >= 0.45 * self.fs:
+        highest_corner = _HIGHEST_CORNER_FRACTION * self.fs
+        if self.settings.lowpass_corner >= highest_corner:
             raise InputError(
                 f"band upper edge {high:g} Hz leaves no room for a roll-off below the Nyquist "
                 f"frequency of the rig's {self.fs:g} Hz; lower it to at most "
-                f"{0.45 * self.fs / 1.33:.4g} Hz"
+                f"{highest_corner / _LOWPASS_CORNER_RATIO:.4g} Hz"
             )
-        # Bilinear filters warp frequency by (w T)^2 / 12: at twenty times the band's top
-        # that keeps the round trip inside 1 %; only faster controllers are decimated.
-        self.decimation = max(1, int(self.fs // (20 * high)))
+        self.decimation = max(1, int(self.fs // (_CORE_RATE_PER_BAND_EDGE * high)))
         fs_core = self.fs / self.decimation
         self._fs_core = fs_core
         step = 1.0 / fs_core
@@ -468,9 +495,10 @@ class Inverter:
         force_map = projection @ np.hstack([rig.stiffness, rig.damping, rig.mass])
         # With q_l'' = M_ll^-1 (f_l - D_ll q_l' - K_ll q_l) the force is linear in the
         # vertical q, q', q'' and the lateral state [q_l; q_l'].
-        vertical = [order * 6 + i for order in range(3) for i in _VERTICAL]
-        lateral = [order * 6 + i for order in range(2) for i in _LATERAL]
-        through_lateral = force_map[:, [12 + i for i in _LATERAL]] @ inverse_mass
+        # Columns of force_map: q, q', q'' stacked, one block of the coordinates each.
+        vertical = [order * _N_COORDINATES + i for order in range(3) for i in _VERTICAL]
+        lateral = [order * _N_COORDINATES + i for order in range(2) for i in _LATERAL]
+        through_lateral = force_map[:, [2 * _N_COORDINATES + i for i in _LATERAL]] @ inverse_mass
         force_vertical = force_map[:, vertical] + through_lateral @ lateral_load
         force_lateral = force_map[:, lateral] - through_lateral @ np.hstack(
             [rig.stiffness[ll], rig.damping[ll]])
@@ -515,11 +543,13 @@ class Inverter:
         self._advance_taps = (
             -frac * (frac - 1) * (frac - 2) / 6, (frac + 1) * (frac - 1) * (frac - 2) / 2,
             -(frac + 1) * frac * (frac - 2) / 2, (frac + 1) * frac * (frac - 1) / 6)
-        # Enough for every transient to decay below 1e-7 of its start (the slowest pole);
-        # an undamped lateral mode (no bars, no damping) would ring forever: capped.
-        lateral_decay = -np.linalg.eigvals(lateral_a).real / (2 * np.pi)
-        slowest = min(self.settings.highpass_corner * 0.38, *lateral_decay)
-        self.margin = min(16.0 / (2 * np.pi * max(slowest, 1e-3)), 60.0)
+        # Enough for every transient to decay below 1e-7 of its start: the slowest pole of
+        # the high-pass (a Butterworth's decays at sin(pi / 8) = 0.38 of its corner) or of
+        # the lateral motion; a mode that does not decay at all takes the longest margin.
+        decay = -np.concatenate([poles, np.linalg.eigvals(lateral_a)]).real / (2 * np.pi)
+        slowest = float(decay.min())
+        self.margin = (min(_TRANSIENT_E_FOLDINGS / (2 * np.pi * slowest), _LONGEST_MARGIN)
+                       if slowest > 0 else _LONGEST_MARGIN)
 
     flight_threshold = 0.1
     """A tyre whose total force falls below this fraction of its static load is in flight."""
@@ -753,7 +783,7 @@ class Inverter:
             )
         for name in control_channels:
             unit = history.unit(name)
-            if unit not in ("", ACCELERATION_UNIT, "m/s²", "m/s2"):
+            if normalise_unit(unit) not in ("", ACCELERATION_UNIT):
                 raise InputError(
                     f"channel {name!r} is in {unit!r}; the inversion needs {ACCELERATION_UNIT}"
                 )

@@ -24,21 +24,19 @@ import numpy as np
 
 import drivefiles
 from drivefiles import TimeHistory
-from rig_models import DRIVE_CHANNELS, LENGTH_UNIT, channel_quantity, is_rigdrive_channel
+from rig_models import DRIVE_CHANNELS, GRAVITY, LENGTH_UNIT, channel_quantity, is_rigdrive_channel
 from rigdrive.errors import InputError, UnitError
 
 if TYPE_CHECKING:
     from rig_models import RigModel
 
-STANDARD_GRAVITY = 9.80665  # m/s^2, by definition (CGPM 1901)
-
 # unit as written (after normalise_unit) -> (SI unit, factor to SI)
 _SI_FACTORS: dict[str, tuple[str, float]] = {
-    "g": ("m/s^2", STANDARD_GRAVITY),
-    "G": ("m/s^2", STANDARD_GRAVITY),
-    "gn": ("m/s^2", STANDARD_GRAVITY),
-    "g0": ("m/s^2", STANDARD_GRAVITY),
-    "mg": ("m/s^2", 1e-3 * STANDARD_GRAVITY),
+    "g": ("m/s^2", GRAVITY),
+    "G": ("m/s^2", GRAVITY),
+    "gn": ("m/s^2", GRAVITY),
+    "g0": ("m/s^2", GRAVITY),
+    "mg": ("m/s^2", 1e-3 * GRAVITY),
     "m/s^2": ("m/s^2", 1.0),
     "mm/s^2": ("m/s^2", 1e-3),
     "cm/s^2": ("m/s^2", 1e-2),

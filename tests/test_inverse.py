@@ -415,6 +415,15 @@ def test_a_unit_that_is_not_an_acceleration_is_refused() -> None:
         invert(accelerations(_small_target(), 1024.0, unit="m"), MODELS["mid_size_tractor"])
 
 
+@pytest.mark.parametrize("unit", ["m/s²", "m/s2", "[m/s^2]", "m s^-2", "meterspersecondsquared"])
+def test_every_spelling_of_m_per_s2_the_readers_know_is_taken(unit: str) -> None:
+    model = MODELS["mid_size_tractor"]
+    values = _small_target()
+    expected = invert(accelerations(values, 1024.0), model).drive.values
+    np.testing.assert_array_equal(invert(accelerations(values, 1024.0, unit=unit), model)
+                                  .drive.values, expected)
+
+
 @pytest.mark.parametrize("shape", [(3, 4096), (4096,), (5, 4096), (4, 4096, 1), (4, 1), (4, 0)])
 def test_a_wrong_array_shape_is_refused(shape: tuple[int, ...]) -> None:
     with pytest.raises(InputError, match="shape"):

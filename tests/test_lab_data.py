@@ -17,9 +17,9 @@ import pytest
 
 import drivefiles
 from drivefiles import TimeHistory
-from rig_models import RigModel
+from rig_models import GRAVITY, RigModel
 from rigdrive.errors import InputError, UnitError
-from rigdrive.preprocess import STANDARD_GRAVITY, load_field_data
+from rigdrive.preprocess import load_field_data
 
 FS = 1024.0
 SECONDS = 6.0
@@ -33,7 +33,7 @@ RunCli = Callable[[list[str]], tuple[int, str, str]]
 def field(target: TimeHistory) -> TimeHistory:
     """6 s of the session target's vertical hub accelerations, in g, as a lab records them."""
     n = int(SECONDS * FS)
-    return TimeHistory(target.select(CONTROL).values[:, :n] / STANDARD_GRAVITY, FS,
+    return TimeHistory(target.select(CONTROL).values[:, :n] / GRAVITY, FS,
                        tuple(FILE_NAMES.values()), ("g",) * 4)
 
 

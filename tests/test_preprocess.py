@@ -9,16 +9,16 @@ import pytest
 
 import drivefiles
 from drivefiles import TimeHistory
-from rig_models import CONTROL_CHANNELS
+from rig_models import CONTROL_CHANNELS, GRAVITY
 from rigdrive.errors import InputError, UnitError
 from rigdrive.preprocess import (
-    STANDARD_GRAVITY,
     DataReport,
     find_clipping,
     load_field_data,
     parse_channel_map,
     prepare_field_data,
     resample,
+    si_factor,
     to_si,
 )
 
@@ -71,10 +71,18 @@ def test_toml_channel_map_without_table_is_named(tmp_path: Path) -> None:
 # --- units --------------------------------------------------------------------------------------
 
 
+def test_one_gravity_weighs_the_model_and_converts_g() -> None:
+    # The standard value (exact by definition): a load cell's g, a file in g and the model's
+    # weight on its tyres are one number.
+    assert GRAVITY == 9.80665
+    assert si_factor("g") == GRAVITY
+
+
+
 @pytest.mark.parametrize(
     ("unit", "si", "factor"),
     [
-        ("g", "m/s^2", STANDARD_GRAVITY), ("G", "m/s^2", STANDARD_GRAVITY),
+        ("g", "m/s^2", GRAVITY), ("G", "m/s^2", GRAVITY),
         ("m/s^2", "m/s^2", 1.0), ("m/s²", "m/s^2", 1.0), ("m/s2", "m/s^2", 1.0),
         ("mm/s^2", "m/s^2", 1e-3), ("cm/s^2", "m/s^2", 1e-2), ("ft/s^2", "m/s^2", 0.3048),
         ("m", "m", 1.0), ("mm", "m", 1e-3), ("cm", "m", 1e-2), ("um", "m", 1e-6),
@@ -199,7 +207,7 @@ def test_prepare_renames_converts_resamples_and_reports() -> None:
         "channel map entries not in the data: LM (available: LF, RF, LR, RR)",
     )
     # Peak of the rescaled sine: 0.1 g -> 0.980665 m/s^2 (within the resampling ripple).
-    assert np.max(np.abs(prepared.values[0])) == pytest.approx(0.1 * STANDARD_GRAVITY, rel=1e-3)
+    assert np.max(np.abs(prepared.values[0])) == pytest.approx(0.1 * GRAVITY, rel=1e-3)
     assert report.as_dict() == {"notes": list(report.notes), "warnings": list(report.warnings)}
 
 

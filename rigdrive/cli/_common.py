@@ -8,7 +8,16 @@ from typing import Any, TypeVar
 
 import click
 
+from drivefiles import RPC3_EXTENSIONS
+
 F = TypeVar("F", bound=Callable[..., Any])
+
+#: RPC III suffixes as the reader and writer know them, for help texts and messages.
+RPC3_SUFFIXES = " ".join(RPC3_EXTENSIONS)
+drive_output_option = click.option(
+    "-o", "--output", type=click.Path(path_type=Path), required=True,
+    help=f"Drive file to write: RPC III ({RPC3_SUFFIXES}, full scale = stroke), .csv, or DAC, "
+         "one file per channel (DIR/ or drive_{channel}.dac).")
 
 band_option = click.option(
     "--band", nargs=2, type=float, default=(0.5, 50.0), show_default=True,

@@ -8,7 +8,7 @@ from typing import Any
 
 import click
 
-from rigdrive.cli._common import band_option, map_option
+from rigdrive.cli._common import RPC3_SUFFIXES, band_option, map_option
 from rigdrive.editing import (
     DEFAULT_BLEND,
     DEFAULT_KEEP_DAMAGE,
@@ -23,7 +23,7 @@ from rigdrive.editing import (
 @click.command()
 @click.argument("target", type=click.Path(path_type=Path, dir_okay=False))
 @click.option("-o", "--output", type=click.Path(path_type=Path, dir_okay=False), required=True,
-              help="Short target to write (.csv, .rsp/.drv/.tim/.rpc, .dac); the summary goes "
+              help=f"Short target to write (.csv, {RPC3_SUFFIXES}, .dac); the summary goes "
                    "beside it as OUTPUT.edit.json, the kept intervals as OUTPUT.kept.csv.")
 @click.option("--keep-damage", type=float, default=DEFAULT_KEEP_DAMAGE, show_default=True,
               help="Share of each channel's pseudo-damage to keep at least.")

@@ -7,7 +7,14 @@ from typing import Any
 
 import click
 
-from rigdrive.cli._common import csv_options, echo_report, map_option, units_option, with_options
+from rigdrive.cli._common import (
+    RPC3_SUFFIXES,
+    csv_options,
+    echo_report,
+    map_option,
+    units_option,
+    with_options,
+)
 from rigdrive.errors import InputError
 
 _HEADER_KEYS = ("TIME_TYPE", "DATA_TYPE", "FORMAT", "DATE", "OPERATION")
@@ -135,7 +142,7 @@ def convert(source: Path, target: Path, channel_map: str | None, units: str | No
     if given and not rpc3_target:
         # InputError, not click.UsageError: the CLI reports it as one line with exit code 2.
         raise InputError(f"{', '.join(given)} only apply to RPC III targets "
-                         f"({' '.join(drivefiles.RPC3_EXTENSIONS)}), not {target.suffix!r}")
+                         f"({RPC3_SUFFIXES}), not {target.suffix!r}")
     scales = _parse_full_scale(full_scale) if full_scale is not None else None
     options = csv_read_options(csv_sep, decimal)
     inputs: list[str | Path | None] = [source, channel_map, units]

@@ -9,6 +9,7 @@ import click
 from rigdrive.cli._common import (
     band_option,
     csv_options,
+    drive_output_option,
     map_option,
     rate_options,
     units_option,
@@ -19,9 +20,7 @@ from rigdrive.cli._common import (
 @click.command()
 @click.argument("target", type=click.Path(path_type=Path, dir_okay=False))
 @click.option("--model", "model_file", required=True, metavar="MODEL", help="Model file.")
-@click.option("-o", "--output", type=click.Path(path_type=Path), required=True,
-              help="Drive file to write: RPC III (.drv .rsp .tim .rpc, full scale = stroke), "
-                   ".csv, or DAC, one file per channel (DIR/ or drive_{channel}.dac).")
+@drive_output_option
 @band_option
 @map_option
 @units_option

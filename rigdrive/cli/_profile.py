@@ -8,7 +8,14 @@ from typing import Any
 
 import click
 
-from rigdrive.cli._common import band_option, map_option, rate_options, with_options
+from rigdrive.cli._common import (
+    RPC3_SUFFIXES,
+    band_option,
+    drive_output_option,
+    map_option,
+    rate_options,
+    with_options,
+)
 
 #: Virtual iterations when ``--max-iter`` is not given: a target's open-loop road is iterated
 #: (Fuchs et al. 2025, Fig. 8); a session's pans are measured, and only evaluated.
@@ -26,7 +33,7 @@ taper_option = click.option("--taper", type=float, default=1.0, show_default=Tru
               help="Model file of the measured tractor (with wheel radii).")
 @speed_option
 @click.option("-o", "--output", type=click.Path(path_type=Path, dir_okay=False), required=True,
-              help="Road file: .csv, or RPC III (.rsp .drv .tim .rpc); a sidecar .json beside.")
+              help=f"Road file: .csv, or RPC III ({RPC3_SUFFIXES}); a sidecar .json beside.")
 @map_option
 @band_option
 @taper_option
@@ -128,9 +135,7 @@ def _longitudinal(target: Any, stiffness: float) -> Any:
 @click.option("--model", "model_file", required=True, metavar="OTHER",
               help="Model file of the tractor to drive (with wheel radii).")
 @speed_option
-@click.option("-o", "--output", type=click.Path(path_type=Path), required=True,
-              help="Drive file to write: RPC III (.drv .rsp .tim .rpc, full scale = stroke), "
-                   ".csv, or DAC, one file per channel (DIR/ or drive_{channel}.dac).")
+@drive_output_option
 @click.option("--target-out", type=click.Path(path_type=Path, dir_okay=False), default=None,
               help="Also write the tractor's predicted field accelerations (a session target).")
 @click.option("--rig-runs", type=click.IntRange(0, 20), default=0, show_default=True,

@@ -12,7 +12,14 @@ from typing import Any
 
 import click
 
-from rigdrive.cli._common import band_option, map_option, rate_options, units_option, with_options
+from rigdrive.cli._common import (
+    band_option,
+    drive_output_option,
+    map_option,
+    rate_options,
+    units_option,
+    with_options,
+)
 from rigdrive.errors import InputError
 
 
@@ -227,9 +234,7 @@ def status(directory: Path, as_json: bool) -> None:
 
 @session.command()
 @click.argument("directory", type=click.Path(path_type=Path, file_okay=False))
-@click.option("-o", "--output", type=click.Path(path_type=Path), required=True,
-              help="Drive file to write: RPC III (.drv .rsp .tim .rpc, full scale = stroke), "
-                   ".csv, or DAC, one file per channel (DIR/ or drive_{channel}.dac).")
+@drive_output_option
 @with_options(*rate_options)
 def export(directory: Path, output: Path, rate: float | None, allow_any_rate: bool,
            drive_unit: str) -> None:

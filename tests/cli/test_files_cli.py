@@ -10,6 +10,7 @@ import pytest
 
 import drivefiles
 from drivefiles import TimeHistory
+from rig_models import GRAVITY
 
 RunCli = Callable[[list[str]], tuple[int, str, str]]
 Interop = Callable[[str], Path]
@@ -60,7 +61,7 @@ def test_convert_csv_to_drive_file_with_map_and_si(tmp_path: Path,
     assert back.names == ("acc_z_FL", "acc_z_FR") and back.units == ("m/s^2", "m/s^2")
     assert back.meta["header"]["TIME_TYPE"] == "DRIVE"
     assert back.meta["header"]["UPPER_LIMIT.CHAN_1"] == "10.0"
-    assert np.max(back.channel("acc_z_FL")) == pytest.approx(0.5 * 9.80665, abs=10 / 32752)
+    assert np.max(back.channel("acc_z_FL")) == pytest.approx(0.5 * GRAVITY, abs=10 / 32752)
 
 
 def test_convert_rpc3_to_csv_and_back_keeps_values(tmp_path: Path, run_cli: RunCli,
