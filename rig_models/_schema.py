@@ -531,10 +531,52 @@ def scale_parameters(model: RigModel, *, mass: float = 1.0, inertia: float = 1.0
                      tyre_stiffness: float = 1.0, tyre_damping: float = 1.0,
                      actuator_frequency: float = 1.0, actuator_damping: float = 1.0,
                      actuator_delay: float = 1.0, name: str | None = None) -> RigModel:
-    """Return a copy of ``model`` with physical parameters multiplied by factors.
+    """Return a copy of ``model`` with its physical parameters multiplied by factors.
 
-    Used to simulate a rig that the inverting model gets wrong, and by calibration.
+    The one meaning of "a parameter off by a factor", for the simulated rigs that the
+    inverting model gets wrong and for calibration alike. Every factor multiplies; geometry,
+    lateral tyre stiffness, bars, rig limits and ``[simulation]`` are left as they are.
+
+    Parameters
+    ----------
+    model
+        The model to scale.
+    mass
+        Multiplies the chassis mass and the front axle's mass.
+    inertia
+        Multiplies every moment of inertia: the chassis' ``Ixx``, ``Iyy``, ``Izz`` and the front
+        axle's roll inertia. With ``mass`` the same, the whole mass matrix of the linear model
+        scales by it (the radii of gyration stay).
+    tyre_stiffness, tyre_damping
+        Multiply the vertical stiffness and damping of all four tyres.
+    actuator_frequency, actuator_damping
+        Multiply the position loop's natural frequency and damping ratio.
+    actuator_delay
+        Multiplies the position loop's delay (1.5: half as long again; a model without delay
+        stays without). May be 0 (no delay).
+    name
+        Name of the copy; by default the model's own.
+
+    Returns
+    -------
+    RigModel
+        The scaled copy (``model`` is unchanged). Without ``[rig.actuator]`` the actuator
+        factors have nothing to scale.
+
+    Raises
+    ------
+    ModelFileError
+        If a factor is not a finite number above 0 (``actuator_delay``: at least 0).
     """
+    factors = {"mass": mass, "inertia": inertia, "tyre_stiffness": tyre_stiffness,
+               "tyre_damping": tyre_damping, "actuator_frequency": actuator_frequency,
+               "actuator_damping": actuator_damping, "actuator_delay": actuator_delay}
+    for key, factor in factors.items():
+        may_be_zero = key == "actuator_delay"
+        if not (math.isfinite(factor) and (factor >= 0 if may_be_zero else factor > 0)):
+            raise ModelFileError(
+                f"{model.source}: scale factor {key} = {factor!r} must be a finite number "
+                f"{'>= 0' if may_be_zero else '> 0'}")
     axle = model.front_axle
     wheels = {
         n: dataclasses.replace(w, stiffness=w.stiffness * tyre_stiffness,

@@ -361,3 +361,92 @@ def test_model_from_dict_names_its_source() -> None:
     with pytest.raises(ModelFileError, match=r"^session manifest: 'chassis\.mass'"):
         model_from_dict(data, source="session manifest")
 
+
+
+# --- scaling parameters ------------------------------------------------------------------------
+
+SCALE_FACTORS = {"mass": 1.15, "inertia": 1.12, "tyre_stiffness": 0.85, "tyre_damping": 1.2,
+                 "actuator_frequency": 0.85, "actuator_damping": 1.1, "actuator_delay": 1.5}
+
+
+def _leaves(data: object, prefix: str = "") -> dict[str, object]:
+    """A model dict flattened to ``{"chassis.inertia[2]": 8000.0, ...}``."""
+    if isinstance(data, dict):
+        return {k: v for key, value in data.items()
+                for k, v in _leaves(value, f"{prefix}{key}.").items()}
+    if isinstance(data, list):
+        return {k: v for i, value in enumerate(data)
+                for k, v in _leaves(value, f"{prefix[:-1]}[{i}].").items()}
+    return {prefix[:-1]: data}
+
+
+def test_scaling_multiplies_each_physical_parameter_and_nothing_else() -> None:
+    from rig_models import scale_parameters
+
+    nominal = load_model("mid_size_tractor")
+    before = _leaves(model_to_dict(nominal))
+    after = _leaves(model_to_dict(scale_parameters(nominal, **SCALE_FACTORS)))
+    factor_of = {"chassis.mass": "mass", "front_axle.mass": "mass",
+                 "chassis.inertia[0]": "inertia", "chassis.inertia[1]": "inertia",
+                 "chassis.inertia[2]": "inertia", "front_axle.roll_inertia": "inertia",
+                 "rig.actuator.natural_frequency": "actuator_frequency",
+                 "rig.actuator.damping_ratio": "actuator_damping",
+                 "rig.actuator.delay": "actuator_delay",
+                 **{f"wheels.{w}.stiffness": "tyre_stiffness" for w in WHEELS},
+                 **{f"wheels.{w}.damping": "tyre_damping" for w in WHEELS}}
+    assert set(after) == set(before)
+    assert nominal.rig.actuator is not None and nominal.rig.actuator.delay > 0
+    for key, value in before.items():
+        if key in factor_of:
+            assert isinstance(value, float)
+            assert after[key] == pytest.approx(value * SCALE_FACTORS[factor_of[key]],
+                                               rel=1e-15), key
+        else:
+            assert after[key] == value, key
+
+
+def test_mass_and_inertia_by_one_factor_scale_the_whole_mass_matrix() -> None:
+    import numpy as np
+
+    from rig_models import linear_rig, scale_parameters, static_wheel_loads
+
+    nominal = load_model("mid_size_tractor")
+    heavier = scale_parameters(nominal, mass=1.3, inertia=1.3)
+    np.testing.assert_allclose(linear_rig(heavier).mass, 1.3 * linear_rig(nominal).mass,
+                               rtol=1e-14)
+    # The geometry is kept: every wheel carries 30 % more.
+    loads, scaled = static_wheel_loads(nominal), static_wheel_loads(heavier)
+    assert all(scaled[w] == pytest.approx(1.3 * loads[w], rel=1e-12) for w in WHEELS)
+
+
+def test_the_delay_is_multiplied_not_added() -> None:
+    from rig_models import Actuator, scale_parameters
+
+    nominal = load_model("mid_size_tractor")
+    assert nominal.rig.actuator is not None
+    undelayed = dataclasses.replace(nominal, rig=dataclasses.replace(
+        nominal.rig, actuator=dataclasses.replace(nominal.rig.actuator, delay=0.0)))
+    assert scale_parameters(undelayed, actuator_delay=1.5).rig.actuator == \
+        Actuator(nominal.rig.actuator.natural_frequency, nominal.rig.actuator.damping_ratio, 0.0)
+    doubled = scale_parameters(nominal, actuator_delay=2.0).rig.actuator
+    assert doubled is not None and doubled.delay == 2 * nominal.rig.actuator.delay
+    assert scale_parameters(nominal, actuator_delay=0.0).rig.actuator.delay == 0.0  # type: ignore[union-attr]
+
+
+def test_unit_factors_give_an_equal_model_under_a_new_name() -> None:
+    from rig_models import scale_parameters
+
+    nominal = load_model("mid_size_tractor")
+    assert scale_parameters(nominal) == nominal
+    assert scale_parameters(nominal, name="copy") == dataclasses.replace(nominal, name="copy")
+
+
+@pytest.mark.parametrize(("key", "factor"), [("mass", 0.0), ("inertia", -1.0),
+                                             ("tyre_stiffness", float("nan")),
+                                             ("actuator_delay", -0.5),
+                                             ("actuator_frequency", float("inf"))])
+def test_a_factor_that_is_no_factor_is_refused_by_name(key: str, factor: float) -> None:
+    from rig_models import scale_parameters
+
+    with pytest.raises(ModelFileError, match=f"scale factor {key}"):
+        scale_parameters(load_model("mid_size_tractor"), **{key: factor})
