@@ -10,6 +10,7 @@ from drivefiles._errors import (
     DriveFileError,
     FileAccessError,
     FileFormatError,
+    RigdriveError,
     UnsupportedFormatError,
 )
 from drivefiles._inventory import (
@@ -70,6 +71,7 @@ __all__ = [
     "HeaderError",
     "Raster",
     "RasterError",
+    "RigdriveError",
     "SampleRateError",
     "TimeHistory",
     "TruncatedFileError",

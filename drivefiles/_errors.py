@@ -1,9 +1,20 @@
-"""Errors raised by the file layer."""
+"""Errors raised by the file layer, and the base of every error of the three packages.
+
+:class:`RigdriveError` lives here, in the package every other one may import, so that
+``drivefiles``, ``rig_models`` and ``rigdrive`` share one base (``rigdrive.errors``
+re-exports it); each error also derives from the built-in exception that fits.
+"""
 
 from __future__ import annotations
 
 
-class DriveFileError(ValueError):
+class RigdriveError(Exception):
+    """Base of every error rigdrive, drivefiles and rig_models raise for bad input, a damaged
+    file or an unsafe request; the message names what and where. Catch this one to catch
+    them all; each subclass is also the fitting built-in (``ValueError``, ``RuntimeError``)."""
+
+
+class DriveFileError(RigdriveError, ValueError):
     """A time history or a file holding one is invalid; the message names what and where."""
 
 

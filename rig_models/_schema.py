@@ -11,6 +11,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from drivefiles import RigdriveError
+
 WHEELS: tuple[str, ...] = ("FL", "FR", "RL", "RR")
 FRONT_WHEELS: tuple[str, ...] = ("FL", "FR")
 #: Standard acceleration of gravity, m/s^2 (exact by definition, 3rd CGPM 1901): the weight
@@ -18,7 +20,7 @@ FRONT_WHEELS: tuple[str, ...] = ("FL", "FR")
 GRAVITY = 9.80665
 
 
-class ModelFileError(ValueError):
+class ModelFileError(RigdriveError, ValueError):
     """A model file or table is invalid; the message names the file and the key."""
 
 

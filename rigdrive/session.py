@@ -724,7 +724,7 @@ class Session:
             response = drivefiles.read(kept)
             result, _ = self._step(response, iteration, f"{kept.name} kept from an "
                                                         "interrupted run")
-        except (RigdriveError, DriveFileError) as error:
+        except RigdriveError as error:
             raise SessionError(
                 f"{kept}: the response kept from an interrupted run cannot be stepped "
                 f"({error}); delete it to play the drive of iteration {iteration} again"
@@ -745,7 +745,7 @@ class Session:
                 return
         message = (f"the rig's response to iteration {iteration} is kept in {kept}; the next "
                    "`session run` steps it first")
-        if isinstance(error, RigdriveError | DriveFileError):
+        if isinstance(error, RigdriveError):
             error.args = (f"{error}; {message}",)
         else:
             logger.warning(message)
@@ -911,7 +911,7 @@ def _check_json(value: Any, where: Path, key: str = "") -> None:
 
 
 def _refuse_constant(name: str) -> Any:
-    raise ValueError(f"{name} is not a JSON number")
+    raise SessionError(f"{name} is not a JSON number")
 
 
 def _parse_manifest(raw: bytes, where: Path) -> dict[str, Any]:

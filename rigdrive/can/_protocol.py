@@ -20,6 +20,7 @@ import numpy as np
 import numpy.typing as npt
 
 from rig_models import RESPONSE_CHANNELS, WHEELS
+from rigdrive.errors import InputError
 
 if TYPE_CHECKING:
     import cantools.database
@@ -168,7 +169,8 @@ class FrameCodec:
         self.signals: dict[str, _SignalLayout] = {}
         for signal in message.signals:
             if signal.byte_order != "little_endian" or signal.is_float:
-                raise ValueError(f"{message.name}.{signal.name}: only Intel integer signals")
+                raise InputError(f"{message.name}.{signal.name}: the frame codec packs only "
+                                 "Intel (little-endian) integer signals")
             self.signals[signal.name] = _SignalLayout(
                 signal.name, signal.start, signal.length, signal.is_signed,
                 float(signal.scale), float(signal.offset),
@@ -190,7 +192,7 @@ class FrameCodec:
 
         Raises
         ------
-        ValueError
+        InputError
             If a value does not fit the signal and ``saturate`` is false.
         """
         layout = self.signals[name]
@@ -201,7 +203,7 @@ class FrameCodec:
             return np.clip(raw, low, high).astype(np.int64)
         if raw.size and (raw.min() < low or raw.max() > high):
             worst = float(np.asarray(physical).ravel()[np.argmax(np.abs(raw.ravel()))])
-            raise ValueError(
+            raise InputError(
                 f"{self.name}.{name}: value {worst:g} outside "
                 f"[{low * layout.scale + layout.offset:g}, {high * layout.scale + layout.offset:g}]"
             )

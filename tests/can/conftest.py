@@ -4,17 +4,15 @@ from __future__ import annotations
 
 import itertools
 from collections.abc import Callable, Iterator
-from pathlib import Path
 
 import numpy as np
 import pytest
 from can.interfaces import virtual
 
 from drivefiles import TimeHistory
-from rig_models import DRIVE_CHANNELS, RigModel, load_model
+from rig_models import DRIVE_CHANNELS, RigModel
 from rigdrive.can import POSITION_SCALE
 
-MODEL_PATH = Path(__file__).resolve().parents[2] / "rig_models" / "mid_size_tractor.toml"
 _channels = itertools.count()
 
 
@@ -34,8 +32,9 @@ def channel(request: pytest.FixtureRequest) -> str:
 
 
 @pytest.fixture(scope="session")
-def model() -> RigModel:
-    return load_model(MODEL_PATH)
+def model(nominal: RigModel) -> RigModel:
+    """The shipped model the CAN tests stream for (the root's ``nominal``)."""
+    return nominal
 
 
 def _make_drive(model: RigModel, seconds: float = 1.0, *, start: float = 0.0,

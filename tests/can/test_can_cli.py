@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import can
 import numpy as np
-from conftest import MODEL_PATH
 
 import drivefiles
 from rigdrive.can._protocol import ACCELERATION_SCALE, POSITION_SCALE
@@ -18,7 +17,7 @@ def test_stream_command_records_the_response_and_logs(model, channel, make_drive
     drive_path = tmp_path / "drive.csv"
     drivefiles.write(drive, drive_path)
     record, log = tmp_path / "response.csv", tmp_path / "traffic.asc"
-    main(["stream", str(drive_path), "--model", str(MODEL_PATH), "--interface", "virtual",
+    main(["stream", str(drive_path), "--model", model.source, "--interface", "virtual",
           "--channel", channel, "--record", str(record), "--log", str(log), "--seed", "4"])
     response = drivefiles.read(record)
     offline = SimulatedRig(model, seed=4).play(drivefiles.read(drive_path))

@@ -6,7 +6,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import MODEL_PATH
 
 import drivefiles
 from rigdrive.can import (
@@ -69,7 +68,7 @@ def test_stream_with_virtual_from_the_environment_starts_the_simulated_rig(
     drive = make_drive(model, 0.5)
     drive_path = drivefiles.write(drive, tmp_path / "drive.csv")
     record = tmp_path / "response.csv"
-    main(["stream", str(drive_path), "--model", str(MODEL_PATH), "--record", str(record),
+    main(["stream", str(drive_path), "--model", model.source, "--record", str(record),
           "--seed", "4"])
     offline = SimulatedRig(model, seed=4).play(drive)
     response = drivefiles.read(record).select(offline.names)
@@ -153,7 +152,7 @@ def test_stream_refuses_bad_outputs_before_the_rig_moves(model, channel, make_dr
     drive_path = drivefiles.write(make_drive(model, 0.5), tmp_path / "drive.csv")
     before = sorted(tmp_path.iterdir())
     with pytest.raises(SystemExit) as exit_info:
-        main(["stream", str(drive_path), "--model", str(MODEL_PATH), "--interface", "virtual",
+        main(["stream", str(drive_path), "--model", model.source, "--interface", "virtual",
               "--channel", channel, *[str(tmp_path / e) if "." in e else e for e in extra]])
     assert exit_info.value.code == 2
     assert message in capsys.readouterr().err

@@ -19,6 +19,7 @@ from rigdrive.can import (
     load_database,
 )
 from rigdrive.can._protocol import AliveCounterCheck, crc8_rows, unwrap
+from rigdrive.errors import InputError
 
 
 def test_crc8_sae_j1850_check_value_and_vectorised_form_agree() -> None:
@@ -82,7 +83,7 @@ def test_position_scaling_covers_the_stroke_at_better_than_a_hundredth_mm(
     assert POSITION_SCALE < 1e-5
     assert MAX_POSITION >= model.rig.stroke
     codec = FrameCodec("SetpointAll")
-    with pytest.raises(ValueError, match="Position_FL"):
+    with pytest.raises(InputError, match="Position_FL"):
         codec.to_raw("Position_FL", [MAX_POSITION + POSITION_SCALE])
 
 
