@@ -522,7 +522,13 @@ class VirtualField(RigBackend):
         -------
         TimeHistory
             The field simulator's response, on the drive's time base.
+
+        Raises
+        ------
+        RigError
+            If the rig is closed.
         """
+        self.require_open()
         road, _ = self.geometry.road(drive.select(DRIVE_CHANNELS).values, self.source)
         self.last_road = road
         return self.simulator.run(road, self.geometry.speed, drive.n_samples)

@@ -273,8 +273,9 @@ class CanRig(RigBackend):
         InputError
             If the drive's rate is not the rig's.
         RigError
-            If the stream aborted or feedback is missing.
+            If the rig is closed, the stream aborted or feedback is missing.
         """
+        self.require_open()
         fs = float(self.model.rig.sample_rate)
         if not math.isclose(drive.fs, fs, rel_tol=1e-9):
             raise InputError(

@@ -68,8 +68,8 @@ def stream(drive_path: Path, model_path: str, interface: str | None, channel: st
     echo_report(report)
     rig = CanRig(model, interface=interface, channel=channel, bitrate=bitrate, log=log_path,
                  fd=fd, seed=seed)
-    with tqdm(total=drive.n_samples, unit="sample", file=sys.stderr,
-              desc="streaming") as bar:
+    with rig, tqdm(total=drive.n_samples, unit="sample", file=sys.stderr,
+                   desc="streaming") as bar:
 
         def progress(played: int) -> None:
             bar.update(max(0, played - bar.n))

@@ -8,10 +8,11 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import click
 
+from rigdrive.backends import BACKENDS
 from rigdrive.cli._common import (
     band_option,
     drive_output_option,
@@ -21,6 +22,9 @@ from rigdrive.cli._common import (
     with_options,
 )
 from rigdrive.errors import InputError
+
+if TYPE_CHECKING:
+    from rigdrive.rigs import RigBackend
 
 
 @click.group()
@@ -134,8 +138,10 @@ def step(directory: Path, response: Path, iteration: int | None, channel_map: st
 
 @session.command()
 @click.argument("directory", type=click.Path(path_type=Path, file_okay=False))
-@click.option("--rig", "rig_kind", type=click.Choice(["sim", "can"]), default="sim",
-              show_default=True)
+@click.option("--rig", "rig_kind", type=click.Choice(list(BACKENDS)), default="sim",
+              show_default=True,
+              help="Rig backend: " + "; ".join(f"{name}: {what}" for name, (_, _, what)
+                                                in BACKENDS.items()) + ".")
 @click.option("--sim-model", metavar="MODEL", default=None,
               help="Model file the simulated rig runs (default: the session's model).")
 @click.option("--seed", type=click.IntRange(min=0), default=None,
@@ -173,8 +179,8 @@ def run(directory: Path, rig_kind: str, sim_model: str | None, seed: int | None,
             opened.set_max_iterations(max_iter)
         channels = [c for c in opened.target().names if c in CONTROL_CHANNELS]
         total = opened.settings.max_iterations
-        with tqdm(total=total, initial=opened.current.iteration, desc="iterations", unit="run",
-                  leave=False) as bar:
+        with rig, tqdm(total=total, initial=opened.current.iteration, desc="iterations",
+                       unit="run", leave=False) as bar:
             def on_step(entry: Any, result: Any) -> None:
                 bar.update(1)
                 bar.write(f"iteration {entry.iteration}: max RMS error "
@@ -190,20 +196,24 @@ def run(directory: Path, rig_kind: str, sim_model: str | None, seed: int | None,
 
 
 def _make_rig(opened: Any, rig_kind: str, sim_model: str | None, seed: int | None,
-              interface: str | None, channel: str | None, bitrate: int | None) -> Any:
+              interface: str | None, channel: str | None, bitrate: int | None) -> RigBackend:
     from rig_models import load_model
+    from rigdrive.backends import backend_class
 
     model = load_model(sim_model) if sim_model else opened.model
     if model.rig.sample_rate != opened.model.rig.sample_rate:
         raise InputError(f"--sim-model {sim_model}: its rig runs at {model.rig.sample_rate:g} "
                          f"Hz, the session's drives at {opened.model.rig.sample_rate:g} Hz")
-    if rig_kind == "sim":
-        if interface is not None or channel is not None or bitrate is not None:
-            raise InputError("--interface, --channel and --bitrate apply to --rig can only")
-        from rigdrive.rigs import SimulatedRig
-        return SimulatedRig(model, seed=seed)
-    from rigdrive.can import CanRig
-    return CanRig(model, interface=interface, channel=channel, bitrate=bitrate, seed=seed)
+    # The backends take different settings; the table says where each class lives.
+    rig_class: Any = backend_class(rig_kind)
+    if rig_kind == "can":
+        rig: RigBackend = rig_class(model, interface=interface, channel=channel,
+                                    bitrate=bitrate, seed=seed)
+        return rig
+    if interface is not None or channel is not None or bitrate is not None:
+        raise InputError("--interface, --channel and --bitrate apply to --rig can only")
+    rig = rig_class(model, seed=seed)
+    return rig
 
 
 @session.command()

@@ -461,6 +461,8 @@ class SimulatedRig(RigBackend):
         ------
         InputError
             If ``setpoints`` is not a finite ``(4, n)`` array.
+        RigError
+            If the rig is closed.
         """
         return self.advance_detailed(setpoints).response
 
@@ -481,7 +483,10 @@ class SimulatedRig(RigBackend):
         ------
         InputError
             If ``setpoints`` is not a finite ``(4, n)`` array.
+        RigError
+            If the rig is closed.
         """
+        self.require_open()
         commands = np.asarray(setpoints, dtype=np.float64)
         if commands.ndim != 2 or commands.shape[0] != _N_WHEELS:
             raise InputError(
@@ -532,6 +537,8 @@ class SimulatedRig(RigBackend):
         ------
         InputError
             If drive channels are missing (all are named) or the rate is not ``fs``.
+        RigError
+            If the rig is closed.
         """
         missing = [name for name in DRIVE_CHANNELS if name not in drive.names]
         if missing:
