@@ -2,10 +2,9 @@
 
 :class:`RigBackend` is the interface (play, close, a context manager), the backends by name
 are in :data:`rigdrive.backends.BACKENDS`; :class:`SimulatedRig` is the nonlinear simulated
-four-poster
-(numba is imported when the first rig is built and compiles its kernel on the first
-``advance``, from an on-disk cache after the first process; importing this package compiles
-nothing).
+four-poster (numba is imported when the first rig is built and compiles its kernel on the
+first ``advance``, from an on-disk cache after the first process; importing this package
+compiles nothing).
 """
 
 from rigdrive.rigs._base import RigBackend
