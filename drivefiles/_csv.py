@@ -147,19 +147,14 @@ def write_csv(history: TimeHistory, path: str | os.PathLike[str], delimiter: str
     Path
         The written file.
     """
-    import pandas as pd
-
     path = Path(path)
     _check_separators(path, delimiter, decimal)
-    header = [TIME_COLUMN] + [
-        f"{n} [{u}]" if u else n for n, u in zip(history.names, history.units, strict=True)
-    ]
-    frame = pd.DataFrame(
-        np.vstack([history.time, history.values]).T, columns=header
-    )
+    frame = history.to_dataframe()
+    frame.columns = [f"{n} [{u}]" if u else n
+                     for n, u in zip(history.names, history.units, strict=True)]
     with atomic_path(path) as temporary:
         # No float_format: pandas then writes repr precision, which reads back exactly.
-        frame.to_csv(temporary, sep=delimiter, decimal=decimal, index=False)
+        frame.to_csv(temporary, sep=delimiter, decimal=decimal, index_label=TIME_COLUMN)
     return path
 
 

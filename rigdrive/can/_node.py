@@ -142,11 +142,6 @@ class RigNode:
         """Complete setpoint samples waiting in the buffer."""
         return len(self._buffer)
 
-    @property
-    def feedback_backlog(self) -> int:
-        """Feedback frames waiting to be sent."""
-        return len(self._feedback_queue)
-
     def inject_fault(self, fault: Fault) -> None:
         """Raise a fault bit as the rig's own monitoring would (e.g. an external interlock)."""
         self.faults |= fault

@@ -261,11 +261,6 @@ class Streamer:
         """Whether the stream is over (finished or aborted)."""
         return self._phase == _Phase.DONE
 
-    @property
-    def last_played(self) -> int:
-        """Sequence of the last sample the rig reported as played (-1: none yet)."""
-        return self._last_played
-
     def request_abort(self, reason: str) -> None:
         """Abort at the next :meth:`step`: the rig is told to ramp to neutral."""
         if self._abort_requested is None:

@@ -130,6 +130,40 @@ def test_csv_round_trip_is_exact(folder: Path, history: TimeHistory,
     assert back.fs == pytest.approx(history.fs, rel=1e-12)
 
 
+@SETTINGS
+@given(histories(fs=st.floats(0.01, 1e5),
+                 elements=st.floats(allow_nan=False, allow_infinity=False)))
+def test_dataframe_round_trip_is_exact_and_keeps_the_units(history: TimeHistory) -> None:
+    assume(history.n_samples >= 2)  # a time index needs two rows to give a rate
+    frame = history.to_dataframe()
+    assert frame.index.name == "time" and list(frame.columns) == list(history.names)
+    np.testing.assert_array_equal(frame.index.to_numpy(), history.time)
+    back = TimeHistory.from_dataframe(frame, meta={"source": "frame"})
+    np.testing.assert_array_equal(back.values, history.values)
+    assert (back.names, back.units, back.meta) == (history.names, history.units,
+                                                   {"source": "frame"})
+    assert back.fs == pytest.approx(history.fs, rel=1e-9)
+
+
+def test_a_frame_made_and_changed_by_pandas_becomes_a_history() -> None:
+    import pandas as pd
+
+    fs = 512.0
+    t = np.arange(1024) / fs
+    frame = pd.DataFrame({"acc_z_FL": np.sin(2 * np.pi * 4 * t), "speed": 2.0 + 0 * t},
+                         index=pd.Index(t, name="time"))
+    frame.attrs["units"] = {"acc_z_FL": "g", "speed": "m/s"}
+    every_other = TimeHistory.from_dataframe(frame.iloc[::2] * 2.0)
+    assert every_other.fs == pytest.approx(fs / 2)
+    assert every_other.units == ("g", "m/s")  # pandas keeps attrs through both operations
+    np.testing.assert_array_equal(every_other.channel("acc_z_FL"),
+                                  2.0 * np.sin(2 * np.pi * 4 * t[::2]))
+    given = TimeHistory.from_dataframe(frame, units={"acc_z_FL": "m/s^2"})
+    assert given.units == ("m/s^2", "")
+    with pytest.raises(DriveFileError, match=r"uniform|increasing"):
+        TimeHistory.from_dataframe(frame.drop(frame.index[100]))
+
+
 # --- fuzzing the readers with damaged files -----------------------------------------------------
 
 ALLOWED = (DriveFileError,)
