@@ -17,6 +17,11 @@ def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
 
     On any exception the temporary file is removed and ``path`` is left as it was.
 
+    Parameters
+    ----------
+    path
+        The file to write in the end; its folder is made if missing.
+
     Raises
     ------
     FileAccessError

@@ -104,6 +104,15 @@ def inventory_csv(path: str | os.PathLike[str], *, delimiter: str | None = None,
                   decimal: str | None = None, encoding: str | None = None) -> FileInventory:
     """List the columns of a CSV file: name, unit, raster of the time column, numbers or text.
 
+    Parameters
+    ----------
+    path
+        The file.
+    delimiter, decimal
+        Field separator and decimal mark; None: sniffed, as :func:`read_csv` does.
+    encoding
+        Text encoding; None: UTF-8 (a BOM is skipped), else Windows-1252.
+
     Raises
     ------
     FileFormatError

@@ -136,6 +136,11 @@ def read_dac(path: str | os.PathLike[str],
 def inventory_dac(path: str | os.PathLike[str]) -> FileInventory:
     """The one channel of a DAC file: name, unit, raster (from the header alone).
 
+    Parameters
+    ----------
+    path
+        The file.
+
     Raises
     ------
     TruncatedFileError, HeaderError
@@ -168,6 +173,13 @@ def write_dac(history: TimeHistory, path: str | os.PathLike[str]) -> Path:
     Samples are stored as float32 (a round trip is exact for float32 values). The header gets
     the title (the channel name), unit, rate and the statistics nCode stores.
     For several channels use :func:`write_dac_channels` (one file per channel).
+
+    Parameters
+    ----------
+    history
+        One channel.
+    path
+        The file to write.
 
     Returns
     -------
@@ -246,7 +258,15 @@ def write_dac_channels(history: TimeHistory, path: str | os.PathLike[str]) -> li
 
 
 def dac_paths(path: str | os.PathLike[str], names: Sequence[str]) -> list[Path]:
-    """The files :func:`write_dac_channels` writes for channels ``names`` (see there)."""
+    """The files :func:`write_dac_channels` writes for channels ``names`` (see there).
+
+    Parameters
+    ----------
+    path
+        A folder, a pattern with ``{channel}`` or a file name, as for :func:`write_dac_channels`.
+    names
+        The channels, one file each.
+    """
     text = os.fspath(path)
     target = Path(text)
     if "{" in text:

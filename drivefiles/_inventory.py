@@ -43,8 +43,13 @@ class Raster:
     def from_time(cls, time: npt.ArrayLike, resolution: float | None = None) -> Raster:
         """The raster of sample times in seconds (never raises: a bad time base is noted).
 
-        ``resolution``: how finely the times are stored, as for
-        :func:`drivefiles.sample_rate_from_time`.
+        Parameters
+        ----------
+        time
+            The sample times, s.
+        resolution
+            How finely the times are stored (their printed step), as for
+            :func:`drivefiles.sample_rate_from_time`; None: the float precision.
         """
         stamps = np.asarray(time, dtype=np.float64)
         if stamps.size == 0:
@@ -56,7 +61,13 @@ class Raster:
             return cls(int(stamps.size), start, problem=str(exc))
 
     def same_as(self, other: Raster) -> bool:
-        """Same count, rate (1e-9 relative) and start (within 1e-3 of a step)."""
+        """Same count, rate (1e-9 relative) and start (within 1e-3 of a step).
+
+        Parameters
+        ----------
+        other
+            The raster to compare with.
+        """
         if self.fs is None or other.fs is None or self.n_samples != other.n_samples:
             return False
         return (math.isclose(self.fs, other.fs, rel_tol=1e-9)
@@ -115,6 +126,11 @@ class FileInventory:
     def find(self, key: str) -> ChannelInfo:
         """Return the channel named ``key``: a channel name, or ``"Group/Channel"``.
 
+        Parameters
+        ----------
+        key
+            A channel name, or ``"Group/Channel"`` where the name is in several groups.
+
         Raises
         ------
         ChannelNotFoundError
@@ -136,7 +152,13 @@ class FileInventory:
         )
 
     def contains(self, key: str) -> bool:
-        """Whether :meth:`find` would find exactly one channel ``key``."""
+        """Whether :meth:`find` would find exactly one channel ``key``.
+
+        Parameters
+        ----------
+        key
+            A channel name, or ``"Group/Channel"``.
+        """
         try:
             self.find(key)
         except ChannelNotFoundError:
@@ -144,7 +166,13 @@ class FileInventory:
         return True
 
     def select(self, keys: Sequence[str] | None) -> list[ChannelInfo]:
-        """The channels ``keys`` (all when None), refusing repeats and missing ones."""
+        """The channels ``keys`` (all when None), refusing repeats and missing ones.
+
+        Parameters
+        ----------
+        keys
+            Channel names or ``"Group/Channel"`` keys, in the order wanted; None: every channel.
+        """
         if keys is None:
             return list(self.channels)
         chosen = [self.find(key) for key in keys]
@@ -161,7 +189,16 @@ class FileInventory:
 
     def history_names(self, chosen: Sequence[ChannelInfo],
                       keys: Sequence[str] | None) -> tuple[str, ...]:
-        """Names for a history of ``chosen``: the keys asked for, else names made unique."""
+        """Names for a history of ``chosen``: the keys asked for, else names made unique.
+
+        Parameters
+        ----------
+        chosen
+            The channels of the history (:meth:`select`).
+        keys
+            The keys they were asked for by, in order; None: each channel's name, or its
+            ``Group/Channel`` key where the name is in several groups.
+        """
         if keys is not None:
             return tuple(keys)
         names = [c.name for c in chosen]

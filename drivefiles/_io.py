@@ -74,6 +74,13 @@ def inventory(path: str | os.PathLike[str], **options: Any) -> FileInventory:
 
     Reads headers and time bases, not data where the format allows (RPC III, DAC, MDF, TDMS).
 
+    Parameters
+    ----------
+    path
+        The file.
+    **options
+        CSV only: ``delimiter``, ``decimal``, ``encoding``, as for :func:`read`.
+
     Raises
     ------
     UnsupportedFormatError, FileNotFoundError, FileAccessError
@@ -86,6 +93,16 @@ def inventory(path: str | os.PathLike[str], **options: Any) -> FileInventory:
 
 def write(history: TimeHistory, path: str | os.PathLike[str], **options: Any) -> Path:
     """Write a time history atomically, the format chosen by extension.
+
+    Parameters
+    ----------
+    history
+        The channels to write.
+    path
+        The file; its extension chooses the writer (:data:`WRITERS`).
+    **options
+        Passed to the writer: ``full_scale``, ``time_type``, ``floating_point``, ``allow_any_rate``
+        for RPC III (:func:`write_rpc3`), ``delimiter`` and ``decimal`` for CSV.
 
     Raises
     ------

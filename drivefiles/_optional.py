@@ -49,6 +49,11 @@ def inventory_mdf(path: str | os.PathLike[str]) -> FileInventory:
 
     Groups are named by their acquisition name when it is unique, else by their index.
 
+    Parameters
+    ----------
+    path
+        The file (``.mf4`` or ``.mdf``).
+
     Raises
     ------
     UnsupportedFormatError
@@ -126,6 +131,11 @@ def inventory_tdms(path: str | os.PathLike[str]) -> FileInventory:
     whose unit (``unit_string`` or ``NI_UnitDescription``) is a time unit, or that holds
     timestamps, or is named ``time``, ``t`` or ``Zeit`` (any case). Time channels are not
     listed as data channels.
+
+    Parameters
+    ----------
+    path
+        The file.
 
     Raises
     ------

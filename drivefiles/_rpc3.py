@@ -78,6 +78,11 @@ class FullScaleError(DriveFileError):
 def read_rpc3_header(path: str | os.PathLike[str]) -> dict[str, str]:
     """Return the header of an RPC III file as key -> value text, in file order.
 
+    Parameters
+    ----------
+    path
+        The file.
+
     Raises
     ------
     TruncatedFileError
@@ -211,6 +216,11 @@ def read_rpc3(path: str | os.PathLike[str],
 def inventory_rpc3(path: str | os.PathLike[str]) -> FileInventory:
     """List the channels of an RPC III file from its header (no data is read).
 
+    Parameters
+    ----------
+    path
+        The file.
+
     Raises
     ------
     HeaderError, TruncatedFileError, UnsupportedFormatError
@@ -340,6 +350,11 @@ def nice_full_scale(peak: float) -> float:
     """Return the smallest of 1, 1.2, 1.5, 2, 2.5, 3, 4, 5, 6, 8 times a power of ten >= peak.
 
     A zero peak gives 1.
+
+    Parameters
+    ----------
+    peak
+        The largest absolute value to represent, >= 0.
     """
     if not peak > 0:
         return 1.0

@@ -107,6 +107,11 @@ class TimeHistory:
     def channel(self, name: str) -> FloatArray:
         """Return the samples of one channel by name.
 
+        Parameters
+        ----------
+        name
+            The channel.
+
         Raises
         ------
         DriveFileError
@@ -117,6 +122,11 @@ class TimeHistory:
 
     def index(self, name: str) -> int:
         """Return the row of channel ``name``.
+
+        Parameters
+        ----------
+        name
+            The channel.
 
         Raises
         ------
@@ -131,11 +141,22 @@ class TimeHistory:
             ) from None
 
     def unit(self, name: str) -> str:
-        """Return the unit of channel ``name``."""
+        """Return the unit of channel ``name``.
+
+        Parameters
+        ----------
+        name
+            The channel.
+        """
         return self.units[self.index(name)]
 
     def select(self, names: Sequence[str]) -> TimeHistory:
         """Return a history with only ``names``, in that order.
+
+        Parameters
+        ----------
+        names
+            The channels to keep, in the order wanted.
 
         Raises
         ------
@@ -154,7 +175,17 @@ class TimeHistory:
 
     def with_values(self, values: npt.ArrayLike, names: Sequence[str] | None = None,
                     units: Sequence[str] | None = None) -> TimeHistory:
-        """Return a history on the same time base with new values (and optionally names, units)."""
+        """Return a history on the same time base with new values (and optionally names, units).
+
+        Parameters
+        ----------
+        values
+            ``(n_channels, n_samples)`` at the same rate.
+        names
+            New channel names; None: the history's own (``values`` then has as many rows).
+        units
+            New units; None: the history's own, or none where ``names`` are new.
+        """
         return TimeHistory(
             np.asarray(values, dtype=np.float64),
             self.fs,
@@ -164,7 +195,13 @@ class TimeHistory:
         )
 
     def renamed(self, mapping: Mapping[str, str]) -> TimeHistory:
-        """Return a copy with channels renamed by ``mapping`` (names not in it are kept)."""
+        """Return a copy with channels renamed by ``mapping`` (names not in it are kept).
+
+        Parameters
+        ----------
+        mapping
+            Old name -> new name.
+        """
         return TimeHistory(
             self.values, self.fs, tuple(mapping.get(n, n) for n in self.names), self.units,
             self.meta,
@@ -185,6 +222,17 @@ class TimeHistory:
     def from_dataframe(cls, frame: pd.DataFrame, units: Mapping[str, str] | None = None,
                        meta: Mapping[str, Any] | None = None) -> TimeHistory:
         """Build a history from a DataFrame whose index is time in seconds.
+
+        Parameters
+        ----------
+        frame
+            Index: time in s, uniform and increasing; one column per channel (names from the column
+            labels).
+        units
+            Channel -> unit; None: ``frame.attrs["units"]`` as :meth:`to_dataframe` leaves it
+            (missing ones: no unit).
+        meta
+            The history's ``meta``.
 
         Raises
         ------
@@ -233,6 +281,11 @@ def time_unit_factor(unit: str) -> float | None:
     """Return the factor from ``unit`` to seconds (``"ms"`` -> 1e-3), or None if not a time unit.
 
     An empty unit is seconds. Brackets and case are ignored (``"[ms]"``, ``"S"``).
+
+    Parameters
+    ----------
+    unit
+        The unit of a time column (``"s"``, ``"[ms]"``, ``"us"``).
     """
     text = unit.strip().strip("[]()").strip()
     if not text:
@@ -245,6 +298,11 @@ def printed_resolution(time: npt.ArrayLike) -> float:
 
     The coarsest power of ten of which every time is a multiple (to 1e-6 of that step), up to
     twelve decimals; beyond that the float precision of the largest time.
+
+    Parameters
+    ----------
+    time
+        Sample times in s, as read from a file.
     """
     t = np.asarray(time, dtype=np.float64)
 

@@ -65,7 +65,13 @@ class LinearRig:
 
 
 def hub_jacobians(model: RigModel) -> tuple[FloatArray, FloatArray]:
-    """Return ``(Jz, Jy)``, 4 x 6: hub vertical and lateral displacement per coordinate."""
+    """Return ``(Jz, Jy)``, 4 x 6: hub vertical and lateral displacement per coordinate.
+
+    Parameters
+    ----------
+    model
+        The rig model.
+    """
     pivot = model.front_axle.pivot
     jz = np.zeros((len(WHEELS), len(COORDINATES)))
     jy = np.zeros((len(WHEELS), len(COORDINATES)))
@@ -95,6 +101,11 @@ def linear_rig(model: RigModel) -> LinearRig:
     The front axle's mass sits at its pivot and rolls with ``phi + alpha``; its pitch and yaw
     inertia are neglected (small beside the chassis'). Bars act on the barred hubs' lateral
     motion, the tyres' lateral stiffness on every hub's.
+
+    Parameters
+    ----------
+    model
+        The rig model.
     """
     jz, jy = hub_jacobians(model)
     ixx, iyy, izz = model.chassis.inertia
@@ -121,7 +132,13 @@ def linear_rig(model: RigModel) -> LinearRig:
 
 
 def gravity_load(model: RigModel) -> FloatArray:
-    """Generalised gravity force on ``q`` (6,)."""
+    """Generalised gravity force on ``q`` (6,).
+
+    Parameters
+    ----------
+    model
+        The rig model.
+    """
     force = np.zeros(len(COORDINATES))
     force[0] = -model.chassis.mass * GRAVITY
     force += -model.front_axle.mass * GRAVITY * _pivot_jacobian(model)[1]
@@ -130,6 +147,11 @@ def gravity_load(model: RigModel) -> FloatArray:
 
 def static_wheel_loads(model: RigModel) -> dict[str, float]:
     """Static vertical tyre force per wheel (N, compression positive) on the level rig.
+
+    Parameters
+    ----------
+    model
+        The rig model.
 
     Raises
     ------
@@ -164,6 +186,11 @@ def force_input_model(model: RigModel) -> control.StateSpace:
     """The paper's form (eqs. 2.2-2.4): tyre forces ``F_*`` in; states and hub accelerations out.
 
     Outputs are the twelve states ``[q, q']`` followed by ``acc_z_*`` and ``acc_y_*``.
+
+    Parameters
+    ----------
+    model
+        The rig model.
     """
     import control
 
@@ -187,6 +214,11 @@ def pan_input_model(model: RigModel) -> control.StateSpace:
     The tyre damper makes the pan velocity an input; the state ``p = M q' - Jz^T C w`` removes
     it, so the model stays proper. (Hub *accelerations* from pan displacement are improper:
     take ``s^2`` of the displacements, as :func:`drive_frequency_response` does.)
+
+    Parameters
+    ----------
+    model
+        The rig model.
     """
     import control
 
@@ -210,7 +242,15 @@ def pan_input_model(model: RigModel) -> control.StateSpace:
 
 
 def actuator_response(model: RigModel, frequencies: npt.ArrayLike) -> ComplexArray:
-    """Pan displacement per drive of one actuator, with its delay: ``W(j w)`` (n_freq,)."""
+    """Pan displacement per drive of one actuator, with its delay: ``W(j w)`` (n_freq,).
+
+    Parameters
+    ----------
+    model
+        The rig model; without ``[rig.actuator]`` the response is 1.
+    frequencies
+        Frequencies in Hz.
+    """
     f = np.asarray(frequencies, dtype=np.float64)
     actuator = model.rig.actuator
     if actuator is None:
@@ -262,6 +302,11 @@ def rig_modes(model: RigModel) -> list[Mode]:
     """Natural frequencies (Hz), damping ratios and named shapes, lowest first.
 
     A mode is named by the coordinates holding most of its kinetic energy ("roll + lateral").
+
+    Parameters
+    ----------
+    model
+        The rig model.
     """
     rig = linear_rig(model)
     a, _ = _first_order(rig, with_tyres=True)

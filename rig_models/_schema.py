@@ -345,6 +345,11 @@ def load_model(path: str | os.PathLike[str]) -> RigModel:
 
     A bare name such as ``mid_size_tractor`` finds a model shipped in ``rig_models/``.
 
+    Parameters
+    ----------
+    path
+        The model file, or the name of a shipped one (:func:`shipped_models`).
+
     Raises
     ------
     ModelFileError
@@ -395,6 +400,11 @@ def check_plausibility(model: RigModel) -> None:
     drive that is nonsense (an all-zero drive for ``delay = 100``, a full scale of +-125 m).
     Each check compares a figure, or figures against each other, with wide ranges that every
     real rig and tractor lies well inside.
+
+    Parameters
+    ----------
+    model
+        A model that passed the schema (:func:`model_from_dict`).
 
     Raises
     ------
@@ -506,7 +516,13 @@ def shipped_models() -> list[str]:
 
 
 def model_to_dict(model: RigModel) -> dict[str, Any]:
-    """Return the model as a TOML-shaped dict that :func:`model_from_dict` reads back."""
+    """Return the model as a TOML-shaped dict that :func:`model_from_dict` reads back.
+
+    Parameters
+    ----------
+    model
+        The model.
+    """
     data: dict[str, Any] = {
         "name": model.name,
         "chassis": {"mass": model.chassis.mass, "inertia": list(model.chassis.inertia)},

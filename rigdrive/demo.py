@@ -35,6 +35,11 @@ from rigdrive.rigs import SimulatedRig
 from rigdrive.session import IterationEntry, Session
 from rigdrive.tracks import track_drive
 
+__all__ = [
+    "DEFAULT_OUT", "MARKER", "RIG_ERRORS", "RIG_SEED", "DemoResult", "demo_rig_model",
+    "make_target", "run_demo",
+]
+
 logger = logging.getLogger(__name__)
 
 DEFAULT_OUT = Path(__file__).resolve().parent.parent / "drivefiles" / "demo"
@@ -59,7 +64,15 @@ class DemoResult:
     files: list[Path] = field(default_factory=list)
 
     def first_below(self, method: str, level: float) -> int | None:
-        """First iteration whose max control-channel RMS error is at most ``level``."""
+        """First iteration whose max control-channel RMS error is at most ``level``.
+
+        Parameters
+        ----------
+        method
+            The loop: ``"rigdrive"``, ``"frf"`` or ``"model"`` (a key of :attr:`history`).
+        level
+            Relative RMS error, e.g. 0.05.
+        """
         for iteration, error in enumerate(self.history.get(method, [])):
             if error <= level:
                 return iteration
@@ -67,13 +80,28 @@ class DemoResult:
 
 
 def demo_rig_model(model: RigModel) -> RigModel:
-    """The demo's "real" rig: the shipped model with :data:`RIG_ERRORS` applied."""
+    """The demo's "real" rig: the shipped model with :data:`RIG_ERRORS` applied.
+
+    Parameters
+    ----------
+    model
+        The shipped model.
+    """
     return scale_parameters(model, name=f"{model.name} (the demo's real rig)", **RIG_ERRORS)
 
 
 def make_target(model: RigModel, duration: float,
                 seed: int = 1) -> tuple[TimeHistory, dict[str, float]]:
     """The demo's field target: the merry-go-round played on the demo's real rig.
+
+    Parameters
+    ----------
+    model
+        The model of the demo's real rig (:func:`demo_rig_model`).
+    duration
+        Length of the target, s.
+    seed
+        Seed of the track's obstacles and of the sensor noise.
 
     Returns
     -------

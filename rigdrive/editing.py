@@ -63,6 +63,15 @@ from rigdrive.metrics import DEFAULT_BAND, band_limit, psd, pseudo_damage, pseud
 if TYPE_CHECKING:
     from rig_models import RigModel
 
+__all__ = [
+    "DEFAULT_BLEND", "DEFAULT_KEEP_DAMAGE", "DEFAULT_LEAD", "DEFAULT_LOW_DAMAGE",
+    "DEFAULT_MIN_CUT", "DEFAULT_SLOPE", "DEFAULT_WINDOW", "INTERVALS_SUFFIX", "SUMMARY_FORMAT",
+    "SUMMARY_SUFFIX", "SUMMARY_VERSION", "EditError", "EditResult", "EditSettings",
+    "EditSummaryError", "Join", "KeptInterval", "LimitCheck", "blend_weights", "check_output",
+    "edit_target", "intervals_csv", "intervals_path", "load_edit_summary", "summary_path",
+    "write_edited",
+]
+
 FloatArray = npt.NDArray[np.float64]
 logger = logging.getLogger(__name__)
 
@@ -833,13 +842,25 @@ def _check_limits(original: TimeHistory, edited: TimeHistory, model: RigModel,
 # -- files ------------------------------------------------------------------------------------
 
 def summary_path(path: str | os.PathLike[str]) -> Path:
-    """The editing summary beside a target: ``SHORT.rsp`` -> ``SHORT.rsp.edit.json``."""
+    """The editing summary beside a target: ``SHORT.rsp`` -> ``SHORT.rsp.edit.json``.
+
+    Parameters
+    ----------
+    path
+        The short target.
+    """
     target = Path(path)
     return target.with_name(target.name + SUMMARY_SUFFIX)
 
 
 def intervals_path(path: str | os.PathLike[str]) -> Path:
-    """The kept-intervals CSV beside a target: ``SHORT.rsp`` -> ``SHORT.rsp.kept.csv``."""
+    """The kept-intervals CSV beside a target: ``SHORT.rsp`` -> ``SHORT.rsp.kept.csv``.
+
+    Parameters
+    ----------
+    path
+        The short target.
+    """
     target = Path(path)
     return target.with_name(target.name + INTERVALS_SUFFIX)
 

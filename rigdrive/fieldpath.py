@@ -81,6 +81,13 @@ from rigdrive.tracks import TRACK_TOLERANCE, Road, disc_erosion
 if TYPE_CHECKING:
     from rigdrive.session import Session
 
+__all__ = [
+    "DEFAULT_MAX_GRADIENT", "ROAD_FORMAT", "LongitudinalForces", "ProfileResult",
+    "ProfileSettings", "RoadGeometry", "VirtualField", "check_road_output", "eliminate_peaks",
+    "iterate_road", "profile_from_session", "profile_from_target", "read_road", "road_points",
+    "session_paths", "sidecar_path", "write_road",
+]
+
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
 
@@ -165,6 +172,11 @@ class LongitudinalForces:
 
     def shift(self, n_samples: int) -> FloatArray:
         """Contact point shift ``c = F_long / k_long`` (4, n), m.
+
+        Parameters
+        ----------
+        n_samples
+            Length of the source the forces must cover.
 
         Raises
         ------
@@ -518,6 +530,11 @@ class VirtualField(RigBackend):
     def play(self, drive: TimeHistory) -> TimeHistory:
         """Make the road under ``drive`` (paths as ``drive_*``) and roll over it.
 
+        Parameters
+        ----------
+        drive
+            Wheel centre paths as ``drive_*`` channels, m, at the model's rate.
+
         Returns
         -------
         TimeHistory
@@ -774,7 +791,13 @@ def profile_from_session(folder: str | os.PathLike[str], model: RigModel, speed:
 # -- road files ---------------------------------------------------------------------------------
 
 def sidecar_path(path: str | os.PathLike[str]) -> Path:
-    """The JSON beside a road file that holds its tracks, speed, radii and source."""
+    """The JSON beside a road file that holds its tracks, speed, radii and source.
+
+    Parameters
+    ----------
+    path
+        The road file.
+    """
     return Path(path).with_suffix(".json")
 
 
@@ -782,6 +805,13 @@ def check_road_output(path: str | os.PathLike[str],
                       inputs: Sequence[str | os.PathLike[str] | None]) -> None:
     """Check a road output and its sidecar before the work (:func:`rigdrive.guards.check_output`:
     writable, none of ``inputs``, not into a session folder).
+
+    Parameters
+    ----------
+    path
+        The road file to write.
+    inputs
+        The command's input files, none of which may be overwritten.
 
     Raises
     ------
@@ -803,6 +833,13 @@ def check_road_output(path: str | os.PathLike[str],
 def write_road(road: Road, path: str | os.PathLike[str]) -> tuple[Path, Path]:
     """Write a road: CSV (``x [m]``, ``z_<track> [m]``) or RPC III (channels over distance,
     ``DELTA_T`` in m), and its sidecar JSON; both atomically.
+
+    Parameters
+    ----------
+    road
+        The road.
+    path
+        The road file: ``.csv`` or an RPC III suffix.
 
     Returns
     -------
@@ -839,6 +876,11 @@ def write_road(road: Road, path: str | os.PathLike[str]) -> tuple[Path, Path]:
 
 def read_road(path: str | os.PathLike[str]) -> Road:
     """Read a road written by :func:`write_road` (or by hand: see the sidecar's keys).
+
+    Parameters
+    ----------
+    path
+        The road file (``.csv`` or RPC III) with its sidecar beside it.
 
     Raises
     ------

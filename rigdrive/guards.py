@@ -26,6 +26,12 @@ from rigdrive.errors import DriveLimitError, InputError
 if TYPE_CHECKING:
     from rig_models import RigModel
 
+__all__ = [
+    "MINIMUM_INNER_SECONDS", "check_first_drive", "check_output", "check_output_path",
+    "check_target_span", "enclosing_session", "minimum_target_seconds", "refuse_overwrite",
+    "refuse_session_output",
+]
+
 #: Shortest stretch (s) between the fades: the metrics need a few periods of the band's
 #: lowest frequency, and at least this much whatever the band.
 MINIMUM_INNER_SECONDS = 4.0
@@ -41,6 +47,15 @@ def refuse_overwrite(output: str | os.PathLike[str],
                      inputs: Iterable[str | os.PathLike[str] | None], what: str = "the output"
                      ) -> None:
     """Refuse an ``output`` that is one of ``inputs`` (same path, link or hard link).
+
+    Parameters
+    ----------
+    output
+        The file to write.
+    inputs
+        The files read (None entries are skipped).
+    what
+        Names the output in the message.
 
     Raises
     ------
@@ -93,7 +108,13 @@ def check_output_path(path: str | os.PathLike[str], *, what: str = "the output",
 
 
 def enclosing_session(path: str | os.PathLike[str]) -> Path | None:
-    """The session folder that ``path`` lies in (at any depth), if any."""
+    """The session folder that ``path`` lies in (at any depth), if any.
+
+    Parameters
+    ----------
+    path
+        A file or folder.
+    """
     from rigdrive.session import FORMAT, MANIFEST
 
     folder = Path(path).resolve().parent
@@ -112,6 +133,13 @@ def enclosing_session(path: str | os.PathLike[str]) -> Path | None:
 def refuse_session_output(path: str | os.PathLike[str], what: str = "the output") -> None:
     """Refuse to write ``path`` into a session folder: only the session writes there (a
     file in it would break the session, or be taken for one of its own).
+
+    Parameters
+    ----------
+    path
+        The file to write.
+    what
+        Names the output in the message.
 
     Raises
     ------
@@ -161,12 +189,29 @@ def check_output(path: str | os.PathLike[str],
 def minimum_target_seconds(band: tuple[float, float], taper: float) -> float:
     """Shortest target (s) for a band and fades: both fades plus the stretch between them
     that the metrics judge (at least :data:`MINIMUM_INNER_SECONDS`, or two periods of the
-    band's lowest frequency)."""
+    band's lowest frequency).
+
+    Parameters
+    ----------
+    band
+        Control band, Hz.
+    taper
+        Length of each fade, s.
+    """
     return 2 * taper + max(MINIMUM_INNER_SECONDS, 2.0 / band[0])
 
 
 def check_target_span(target: TimeHistory, band: tuple[float, float], taper: float) -> None:
     """Refuse a target too short for its fades and the metrics.
+
+    Parameters
+    ----------
+    target
+        The target.
+    band
+        Control band, Hz.
+    taper
+        Length of each fade, s.
 
     Raises
     ------

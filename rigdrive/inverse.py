@@ -198,7 +198,15 @@ _QUANTITIES = ("stroke", "velocity", "acceleration")
 def predicted_pan(drive: TimeHistory, model: RigModel) -> FloatArray:
     """Pan motion (4, n) the model's position loop makes of a drive (delay left out: it only
     shifts the motion in time). The pans start at rest where the drive starts (a drive need
-    not start at neutral)."""
+    not start at neutral).
+
+    Parameters
+    ----------
+    drive
+        Drive channels in m.
+    model
+        Supplies the position loop (``[rig.actuator]``); without one the pan is the drive.
+    """
     if model.rig.actuator is None:
         return drive.values
     from rigdrive import _inverse_kernels as kernels
@@ -213,6 +221,13 @@ def limit_usage(drive: TimeHistory, model: RigModel) -> dict[str, FloatArray]:
     Stroke is taken on the command itself; velocity and acceleration on the pan motion the
     position loop makes of it (:func:`predicted_pan`, central differences), as those limits
     are the actuator's.
+
+    Parameters
+    ----------
+    drive
+        Drive channels in m at the rig's rate.
+    model
+        Supplies the ``[rig]`` limits and the position loop.
     """
     # Arrays are asked for: numpy's passes make them as fast as a kernel would.
     pan = predicted_pan(drive, model)
@@ -224,7 +239,15 @@ def limit_usage(drive: TimeHistory, model: RigModel) -> dict[str, FloatArray]:
 
 def check_limits(drive: TimeHistory, model: RigModel) -> tuple[LimitViolation, ...]:
     """Check a drive against ``[rig]`` stroke, velocity and acceleration (see
-    :func:`limit_usage`); one violation per channel and quantity, at its worst sample."""
+    :func:`limit_usage`); one violation per channel and quantity, at its worst sample.
+
+    Parameters
+    ----------
+    drive
+        Drive channels in m at the rig's rate.
+    model
+        Supplies the ``[rig]`` limits and the position loop.
+    """
     from rigdrive import _inverse_kernels as kernels
 
     limits = _limits(model)
@@ -258,6 +281,21 @@ def step_within_limits(base: TimeHistory, step: FloatArray, model: RigModel, *,
     halves ``alpha`` over a cosine bump of ``window`` seconds around every sample still
     over; the last pass takes the step out there altogether, leaving ``base``. The window
     is long because ``alpha`` itself must not add velocity: ``alpha' step`` is a velocity.
+
+    Parameters
+    ----------
+    base
+        The drive stepped from, inside the limits.
+    step
+        The proposed step, (4, n), m.
+    model
+        Supplies the ``[rig]`` limits and the position loop.
+    window
+        Length of the cosine bump that cuts ``alpha`` back, s.
+    passes
+        Halvings at most; the last takes the step out where it is still over.
+    margin
+        Share of each limit the stepped drive may use.
     """
     from rigdrive import _inverse_kernels as kernels
 
@@ -277,7 +315,17 @@ def step_within_limits(base: TimeHistory, step: FloatArray, model: RigModel, *,
 
 
 def cosine_taper(n_samples: int, fs: float, duration: float) -> FloatArray:
-    """A window that rises from 0 to 1 over ``duration`` seconds and falls back at the end."""
+    """A window that rises from 0 to 1 over ``duration`` seconds and falls back at the end.
+
+    Parameters
+    ----------
+    n_samples
+        Length of the window.
+    fs
+        Sample rate, Hz.
+    duration
+        Length of each fade, s (at most half the window).
+    """
     window = np.ones(n_samples)
     n_fade = min(round(duration * fs), n_samples // 2)
     if n_fade > 0:
@@ -683,7 +731,13 @@ class Inverter:
 
     def flights(self, accelerations: npt.ArrayLike) -> npt.NDArray[np.bool_]:
         """Where the target ``accelerations`` leave each tyre unloaded, (4, n) bool: what
-        :meth:`inverse` gives its flight paths."""
+        :meth:`inverse` gives its flight paths.
+
+        Parameters
+        ----------
+        accelerations
+            Target accelerations of the four control channels, (4, n), m/s^2.
+        """
         from rigdrive import _inverse_kernels as kernels
 
         prepared = self._prepared(accelerations)
@@ -761,6 +815,13 @@ class Inverter:
     def control_values(self, history: TimeHistory,
                        control_channels: Sequence[str] = CONTROL_CHANNELS) -> FloatArray:
         """The control channels of a target or response as a (4, n) array, validated.
+
+        Parameters
+        ----------
+        history
+            A target or response at the rig's rate.
+        control_channels
+            The four vertical hub channels, in FL, FR, RL, RR order.
 
         Raises
         ------

@@ -25,6 +25,12 @@ import numpy.typing as npt
 from drivefiles import TimeHistory
 from rigdrive.errors import InputError, UnitError
 
+__all__ = [
+    "BAND_FILTER_ORDER", "DEFAULT_BAND", "ChannelMetrics", "band_limit", "compare",
+    "damage_ratio", "psd", "psd_ratio_db", "pseudo_damage", "pseudo_damage_by_window",
+    "relative_rms_error", "remove_linear_trend",
+]
+
 FloatArray = npt.NDArray[np.float64]
 
 #: The control band in Hz: what the rig is asked to reproduce.
@@ -145,6 +151,13 @@ def remove_linear_trend(values: FloatArray, axis: int = -1) -> FloatArray:
 
     Same result as ``scipy.signal.detrend(type="linear")``, which solves a least-squares problem
     on a transposed copy: 1.3 s on 16 x 600k samples against 0.03 s for this closed form.
+
+    Parameters
+    ----------
+    values
+        The signals.
+    axis
+        The time axis.
     """
     moved = np.moveaxis(values, axis, -1)
     n_samples = moved.shape[-1]

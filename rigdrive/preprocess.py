@@ -30,6 +30,13 @@ from rigdrive.errors import InputError, UnitError
 if TYPE_CHECKING:
     from rig_models import RigModel
 
+__all__ = [
+    "DRIVE_UNITS", "MAX_DENOMINATOR", "RATIO_TOLERANCE", "DataReport", "check_output_files",
+    "declare_units", "describe_channels", "find_clipping", "load_drive", "load_field_data",
+    "map_file_units", "normalise_unit", "output_files", "parse_channel_map", "parse_units",
+    "prepare_field_data", "read_mapped", "resample", "si_factor", "to_si", "write_drive",
+]
+
 # unit as written (after normalise_unit) -> (SI unit, factor to SI)
 _SI_FACTORS: dict[str, tuple[str, float]] = {
     "g": ("m/s^2", GRAVITY),
@@ -93,6 +100,11 @@ def normalise_unit(unit: str) -> str:
     Brackets and parentheses are dropped (``(g)``, ``[m/s^2]``), ``m/s²``, ``m/s2``,
     ``m·s⁻²``, ``m s^-2`` and words as acquisition systems write them (``Meters``,
     ``Millimeters``, ``Newtons``) are recognised.
+
+    Parameters
+    ----------
+    unit
+        A unit as a file writes it.
     """
     text = unit.strip()
     while len(text) >= 2 and (text[0], text[-1]) in (("(", ")"), ("[", "]")):
@@ -174,7 +186,13 @@ def parse_units(text_or_path: MapSource) -> dict[str, str]:
 
 
 def map_file_units(channel_map: MapSource | None) -> dict[str, str]:
-    """The ``[units]`` table of a channel map file (empty for inline maps or none)."""
+    """The ``[units]`` table of a channel map file (empty for inline maps or none).
+
+    Parameters
+    ----------
+    channel_map
+        A channel map as :func:`parse_channel_map` takes it; None: no map.
+    """
     if channel_map is None or isinstance(channel_map, Mapping):
         return {}
     if not isinstance(channel_map, os.PathLike) and "=" in str(channel_map):
@@ -240,6 +258,13 @@ def to_si(history: TimeHistory, *,
     an acceleration in mm is refused. Other channels without a unit are kept as they are,
     with a note; ``required`` channels without a unit are refused.
 
+    Parameters
+    ----------
+    history
+        The channels, under their rigdrive names.
+    required
+        Channels that must have a unit (the control channels).
+
     Returns
     -------
     TimeHistory, list of str
@@ -289,7 +314,13 @@ def to_si(history: TimeHistory, *,
 
 
 def si_factor(unit: str) -> float | None:
-    """The factor from ``unit`` to its SI unit (``mm`` -> 1e-3), None when unknown."""
+    """The factor from ``unit`` to its SI unit (``mm`` -> 1e-3), None when unknown.
+
+    Parameters
+    ----------
+    unit
+        A unit in any spelling :func:`normalise_unit` knows.
+    """
     known = _SI_FACTORS.get(normalise_unit(unit))
     return known[1] if known is not None else None
 
@@ -402,6 +433,13 @@ def find_clipping(history: TimeHistory, min_run: int = 5) -> list[str]:
     A run of at least ``min_run`` identical consecutive samples at the channel's maximum or
     minimum, or at a full scale given in ``history.meta["full_scale"]`` (one number for all
     channels, or a mapping of channel name to number; ``+-`` that value), is reported.
+
+    Parameters
+    ----------
+    history
+        The channels to look at.
+    min_run
+        Shortest run of equal samples that counts as flat.
 
     Returns
     -------
@@ -641,7 +679,15 @@ DRIVE_UNITS = {"m": 1.0, "mm": 1e3}
 def output_files(path: str | os.PathLike[str], names: Sequence[str]) -> list[Path]:
     """The files a time history (a drive, a converted file) written at ``path`` makes: one
     DAC file per channel for a ``.dac`` name, a ``{channel}`` pattern or a folder
-    (:func:`drivefiles.dac_paths`), else ``path`` itself."""
+    (:func:`drivefiles.dac_paths`), else ``path`` itself.
+
+    Parameters
+    ----------
+    path
+        Where the history is to be written.
+    names
+        Its channels.
+    """
     target = Path(path)
     if (target.suffix.lower() == ".dac" or not target.suffix
             or os.fspath(path).endswith(("/", os.sep)) or target.is_dir()):
@@ -793,6 +839,17 @@ def read_mapped(path: str | os.PathLike[str], channel_map: MapSource | None,
     """Read the channels a map selects: its sources present in the file, and the channels
     already named as rigdrive's.
 
+    Parameters
+    ----------
+    path
+        The file.
+    channel_map
+        A channel map as :func:`parse_channel_map` takes it; None: only the channels already named
+        as rigdrive's.
+    read_options
+        CSV options (``delimiter``, ``decimal``, ``encoding``), as :func:`drivefiles.read` takes
+        them.
+
     Returns
     -------
     TimeHistory, dict, DataReport
@@ -841,7 +898,15 @@ def read_mapped(path: str | os.PathLike[str], channel_map: MapSource | None,
 
 
 def describe_channels(inventory: drivefiles.FileInventory, limit: int = 12) -> str:
-    """``name (group, rate, unit)`` of a file's channels, for messages; at most ``limit``."""
+    """``name (group, rate, unit)`` of a file's channels, for messages; at most ``limit``.
+
+    Parameters
+    ----------
+    inventory
+        The file's channels (:func:`drivefiles.inventory`).
+    limit
+        Channels named at most; more are counted.
+    """
     parts = []
     problems = []
     for info in inventory.channels[:limit]:

@@ -31,6 +31,11 @@ if TYPE_CHECKING:
 
     from rigdrive.session import IterationEntry, Session
 
+__all__ = [
+    "Convergence", "convergence", "drive_channel", "editing_figure", "peak_decimate",
+    "render_report", "write_report",
+]
+
 FloatArray = npt.NDArray[np.float64]
 
 #: Points per curve in the report's time plots (min/max pairs; more is invisible at 1000 px).
@@ -84,6 +89,11 @@ def convergence(entries: Sequence[IterationEntry]) -> Convergence:
 
 def drive_channel(channel: str) -> str:
     """The drive channel of the wheel a response channel belongs to (``acc_z_FL`` → ``drive_FL``).
+
+    Parameters
+    ----------
+    channel
+        A response channel (``acc_z_FL``, ``pan_RR``).
 
     Raises
     ------

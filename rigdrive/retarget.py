@@ -41,6 +41,10 @@ from rigdrive.metrics import remove_linear_trend
 from rigdrive.rigs import FieldSimulator, WheelPaths, check_speed, wheel_radii
 from rigdrive.tracks import Road
 
+__all__ = [
+    "VIRTUAL_RIG_TOLERANCE", "RetargetResult", "pan_command", "retarget",
+]
+
 FloatArray = npt.NDArray[np.float64]
 
 #: The virtual rig runs stop when the model's rig reproduces its field run this closely.

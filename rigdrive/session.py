@@ -86,7 +86,13 @@ _SHA256 = re.compile(r"[0-9a-f]{64}")
 
 
 def sha256(path: Path) -> str:
-    """Hex sha256 of a file."""
+    """Hex sha256 of a file.
+
+    Parameters
+    ----------
+    path
+        The file.
+    """
     digest = hashlib.sha256()
     with open(path, "rb") as handle:
         for chunk in iter(lambda: handle.read(1 << 20), b""):
@@ -95,20 +101,38 @@ def sha256(path: Path) -> str:
 
 
 def stored_values(history: TimeHistory) -> TimeHistory:
-    """``history`` as the session stores it: float32 samples, as its RPC III files read back."""
+    """``history`` as the session stores it: float32 samples, as its RPC III files read back.
+
+    Parameters
+    ----------
+    history
+        A target, drive or response.
+    """
     return history.with_values(history.values.astype(np.float32).astype(np.float64))
 
 
 def control_checksum(history: TimeHistory) -> str:
     """sha256 of a target's or response's control channels as stored (float32): two
-    responses with the same checksum are the same measurement, whatever else they hold."""
+    responses with the same checksum are the same measurement, whatever else they hold.
+
+    Parameters
+    ----------
+    history
+        A target or response with the four control channels.
+    """
     values = np.ascontiguousarray(history.select(CONTROL_CHANNELS).values, dtype="<f4")
     return hashlib.sha256(values.tobytes()).hexdigest()
 
 
 def model_digest(data: dict[str, Any]) -> str:
     """sha256 of a model as the manifest holds it (canonical JSON): the session's model is
-    the one it started with as long as this matches."""
+    the one it started with as long as this matches.
+
+    Parameters
+    ----------
+    data
+        The model as a dict (:func:`rig_models.model_to_dict`).
+    """
     text = json.dumps(data, sort_keys=True, allow_nan=False, separators=(",", ":"))
     return hashlib.sha256(text.encode()).hexdigest()
 
@@ -118,13 +142,27 @@ def _now() -> str:
 
 
 def iteration_folder(iteration: int) -> str:
-    """``iter_NNN`` for an iteration number."""
+    """``iter_NNN`` for an iteration number.
+
+    Parameters
+    ----------
+    iteration
+        Number of the iteration.
+    """
     return f"iter_{iteration:03d}"
 
 
 def is_session_file(folder: str | os.PathLike[str], path: str | os.PathLike[str]) -> bool:
     """Whether ``path`` is (or would be) one of the files a session in ``folder`` writes:
-    its manifest, lock, target, or anything in an ``iter_NNN`` or ``identify`` folder."""
+    its manifest, lock, target, or anything in an ``iter_NNN`` or ``identify`` folder.
+
+    Parameters
+    ----------
+    folder
+        The session folder.
+    path
+        The file in question.
+    """
     root = Path(folder).resolve()
     candidate = Path(path).resolve()
     if not candidate.is_relative_to(root) or candidate == root:
@@ -238,7 +276,15 @@ class IterationEntry:
         return dict(self.__dict__)
 
     def step_json(self, session: Path, next_drive: str | None) -> dict[str, Any]:
-        """The object ``session step --json`` prints for this iteration."""
+        """The object ``session step --json`` prints for this iteration.
+
+        Parameters
+        ----------
+        session
+            The session folder (paths in the object are given in it).
+        next_drive
+            The next drive's path inside the folder; None when the session stopped.
+        """
         return {
             "iteration": self.iteration, "converged": self.converged,
             "verdict": self.verdict or "", "channels": self.metrics or {},
@@ -256,6 +302,15 @@ class Session:
     Use :meth:`create` for a new session, :meth:`open` for an existing one, and
     :meth:`open_for_writing` to hold the session's lock over several operations (every
     writing method takes the lock itself otherwise).
+
+    Parameters
+    ----------
+    path
+        The session folder.
+    manifest
+        The manifest as read (validated) or about to be written.
+    manifest_bytes
+        The manifest as last read or written, to tell whether another writer changed it.
     """
 
     def __init__(self, path: Path, manifest: dict[str, Any],
@@ -271,6 +326,11 @@ class Session:
     @classmethod
     def open(cls, path: str | os.PathLike[str]) -> Session:
         """Open a session folder and verify its manifest and every file against its checksum.
+
+        Parameters
+        ----------
+        path
+            The session folder.
 
         Raises
         ------
@@ -293,6 +353,11 @@ class Session:
     @contextlib.contextmanager
     def open_for_writing(cls, path: str | os.PathLike[str]) -> Iterator[Session]:
         """Lock the session folder, then open it: ``with Session.open_for_writing(d) as s``.
+
+        Parameters
+        ----------
+        path
+            The session folder.
 
         Raises
         ------
@@ -493,12 +558,24 @@ class Session:
         return self._read(self._manifest["target"]["file"])
 
     def drive(self, iteration: int) -> TimeHistory:
-        """The drive of one iteration, read as every drive is (:func:`load_drive`)."""
+        """The drive of one iteration, read as every drive is (:func:`load_drive`).
+
+        Parameters
+        ----------
+        iteration
+            Number of the iteration.
+        """
         drive, _ = load_drive(self._file(self.entries[iteration].drive))
         return self._on_time_base(drive)
 
     def response(self, iteration: int) -> TimeHistory | None:
-        """The response of one iteration, if recorded."""
+        """The response of one iteration, if recorded.
+
+        Parameters
+        ----------
+        iteration
+            Number of the iteration.
+        """
         entry = self.entries[iteration]
         return self._read(entry.response) if entry.response else None
 
@@ -533,6 +610,11 @@ class Session:
 
     def set_max_iterations(self, limit: int) -> None:
         """Change the iteration limit of a session still awaiting a response.
+
+        Parameters
+        ----------
+        limit
+            The new limit of rig runs.
 
         Raises
         ------
@@ -695,6 +777,13 @@ class Session:
         response that the rig measured is never thrown away: if the step fails, it is kept
         at ``iter_NNN/response.rsp`` (the message says so), and the next run steps it
         instead of playing the drive again (:attr:`kept_response`).
+
+        Parameters
+        ----------
+        rig
+            The rig backend that plays the drives (the caller closes it).
+        on_step
+            Called after each step with the new entry and the step's result.
         """
         with self._writing():
             if self.state != "awaiting_response":

@@ -29,6 +29,11 @@ from rig_models import DRIVE_CHANNELS, LENGTH_UNIT, WHEELS, RigModel
 from rigdrive.errors import InputError
 from rigdrive.inverse import cosine_taper
 
+__all__ = [
+    "TRACK_TOLERANCE", "Road", "WheelPath", "disc_envelope", "disc_erosion",
+    "merry_go_round_profile", "merry_go_round_road", "track_drive",
+]
+
 FloatArray = npt.NDArray[np.float64]
 
 #: A wheel rolls on a track when its lateral position lies this close to the track's (m).
@@ -99,6 +104,13 @@ class Road:
     def track_for(self, wheel: str, y: float) -> int:
         """The track a wheel at lateral position ``y`` rolls on (index into :attr:`tracks`).
 
+        Parameters
+        ----------
+        wheel
+            The wheel (FL, FR, RL, RR), named in the message.
+        y
+            Its lateral position, m.
+
         Raises
         ------
         InputError
@@ -134,6 +146,13 @@ class WheelPath:
     The envelope is interpolated by a cubic spline, not linearly: a tyre damper sees the
     path's slope, and a piecewise-linear path would make that slope jump at every grid point.
     Beyond the grid the path holds its end values.
+
+    Parameters
+    ----------
+    x
+        Distance along the track of the grid points, m, increasing.
+    height
+        The wheel centre's height at each, m.
     """
 
     def __init__(self, x: FloatArray, height: FloatArray) -> None:
@@ -290,6 +309,23 @@ def track_drive(model: RigModel, duration: float, *, speed: float = 7.5 / 3.6,
     Each wheel sees its side's profile at its own longitudinal position (the rear ones a
     wheelbase later), smoothed over the tyre's contact length, band-limited and faded in
     and out like any drive.
+
+    Parameters
+    ----------
+    model
+        The tractor and its rig (rate, wheel positions).
+    duration
+        Length of the drive, s.
+    speed
+        Forward speed, m/s.
+    contact_length
+        Length over which a tyre smooths the profile, m.
+    band
+        Control band of the drive, Hz.
+    seed
+        Seed of the track's roughness.
+    **profile_options
+        Passed to :func:`merry_go_round_profile` (``obstacle_height``, ``obstacle_spacing``, ...).
 
     Raises
     ------

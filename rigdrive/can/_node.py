@@ -143,11 +143,23 @@ class RigNode:
         return len(self._buffer)
 
     def inject_fault(self, fault: Fault) -> None:
-        """Raise a fault bit as the rig's own monitoring would (e.g. an external interlock)."""
+        """Raise a fault bit as the rig's own monitoring would (e.g. an external interlock).
+
+        Parameters
+        ----------
+        fault
+            The fault bit(s) to raise (latched as the rig's own are).
+        """
         self.faults |= fault
 
     def step(self, n_samples: int = 1) -> None:
-        """Receive what arrived, then run ``n_samples`` controller samples."""
+        """Receive what arrived, then run ``n_samples`` controller samples.
+
+        Parameters
+        ----------
+        n_samples
+            Controller samples to run.
+        """
         self._receive()
         setpoints: list[FloatArray] = []
         played_at: list[int] = []

@@ -114,7 +114,13 @@ _CRC8_LIST = [int(v) for v in CRC8_TABLE]
 
 
 def crc8(data: bytes) -> int:
-    """CRC-8 SAE J1850 of ``data`` (check value of ``b"123456789"``: ``0x4B``)."""
+    """CRC-8 SAE J1850 of ``data`` (check value of ``b"123456789"``: ``0x4B``).
+
+    Parameters
+    ----------
+    data
+        The bytes to protect.
+    """
     crc = 0xFF
     for byte in data:
         crc = _CRC8_LIST[crc ^ byte]
@@ -210,7 +216,15 @@ class FrameCodec:
         return raw.astype(np.int64)
 
     def encode_raw(self, raw: Mapping[str, npt.ArrayLike], n_frames: int) -> ByteRows:
-        """Pack raw signal values into ``(n_frames, length)`` payload rows (missing signals: 0)."""
+        """Pack raw signal values into ``(n_frames, length)`` payload rows (missing signals: 0).
+
+        Parameters
+        ----------
+        raw
+            Signal name -> raw integers, one per frame (or one for all).
+        n_frames
+            Number of payload rows.
+        """
         rows = np.zeros((n_frames, self.length), dtype=np.uint8)
         for name, values in raw.items():
             layout = self.signals[name]
@@ -228,6 +242,13 @@ class FrameCodec:
         """Pack one frame from raw ints (plain Python: cheaper than numpy for single frames).
 
         Protected messages get ``counter`` (modulo 16) and their CRC.
+
+        Parameters
+        ----------
+        raw
+            Signal name -> raw integer; missing signals are 0.
+        counter
+            Alive counter of a protected message; None for unprotected ones.
         """
         word = 0
         for name, value in raw.items():
@@ -240,7 +261,15 @@ class FrameCodec:
         return word.to_bytes(self.length, "little")
 
     def protect(self, rows: ByteRows, first_counter: int) -> ByteRows:
-        """Write alive counters (from ``first_counter``, modulo 16) and CRCs into ``rows``."""
+        """Write alive counters (from ``first_counter``, modulo 16) and CRCs into ``rows``.
+
+        Parameters
+        ----------
+        rows
+            ``(n_frames, length)`` payloads, changed in place.
+        first_counter
+            Alive counter of the first row.
+        """
         counters = (first_counter + np.arange(rows.shape[0])) % 16
         rows[:, 1] = (rows[:, 1] & 0xF0) | counters.astype(np.uint8)
         head = np.broadcast_to(self._data_id, (rows.shape[0], 2))
@@ -248,7 +277,13 @@ class FrameCodec:
         return rows
 
     def decode_rows(self, rows: ByteRows) -> dict[str, IntArray]:
-        """Raw signal values of ``(n_frames, length)`` payload rows."""
+        """Raw signal values of ``(n_frames, length)`` payload rows.
+
+        Parameters
+        ----------
+        rows
+            ``(n_frames, length)`` payloads of this message, uint8.
+        """
         out: dict[str, IntArray] = {}
         for name, layout in self.signals.items():
             first = layout.start // 8
@@ -265,7 +300,13 @@ class FrameCodec:
         return out
 
     def decode(self, data: bytes) -> dict[str, int]:
-        """Raw signal values of one payload (plain Python ints; cheap for single frames)."""
+        """Raw signal values of one payload (plain Python ints; cheap for single frames).
+
+        Parameters
+        ----------
+        data
+            One payload of this message.
+        """
         word = int.from_bytes(data, "little")
         out: dict[str, int] = {}
         for name, layout in self.signals.items():
@@ -276,12 +317,26 @@ class FrameCodec:
         return out
 
     def physical(self, name: str, raw: npt.ArrayLike) -> npt.NDArray[np.float64]:
-        """Raw values of signal ``name`` -> physical values."""
+        """Raw values of signal ``name`` -> physical values.
+
+        Parameters
+        ----------
+        name
+            Signal name.
+        raw
+            Raw integer values.
+        """
         layout = self.signals[name]
         return np.asarray(raw, dtype=np.float64) * layout.scale + layout.offset
 
     def crc_ok(self, data: bytes) -> bool:
-        """Whether a protected payload's CRC matches."""
+        """Whether a protected payload's CRC matches.
+
+        Parameters
+        ----------
+        data
+            One payload of this message.
+        """
         return len(data) == self.length and crc8(_data_id(self.frame_id) + data[1:]) == data[0]
 
 
@@ -374,6 +429,17 @@ def frame_time_worst_case(n_bytes: int, *, fd: bool, bitrate: float,
     (CRC delimiter, ACK, EOF, IFS: 13 bits) at ``bitrate``; ESI, DLC and data with worst-case
     dynamic stuffing, the stuff count and the 17/21-bit CRC with their fixed stuff bits at
     ``data_bitrate``.
+
+    Parameters
+    ----------
+    n_bytes
+        Payload length, bytes.
+    fd
+        A CAN FD frame (with bit-rate switch) instead of a classic one.
+    bitrate
+        Nominal (arbitration) bit rate, bit/s.
+    data_bitrate
+        CAN FD data-phase bit rate, bit/s; None: ``bitrate``.
     """
     if not fd:
         return (8 * n_bytes + 47 + (34 + 8 * n_bytes - 1) // 4) / bitrate
@@ -451,6 +517,19 @@ def cosine_ramp(start: npt.ArrayLike, end: npt.ArrayLike, fs: float, *, duration
     The duration is at least ``duration`` and long enough that the ramp's peak velocity
     (``pi d / 2T``) and acceleration (``pi^2 d / 2T^2``) stay within ``margin`` times the limits.
     The first sample is one step away from ``start``; the last equals ``end``.
+
+    Parameters
+    ----------
+    start, end
+        Positions at the start and the end, ``(4,)``, m.
+    fs
+        Sample rate, Hz.
+    duration
+        Shortest ramp, s.
+    max_velocity, max_acceleration
+        The rig's limits, m/s and m/s^2.
+    margin
+        Share of the limits the ramp may use.
     """
     start_ = np.asarray(start, dtype=np.float64)
     end_ = np.asarray(end, dtype=np.float64)

@@ -47,6 +47,13 @@ def bus_config(interface: str | None, channel: str | None) -> dict[str, Any]:
     ``/etc/can.conf``), with their other settings; ``virtual`` without a channel gets
     :data:`DEFAULT_VIRTUAL_CHANNEL`.
 
+    Parameters
+    ----------
+    interface
+        python-can interface (``socketcan``, ``pcan``, ``virtual``, ...); None: configured.
+    channel
+        python-can channel; None: configured.
+
     Raises
     ------
     RigError
@@ -78,6 +85,15 @@ def open_bus(interface: str | None, channel: str | None, *, bitrate: int | None 
 
     ``virtual`` buses keep the senders' timestamps, so lock-step runs log sample-clock times.
 
+    Parameters
+    ----------
+    interface, channel
+        As for :func:`bus_config`.
+    bitrate
+        Bit rate, bit/s; None: configured or the interface's default.
+    fd
+        Open the bus for CAN FD frames.
+
     Raises
     ------
     RigError
@@ -108,6 +124,19 @@ def run_node_wall_clock(node: RigNode, *, until: Callable[[], bool] = lambda: Fa
     period at a time, so its status frames keep coming and a host's status timeout does not
     trip; beyond ``max_lag`` samples (default half the setpoint buffer) it drops the rest of
     the debt rather than playing its buffer empty, and says so in the log.
+
+    Parameters
+    ----------
+    node
+        The rig node to play.
+    until
+        Polled between rounds: True stops the node.
+    clock
+        Wall clock, s.
+    sleep
+        Waits between rounds, s.
+    max_lag
+        Samples the node may fall behind before it drops the rest; None: half its setpoint buffer.
 
     Returns
     -------
@@ -178,7 +207,21 @@ def run_lockstep(streamer: Streamer, node: RigNode, *, block: int | None = None,
 @contextlib.contextmanager
 def simulated_node(model: RigModel, channel: str, *, fd: bool = False, seed: int | None = None,
                    **node_options: Any) -> Iterator[RigNode]:
-    """A :class:`RigNode` on a fresh ``SimulatedRig``, on virtual ``channel``; shut down after."""
+    """A :class:`RigNode` on a fresh ``SimulatedRig``, on virtual ``channel``; shut down after.
+
+    Parameters
+    ----------
+    model
+        The rig the node simulates.
+    channel
+        The virtual channel.
+    fd
+        CAN FD frames (the FD profile) instead of classic ones.
+    seed
+        Seed of the simulated rig's sensor noise; None: the model's.
+    **node_options
+        Passed to :class:`RigNode` (``buffer_capacity``, ``record_played``, ...).
+    """
     from rigdrive.rigs import SimulatedRig
 
     bus = open_bus("virtual", channel, fd=fd)
@@ -323,6 +366,13 @@ class CanRig(RigBackend):
 def check_log_path(path: Path, what: str = "log") -> None:
     """Refuse a CAN log python-can has no writer for, before anything moves (not after the
     stream); ``what`` names the log in the message (``"--log"``).
+
+    Parameters
+    ----------
+    path
+        The log file to write.
+    what
+        Names the log in the message (``"--log"``).
 
     Raises
     ------

@@ -262,12 +262,24 @@ class Streamer:
         return self._phase == _Phase.DONE
 
     def request_abort(self, reason: str) -> None:
-        """Abort at the next :meth:`step`: the rig is told to ramp to neutral."""
+        """Abort at the next :meth:`step`: the rig is told to ramp to neutral.
+
+        Parameters
+        ----------
+        reason
+            Why, for the result and the log (``"SIGINT"``).
+        """
         if self._abort_requested is None:
             self._abort_requested = reason
 
     def step(self, wait: float = 0.0) -> None:
-        """Receive what arrived (waiting up to ``wait`` s for the first frame), then act."""
+        """Receive what arrived (waiting up to ``wait`` s for the first frame), then act.
+
+        Parameters
+        ----------
+        wait
+            Seconds to wait for the first frame.
+        """
         try:
             self._receive(wait)
             self._act()
@@ -541,7 +553,13 @@ def encode_setpoints(codec: FrameCodec, plan: FloatArray) -> npt.NDArray[np.uint
 
 @contextlib.contextmanager
 def abort_on_signals(streamer: Streamer) -> Iterator[None]:
-    """Turn SIGINT and SIGTERM into an abort of ``streamer`` (main thread only; restored)."""
+    """Turn SIGINT and SIGTERM into an abort of ``streamer`` (main thread only; restored).
+
+    Parameters
+    ----------
+    streamer
+        The stream to abort.
+    """
     if threading.current_thread() is not threading.main_thread():
         yield
         return
@@ -558,7 +576,15 @@ def abort_on_signals(streamer: Streamer) -> Iterator[None]:
 
 
 def run_wall_clock(streamer: Streamer, poll: float = 0.002) -> StreamResult:
-    """Run ``streamer`` against a rig on a real bus until it is done; Ctrl-C aborts safely."""
+    """Run ``streamer`` against a rig on a real bus until it is done; Ctrl-C aborts safely.
+
+    Parameters
+    ----------
+    streamer
+        The stream, on a real bus.
+    poll
+        Seconds to wait for frames between steps.
+    """
     with abort_on_signals(streamer):
         while not streamer.done:
             streamer.step(wait=poll)

@@ -61,7 +61,13 @@ def cli(verbose: int) -> None:
 
 
 def main(argv: list[str] | None = None) -> Any:
-    """Run the CLI; bad input prints one line on stderr and exits with code 2."""
+    """Run the CLI; bad input prints one line on stderr and exits with code 2.
+
+    Parameters
+    ----------
+    argv
+        The arguments after ``rigdrive``; None: ``sys.argv[1:]``.
+    """
     try:
         return cli.main(args=argv, prog_name="rigdrive", standalone_mode=False)
     except click.exceptions.Abort:

@@ -239,7 +239,13 @@ class SessionWindow(QtWidgets.QMainWindow):
             self.open_folder(self.folder)
 
     def show_message(self, text: str) -> None:
-        """Show ``text`` in the banner above the plots."""
+        """Show ``text`` in the banner above the plots.
+
+        Parameters
+        ----------
+        text
+            The message.
+        """
         self.message.setText(text)
         self.message.show()
 
@@ -269,6 +275,11 @@ class SessionWindow(QtWidgets.QMainWindow):
         """Take in a step of a running session (the slot of the live worker's signal).
 
         The selection follows the newest measured iteration if it was on the newest before.
+
+        Parameters
+        ----------
+        snapshot
+            The session after the step: its iterations, state and the histories already read.
         """
         follow = self.selected_iteration is None or \
             self.selected_iteration >= self._latest_measured()
@@ -373,6 +384,11 @@ class SessionWindow(QtWidgets.QMainWindow):
     def select_channel(self, name: str) -> None:
         """Show channel ``name``.
 
+        Parameters
+        ----------
+        name
+            A channel of the session's target.
+
         Raises
         ------
         InputError
@@ -385,6 +401,11 @@ class SessionWindow(QtWidgets.QMainWindow):
 
     def select_iteration(self, iteration: int) -> None:
         """Show iteration ``iteration``.
+
+        Parameters
+        ----------
+        iteration
+            Number of the iteration.
 
         Raises
         ------
@@ -428,7 +449,13 @@ class SessionWindow(QtWidgets.QMainWindow):
             mark.setValue(iteration)
 
     def histories(self, iteration: int) -> tuple[TimeHistory, TimeHistory | None]:
-        """The drive and the response (None if not measured) of an iteration."""
+        """The drive and the response (None if not measured) of an iteration.
+
+        Parameters
+        ----------
+        iteration
+            Number of the iteration.
+        """
         if iteration in self._histories:
             self._histories.move_to_end(iteration)
             return self._histories[iteration]

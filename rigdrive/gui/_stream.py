@@ -101,7 +101,13 @@ class StreamDecoder(QtCore.QObject):
         self._lock = threading.Lock()
 
     def on_frame(self, message: can.Message) -> None:
-        """Queue one frame; flush when the update period has passed."""
+        """Queue one frame; flush when the update period has passed.
+
+        Parameters
+        ----------
+        message
+            A frame seen on the bus.
+        """
         frame_id = message.arbitration_id
         if frame_id in self._setpoints or frame_id in self._feedback or \
                 frame_id == self._status.frame_id:
@@ -222,7 +228,13 @@ class StreamWindow(QtWidgets.QMainWindow):
         self.setCentralWidget(central)
 
     def add_frames(self, batch: StreamTrace) -> None:
-        """Append a decoded batch and redraw (the slot of :attr:`StreamDecoder.decoded`)."""
+        """Append a decoded batch and redraw (the slot of :attr:`StreamDecoder.decoded`).
+
+        Parameters
+        ----------
+        batch
+            Setpoints, feedback and buffer levels decoded since the last batch.
+        """
         trace = self.trace
         for wheel in batch.setpoint:
             trace.setpoint_index[wheel] = np.concatenate((trace.setpoint_index[wheel],
@@ -249,7 +261,13 @@ class StreamWindow(QtWidgets.QMainWindow):
                 f"drive {self.drive_samples} samples ({self.drive_samples / self.fs:g} s)")
 
     def show_outcome(self, text: str) -> None:
-        """Show the stream's outcome below the live status line."""
+        """Show the stream's outcome below the live status line.
+
+        Parameters
+        ----------
+        text
+            What the stream ended with.
+        """
         self.outcome.setText(text)
 
     def closeEvent(self, event: QtGui.QCloseEvent) -> None:

@@ -52,6 +52,11 @@ _BLOCK = 2**16  # output samples simulated at once (bounded memory on long roads
 def wheel_radii(model: RigModel) -> dict[str, float]:
     """Loaded rolling radius of every wheel, m.
 
+    Parameters
+    ----------
+    model
+        The tractor.
+
     Raises
     ------
     ModelFileError
@@ -72,6 +77,11 @@ def wheel_offsets(model: RigModel) -> dict[str, float]:
 
     The front wheels stand at 0 (the foremost, should they differ); the rear ones a
     wheelbase behind, at minus their distance from it.
+
+    Parameters
+    ----------
+    model
+        The tractor.
     """
     front = max(model.wheels[w].position[0] for w in FRONT_WHEELS)
     return {w: model.wheels[w].position[0] - front for w in WHEELS}
@@ -134,7 +144,17 @@ class WheelPaths:
 
     def at(self, speed: float, time: npt.ArrayLike, derivative: int = 0) -> FloatArray:
         """Path heights (4, n) in m at ``time`` (s) rolling at ``speed`` (m/s), FL FR RL RR;
-        with ``derivative`` 1 or 2 their first or second time derivative."""
+        with ``derivative`` 1 or 2 their first or second time derivative.
+
+        Parameters
+        ----------
+        speed
+            Forward speed, m/s.
+        time
+            Times, s (0: the front wheels at ``x = 0``).
+        derivative
+            0 for heights, 1 or 2 for their first or second time derivative.
+        """
         t = np.asarray(time, dtype=np.float64)
         return np.vstack([speed**derivative
                           * self._paths[w](speed * t + self.offsets[w], derivative)
@@ -142,7 +162,15 @@ class WheelPaths:
 
     def off_road(self, speed: float, duration: float) -> dict[str, float]:
         """Wheels that stand beyond the road's ends in ``duration`` seconds at ``speed``, and
-        for how many metres (their path holds its end value there)."""
+        for how many metres (their path holds its end value there).
+
+        Parameters
+        ----------
+        speed
+            Forward speed, m/s.
+        duration
+            Length of the run, s.
+        """
         out = {}
         for w in WHEELS:
             first, last = self.offsets[w], self.offsets[w] + speed * duration
@@ -203,6 +231,13 @@ class FieldSimulator:
 
     def samples_on(self, road: Road, speed: float) -> int:
         """Samples until the front wheels, starting at 0, reach the road's end.
+
+        Parameters
+        ----------
+        road
+            The road.
+        speed
+            Forward speed, m/s.
 
         Raises
         ------
@@ -266,6 +301,12 @@ class FieldSimulator:
 
 
 def check_speed(speed: float) -> None:
-    """Raise :class:`~rigdrive.errors.InputError` unless ``speed`` (m/s) is positive."""
+    """Raise :class:`~rigdrive.errors.InputError` unless ``speed`` (m/s) is positive.
+
+    Parameters
+    ----------
+    speed
+        Forward speed, m/s.
+    """
     if not (np.isfinite(speed) and speed > 0):
         raise InputError(f"speed must be positive, got {speed!r} m/s")
