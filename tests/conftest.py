@@ -3,14 +3,17 @@ on it, and a session iterated on it to convergence.
 
 The expensive things are session-scoped: the truth model, a 20 s merry-go-round target with
 lift-off, and one converged session folder (tests that change a session copy it first).
-Helpers are handed out as fixtures too (``make_target``, ``random_drive``, ``play_linear``):
-test modules do not import this file (several folders have a ``conftest.py``).
+Helpers are handed out as fixtures too (``make_target``, ``make_rig``, ``random_drive``,
+``play_linear``): test modules do not import this file (several folders have a
+``conftest.py``), and no folder's ``conftest.py`` redefines these fixtures (a test moved
+between folders keeps its rig).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pytest
@@ -18,6 +21,9 @@ import pytest
 from drivefiles import TimeHistory
 from rig_models import ACCELERATION_CHANNELS, RigModel, load_model, scale_parameters
 from rigdrive.inverse import cosine_taper
+
+if TYPE_CHECKING:
+    from rigdrive.rigs import SimulatedRig
 
 #: Third-party files for interop tests, beside the project as in CI (never copied into it).
 INTEROP = Path(__file__).resolve().parents[1].parent / "shared" / "interop"
@@ -105,6 +111,20 @@ def make_target() -> Callable[..., tuple[TimeHistory, TimeHistory]]:
     return _make_target
 
 
+def _make_rig(rig: RigModel) -> SimulatedRig:
+    """The simulated rig iterations run on: ``rig``'s model with the tests' rig noise."""
+    from rigdrive.rigs import SimulatedRig
+
+    return SimulatedRig(rig, seed=RIG_SEED)
+
+
+@pytest.fixture(scope="session")
+def make_rig() -> Callable[[RigModel], SimulatedRig]:
+    """``make_rig(model) -> SimulatedRig`` seeded as every test's rig (not as the target's
+    run): ``make_rig(truth)`` is the rig the sessions and iterations of the tests run on."""
+    return _make_rig
+
+
 @pytest.fixture(scope="session")
 def random_drive() -> Callable[..., np.ndarray]:
     """``random_drive(fs, duration, *, rms=0.002, band=(0.5, 50), seed=0, taper=2)``."""
@@ -146,12 +166,11 @@ def converged_session_folder(tmp_path_factory: pytest.TempPathFactory, nominal: 
                              truth: RigModel, target: TimeHistory) -> Path:
     """A session iterated on the truth rig until it stopped (read-only: copy to change it)."""
     from rigdrive.iteration import IterationSettings
-    from rigdrive.rigs import SimulatedRig
     from rigdrive.session import Session
 
     folder = tmp_path_factory.mktemp("converged") / "session"
     session = Session.create(folder, nominal, target, IterationSettings(max_iterations=8))
-    session.run(SimulatedRig(truth, seed=RIG_SEED))
+    session.run(_make_rig(truth))
     return folder
 
 

@@ -20,10 +20,10 @@ from rigdrive.iteration import (
     StepResult,
     run_iteration,
 )
-from rigdrive.rigs import SimulatedRig
+from rigdrive.rigs import RigBackend, SimulatedRig
 
-RIG_SEED = 3
 MakeTarget = Callable[..., tuple[TimeHistory, TimeHistory]]
+MakeRig = Callable[[RigModel], SimulatedRig]
 
 
 def errors(iteration: DriveIteration) -> list[float]:
@@ -38,11 +38,11 @@ def assert_accepted(record: IterationRecord, settings: IterationSettings) -> Non
         assert low <= metrics.damage_ratio <= high, (channel, metrics)
 
 
-def assert_converges(model: RigModel, target: TimeHistory, truth: RigModel) -> None:
+def assert_converges(model: RigModel, target: TimeHistory, rig: RigBackend) -> None:
     settings = IterationSettings(max_iterations=6)
     seen: list[tuple[int, StepResult]] = []
     iteration, result = run_iteration(
-        model, target, SimulatedRig(truth, seed=RIG_SEED), settings,
+        model, target, rig, settings,
         on_step=lambda record, step: seen.append((record.iteration, step)))
     history = errors(iteration)
     assert result.converged and result.stopped, result.verdict
@@ -69,12 +69,12 @@ def test_lift_off_happens_in_the_target(target: TimeHistory) -> None:
 
 
 def test_iteration_converges_on_a_rig_the_model_gets_wrong(
-        nominal: RigModel, truth: RigModel, target: TimeHistory) -> None:
-    assert_converges(nominal, target, truth)
+        nominal: RigModel, truth: RigModel, make_rig: MakeRig, target: TimeHistory) -> None:
+    assert_converges(nominal, target, make_rig(truth))
 
 
 def test_iteration_converges_with_actuator_lag(nominal: RigModel,
-                                               make_target: MakeTarget) -> None:
+                                               make_target: MakeTarget, make_rig: MakeRig) -> None:
     lagging = scale_parameters(nominal, mass=1.15, inertia=1.12, tyre_stiffness=0.85,
                                tyre_damping=1.2, actuator_frequency=0.7, actuator_delay=1.5,
                                name="lagging rig")
@@ -82,18 +82,18 @@ def test_iteration_converges_with_actuator_lag(nominal: RigModel,
     assert lagging.rig.actuator.delay == pytest.approx(1.5 * nominal.rig.actuator.delay)
     target, response = make_target(lagging)
     assert max(response.meta["lift_off_fraction"].values()) > 0
-    assert_converges(nominal, target, lagging)
+    assert_converges(nominal, target, make_rig(lagging))
 
 
 def test_a_gain_too_high_for_the_rig_steps_back_instead_of_diverging(
-        nominal: RigModel, make_target: MakeTarget) -> None:
+        nominal: RigModel, make_target: MakeTarget, make_rig: MakeRig) -> None:
     """The paper's operator at full gain on a rig 30 % off: the error grows, and the loop
     returns to its best drive with half the gain, again and again, instead of running away."""
     far_off = scale_parameters(nominal, mass=1.3, inertia=1.3, tyre_stiffness=0.7,
                                tyre_damping=1.4, actuator_frequency=0.7, name="far-off rig")
     target, _ = make_target(far_off)
     settings = IterationSettings(method="model", gain=1.0, max_iterations=8)
-    iteration, result = run_iteration(nominal, target, SimulatedRig(far_off, seed=RIG_SEED),
+    iteration, result = run_iteration(nominal, target, make_rig(far_off),
                                       settings)
     history = errors(iteration)
     assert not result.converged and result.stopped
@@ -117,9 +117,9 @@ def test_a_gain_too_high_for_the_rig_steps_back_instead_of_diverging(
 
 
 def test_the_iteration_limit_stops_the_loop_with_its_verdict(
-        nominal: RigModel, truth: RigModel, target: TimeHistory) -> None:
+        nominal: RigModel, truth: RigModel, make_rig: MakeRig, target: TimeHistory) -> None:
     settings = IterationSettings(max_iterations=2)
-    iteration, result = run_iteration(nominal, target, SimulatedRig(truth, seed=RIG_SEED),
+    iteration, result = run_iteration(nominal, target, make_rig(truth),
                                       settings)
     assert result.stopped and not result.converged
     assert result.verdict.startswith("iteration limit (2 runs) reached")
@@ -225,13 +225,13 @@ def test_a_second_response_to_the_same_drive_is_refused(
 
 
 def test_a_loop_restored_from_its_runs_decides_the_same_next_drive(
-        nominal: RigModel, truth: RigModel, target: TimeHistory) -> None:
+        nominal: RigModel, truth: RigModel, make_rig: MakeRig, target: TimeHistory) -> None:
     """What a resumed session does: rebuild the loop from the stored runs and hand in the
     last response. The next drive must be the one the uninterrupted loop made (restore()
     promises the state "exactly what it was")."""
     settings = IterationSettings(max_iterations=3, rms_tolerance=0.01)
     decisions = []
-    uninterrupted, _ = run_iteration(nominal, target, SimulatedRig(truth, seed=RIG_SEED),
+    uninterrupted, _ = run_iteration(nominal, target, make_rig(truth),
                                      settings, lambda _, result: decisions.append(result))
     assert len(uninterrupted.records) == 3
     last_response = uninterrupted.records[1].response
@@ -264,7 +264,7 @@ def test_the_first_drive_is_the_inverse_at_the_first_drive_scale(
 
 
 def test_a_small_gain_makes_a_small_step_where_wheels_fly(
-        nominal: RigModel, truth: RigModel, target: TimeHistory,
+        nominal: RigModel, truth: RigModel, make_rig: MakeRig, target: TimeHistory,
         target_run: tuple[TimeHistory, TimeHistory]) -> None:
     """The secant step through the flight-aware inverse is continuous in the gain: the
     flight paths are judged on the target, not on each term, so a hundredth of the gain
@@ -273,7 +273,7 @@ def test_a_small_gain_makes_a_small_step_where_wheels_fly(
     assert max(truth_response.meta["lift_off_fraction"].values()) > 0
     loop = DriveIteration(nominal, target, IterationSettings())
     drive, _ = loop.first_drive()
-    response = SimulatedRig(truth, seed=RIG_SEED).play(drive)
+    response = make_rig(truth).play(drive)
     operator = loop.operator
     control = loop._inverter.control_values
     pairs = [(drive.values, control(response))]

@@ -10,6 +10,7 @@ import os
 import shutil
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -26,10 +27,10 @@ from rig_models import (
 )
 from rigdrive.errors import DriveLimitError, InputError, SessionError, SessionLockedError
 from rigdrive.iteration import DriveIteration, IterationSettings
-from rigdrive.rigs import SimulatedRig
+from rigdrive.rigs import RigBackend, SimulatedRig
 from rigdrive.session import MANIFEST, Session, model_digest, stored_values
 
-RIG_SEED = 3
+MakeRig = Callable[[RigModel], SimulatedRig]
 SETTINGS = IterationSettings(max_iterations=2)  # two runs: enough to resume between them
 
 
@@ -47,11 +48,11 @@ def snapshot(folder: Path) -> dict[str, str]:
             for p in sorted(folder.rglob("*"))}
 
 
-def hand_response(session: Session, truth: RigModel, folder: Path) -> TimeHistory:
-    """Play the current drive on the truth rig the way a rig operator would: the drive file
-    in, a response file out, read back."""
+def hand_response(session: Session, rig: RigBackend, folder: Path) -> TimeHistory:
+    """Play the current drive on a rig the way a rig operator would: the drive file in, a
+    response file out, read back."""
     drive = drivefiles.read(session.path / session.current.drive)
-    response = SimulatedRig(truth, seed=RIG_SEED).play(drive)
+    response = rig.play(drive)
     path = folder / f"response_{session.current.iteration}.csv"
     drivefiles.write_csv(response, path)
     return drivefiles.read_csv(path)
@@ -81,22 +82,22 @@ def fresh(fresh_folder: Path, tmp_path: Path) -> Path:
 
 @pytest.fixture(scope="module")
 def uninterrupted(tmp_path_factory: pytest.TempPathFactory, fresh_folder: Path,
-                  truth: RigModel) -> Session:
+                  truth: RigModel, make_rig: MakeRig) -> Session:
     """The reference: the fresh session run on the truth rig without interruption."""
     folder = tmp_path_factory.mktemp("uninterrupted") / "session"
     shutil.copytree(fresh_folder, folder)
     session = Session.open(folder)
-    session.run(SimulatedRig(truth, seed=RIG_SEED))
+    session.run(make_rig(truth))
     return session
 
 
 @pytest.fixture(scope="module")
 def stepped_once_folder(tmp_path_factory: pytest.TempPathFactory, fresh_folder: Path,
-                        truth: RigModel) -> Path:
+                        truth: RigModel, make_rig: MakeRig) -> Path:
     folder = tmp_path_factory.mktemp("stepped") / "session"
     shutil.copytree(fresh_folder, folder)
     session = Session.open(folder)
-    session.step(hand_response(session, truth, folder.parent), iteration=0)
+    session.step(hand_response(session, make_rig(truth), folder.parent), iteration=0)
     return folder
 
 
@@ -160,11 +161,13 @@ def test_create_refuses_an_existing_session(fresh: Path, nominal: RigModel,
 # -- run = hand-stepped = resumed -----------------------------------------------------------
 
 def test_run_and_hand_stepping_give_identical_drives_and_metrics(
-        fresh: Path, truth: RigModel, uninterrupted: Session, tmp_path: Path) -> None:
+        fresh: Path, truth: RigModel, make_rig: MakeRig,
+        uninterrupted: Session, tmp_path: Path) -> None:
     session = Session.open(fresh)
     while session.state == "awaiting_response":
         k = session.current.iteration
-        result, next_drive = session.step(hand_response(session, truth, tmp_path), iteration=k)
+        result, next_drive = session.step(hand_response(session, make_rig(truth), tmp_path),
+                                          iteration=k)
         assert (next_drive is None) == result.stopped
     assert session.state == uninterrupted.state
     assert session.verdict == uninterrupted.verdict
@@ -195,13 +198,14 @@ def test_the_reference_run_improves_and_records_everything(uninterrupted: Sessio
 
 
 def test_a_session_reopened_between_steps_resumes_where_it_was(
-        fresh: Path, truth: RigModel, uninterrupted: Session, tmp_path: Path) -> None:
+        fresh: Path, truth: RigModel, make_rig: MakeRig,
+        uninterrupted: Session, tmp_path: Path) -> None:
     first = Session.open(fresh)
-    first.step(hand_response(first, truth, tmp_path), iteration=0)
+    first.step(hand_response(first, make_rig(truth), tmp_path), iteration=0)
     del first  # the process ends here
     resumed = Session.open(fresh)
     assert resumed.current.iteration == 1
-    resumed.run(SimulatedRig(truth, seed=RIG_SEED))
+    resumed.run(make_rig(truth))
     drives, metrics = drives_and_metrics(resumed)
     expected_drives, expected_metrics = drives_and_metrics(uninterrupted)
     assert len(drives) == len(expected_drives)
@@ -212,10 +216,10 @@ def test_a_session_reopened_between_steps_resumes_where_it_was(
 
 
 def test_a_step_killed_before_its_commit_leaves_the_manifest_and_can_be_run_again(
-        fresh: Path, truth: RigModel, uninterrupted: Session, tmp_path: Path,
+        fresh: Path, truth: RigModel, make_rig: MakeRig, uninterrupted: Session, tmp_path: Path,
         monkeypatch: pytest.MonkeyPatch) -> None:
     session = Session.open(fresh)
-    response = hand_response(session, truth, tmp_path)
+    response = hand_response(session, make_rig(truth), tmp_path)
     before = manifest_bytes(fresh)
 
     def killed(self: Session) -> None:
@@ -238,9 +242,9 @@ def test_a_step_killed_before_its_commit_leaves_the_manifest_and_can_be_run_agai
 # -- bad input leaves the session as it was -------------------------------------------------
 
 @pytest.fixture
-def response_zero(fresh: Path, truth: RigModel, tmp_path: Path) -> TimeHistory:
+def response_zero(fresh: Path, truth: RigModel, make_rig: MakeRig, tmp_path: Path) -> TimeHistory:
     session = Session.open(fresh)
-    return hand_response(session, truth, tmp_path)
+    return hand_response(session, make_rig(truth), tmp_path)
 
 
 def _refused(folder: Path, response: TimeHistory, error: type[Exception], match: str,
@@ -291,26 +295,27 @@ def test_the_response_to_the_previous_drive_handed_in_again_is_refused(
 
 
 def test_the_response_to_this_drive_passes_the_echo_check(
-        stepped_once_folder: Path, tmp_path: Path, truth: RigModel) -> None:
+        stepped_once_folder: Path, tmp_path: Path, truth: RigModel, make_rig: MakeRig) -> None:
     folder = tmp_path / "session"
     shutil.copytree(stepped_once_folder, folder)
     session = Session.open(folder)
-    result, _ = session.step(hand_response(session, truth, tmp_path), iteration=1)
+    result, _ = session.step(hand_response(session, make_rig(truth), tmp_path), iteration=1)
     assert result.iteration == 1
 
 
 def test_stepping_a_stopped_session_is_refused(uninterrupted: Session, truth: RigModel,
+                                               make_rig: MakeRig,
                                                tmp_path: Path) -> None:
     folder = tmp_path / "session"
     shutil.copytree(uninterrupted.path, folder)
     session = Session.open(folder)
     assert session.state in ("converged", "stopped")
-    response = SimulatedRig(truth, seed=RIG_SEED).play(session.drive(session.current.iteration))
+    response = make_rig(truth).play(session.drive(session.current.iteration))
     before = manifest_bytes(folder)
     with pytest.raises(SessionError, match=session.state):
         session.step(response)
     with pytest.raises(SessionError, match=session.state):
-        session.run(SimulatedRig(truth, seed=RIG_SEED))
+        session.run(make_rig(truth))
     with pytest.raises(SessionError):
         session.set_max_iterations(20)
     assert manifest_bytes(folder) == before
@@ -668,25 +673,28 @@ def test_a_file_linked_out_of_the_folder_is_refused(fresh: Path, tmp_path: Path)
 
 # -- a measured response is never thrown away ------------------------------------------------
 
-class CountingRig(SimulatedRig):
-    """The truth rig, counting its runs."""
+class CountingRig(RigBackend):
+    """A rig that counts its runs."""
 
-    plays = 0
+    def __init__(self, rig: RigBackend) -> None:
+        self.rig = rig
+        self.name = rig.name
+        self.plays = 0
 
     def play(self, drive: TimeHistory) -> TimeHistory:
         self.plays += 1
-        return super().play(drive)
+        return self.rig.play(drive)
 
 
 def test_a_response_whose_step_fails_is_kept_and_the_next_run_steps_it(
-        fresh: Path, truth: RigModel, uninterrupted: Session,
+        fresh: Path, truth: RigModel, make_rig: MakeRig, uninterrupted: Session,
         monkeypatch: pytest.MonkeyPatch) -> None:
     def interrupted(self: DriveIteration, response: TimeHistory) -> None:
         raise KeyboardInterrupt("Ctrl-C while the next drive was computed")
 
     before = manifest_bytes(fresh)
     monkeypatch.setattr(DriveIteration, "record_response", interrupted)
-    rig = CountingRig(truth, seed=RIG_SEED)
+    rig = CountingRig(make_rig(truth))
     with pytest.raises(KeyboardInterrupt):
         Session.open(fresh).run(rig)
     monkeypatch.undo()
@@ -694,10 +702,10 @@ def test_a_response_whose_step_fails_is_kept_and_the_next_run_steps_it(
     session = Session.open(fresh)
     kept = session.kept_response
     assert kept == fresh / "iter_000" / "response.rsp"
-    measured = SimulatedRig(truth, seed=RIG_SEED).play(session.drive(0))
+    measured = make_rig(truth).play(session.drive(0))
     np.testing.assert_array_equal(drivefiles.read(kept).values,
                                   measured.values.astype(np.float32))
-    again = CountingRig(truth, seed=RIG_SEED)
+    again = CountingRig(make_rig(truth))
     session.run(again)
     assert again.plays == len(uninterrupted.entries) - 1  # iteration 0 was not played again
     drives, metrics = drives_and_metrics(session)
@@ -708,14 +716,14 @@ def test_a_response_whose_step_fails_is_kept_and_the_next_run_steps_it(
 
 
 def test_an_input_error_after_a_rig_run_says_where_the_response_is(
-        fresh: Path, truth: RigModel, monkeypatch: pytest.MonkeyPatch) -> None:
+        fresh: Path, truth: RigModel, make_rig: MakeRig, monkeypatch: pytest.MonkeyPatch) -> None:
     def refused(self: DriveIteration, response: TimeHistory) -> None:
         raise InputError("something the step could not take")
 
     monkeypatch.setattr(DriveIteration, "record_response", refused)
     with pytest.raises(InputError, match=r"could not take; the rig's response to iteration 0 "
                                          r"is kept in .*iter_000/response\.rsp"):
-        Session.open(fresh).run(SimulatedRig(truth, seed=RIG_SEED))
+        Session.open(fresh).run(make_rig(truth))
     assert (fresh / "iter_000" / "response.rsp").is_file()
 
 
@@ -744,7 +752,7 @@ def as_version_1(folder: Path) -> None:
 
 
 def test_a_csv_session_of_version_1_opens_and_steps_like_a_new_one(
-        stepped_once_folder: Path, tmp_path: Path, truth: RigModel) -> None:
+        stepped_once_folder: Path, tmp_path: Path, truth: RigModel, make_rig: MakeRig) -> None:
     old, new = tmp_path / "old", tmp_path / "new"
     shutil.copytree(stepped_once_folder, old)
     shutil.copytree(stepped_once_folder, new)
@@ -755,7 +763,7 @@ def test_a_csv_session_of_version_1_opens_and_steps_like_a_new_one(
     for folder in (old, new):
         session = Session.open(folder)
         assert session.current.iteration == 1
-        session.step(hand_response(session, truth, folder.parent), iteration=1)
+        session.step(hand_response(session, make_rig(truth), folder.parent), iteration=1)
         results.append(Session.open(folder))
     old_session, new_session = results
     assert old_session.manifest["version"] == 2

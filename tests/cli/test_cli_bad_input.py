@@ -34,8 +34,8 @@ from rigdrive.session import MANIFEST, Session
 from .test_session_cli import assert_one_error_line
 
 RunCli = Callable[[list[str]], tuple[int, str, str]]
+MakeRig = Callable[[RigModel], SimulatedRig]
 SHIPPED = Path(__file__).resolve().parents[2] / "rig_models" / "mid_size_tractor.toml"
-RIG_SEED = 3
 AS_ROOT = hasattr(os, "geteuid") and os.geteuid() == 0
 
 MODEL_EDITS = {
@@ -72,7 +72,7 @@ class Workspace:
 
 @pytest.fixture(scope="module")
 def ws(tmp_path_factory: pytest.TempPathFactory, target: TimeHistory, nominal: RigModel,
-       truth: RigModel, converged_session_folder: Path) -> Workspace:
+       truth: RigModel, make_rig: MakeRig, converged_session_folder: Path) -> Workspace:
     root = tmp_path_factory.mktemp("bad_input")
     w = Workspace(root, converged_session_folder)
     p = w.paths
@@ -100,7 +100,7 @@ def ws(tmp_path_factory: pytest.TempPathFactory, target: TimeHistory, nominal: R
     # S: started, awaiting its first response; T: stepped once (iteration 1 awaits).
     p["S"] = root / "S"
     session = Session.create(p["S"], nominal, target, IterationSettings(max_iterations=3))
-    response = SimulatedRig(truth, seed=RIG_SEED).play(session.drive(0))
+    response = make_rig(truth).play(session.drive(0))
     p["r0"] = drivefiles.write_csv(response, root / "r0.csv")
     p["r0_short"] = drivefiles.write_csv(response.with_values(response.values[:, :-2048]),
                                          root / "r0_short.csv")

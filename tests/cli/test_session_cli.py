@@ -16,11 +16,11 @@ from drivefiles import TimeHistory
 from rig_models import CONTROL_CHANNELS, RigModel
 from rigdrive.cli import COMMANDS
 from rigdrive.inverse import invert
-from rigdrive.rigs import SimulatedRig
+from rigdrive.rigs import RigBackend, SimulatedRig
 
 RunCli = Callable[[list[str]], tuple[int, str, str]]
+MakeRig = Callable[[RigModel], SimulatedRig]
 STEP_KEYS = {"iteration", "converged", "verdict", "channels", "next_drive"}
-RIG_SEED = 3
 
 
 def assert_one_error_line(code: int, err: str, *fragments: str) -> None:
@@ -41,8 +41,8 @@ def target_csv(tmp_path_factory: pytest.TempPathFactory, target: TimeHistory) ->
     return drivefiles.write_csv(target, tmp_path_factory.mktemp("target") / "target.csv")
 
 
-def play_to_file(truth: RigModel, drive_path: Path, response_path: Path) -> Path:
-    response = SimulatedRig(truth, seed=RIG_SEED).play(drivefiles.read(drive_path))
+def play_to_file(rig: RigBackend, drive_path: Path, response_path: Path) -> Path:
+    response = rig.play(drivefiles.read(drive_path))
     return drivefiles.write_csv(response, response_path)
 
 
@@ -86,7 +86,8 @@ def test_invert_of_a_missing_file_exits_2(run_cli: RunCli, tmp_path: Path) -> No
 # -- sessions -------------------------------------------------------------------------------
 
 def test_session_start_step_status_export_end_to_end(
-        run_cli: RunCli, target_csv: Path, truth: RigModel, tmp_path: Path) -> None:
+        run_cli: RunCli, target_csv: Path, truth: RigModel, make_rig: MakeRig,
+        tmp_path: Path) -> None:
     folder = tmp_path / "session"
     code, out, err = run_cli(["session", "start", str(folder), "--model", "mid_size_tractor",
                               "--target", str(target_csv), "--max-iter", "3"])
@@ -96,7 +97,7 @@ def test_session_start_step_status_export_end_to_end(
 
     steps = []
     for k in range(3):
-        response = play_to_file(truth, drive, tmp_path / f"response_{k}.csv")
+        response = play_to_file(make_rig(truth), drive, tmp_path / f"response_{k}.csv")
         code, out, err = run_cli(["session", "step", str(folder), "--response", str(response),
                                   "--iteration", str(k), "--json"])
         assert code == 0, err
@@ -155,9 +156,10 @@ def test_session_step_with_a_missing_response_exits_2(run_cli: RunCli, started: 
 
 
 def test_session_step_with_a_short_response_exits_2(run_cli: RunCli, started: Path,
-                                                     truth: RigModel, tmp_path: Path) -> None:
+                                                     truth: RigModel, make_rig: MakeRig,
+                                                     tmp_path: Path) -> None:
     manifest = (started / "manifest.json").read_bytes()
-    response = SimulatedRig(truth, seed=RIG_SEED).play(
+    response = make_rig(truth).play(
         drivefiles.read(started / "iter_000" / "drive.drv"))
     short = drivefiles.write_csv(response.with_values(response.values[:, :-2048]),
                                  tmp_path / "short.csv")
@@ -169,8 +171,9 @@ def test_session_step_with_a_short_response_exits_2(run_cli: RunCli, started: Pa
 
 
 def test_session_step_for_the_wrong_iteration_exits_2(run_cli: RunCli, started: Path,
-                                                       truth: RigModel, tmp_path: Path) -> None:
-    response = play_to_file(truth, started / "iter_000" / "drive.drv", tmp_path / "r.csv")
+                                                       truth: RigModel, make_rig: MakeRig,
+                                                       tmp_path: Path) -> None:
+    response = play_to_file(make_rig(truth), started / "iter_000" / "drive.drv", tmp_path / "r.csv")
     code, _, err = run_cli(["session", "step", str(started), "--response", str(response),
                             "--iteration", "4"])
     assert_one_error_line(code, err, "iteration 4", "iteration 0")
@@ -213,7 +216,7 @@ def test_a_run_interrupted_after_the_rig_keeps_the_response_and_the_next_run_ste
 
     manifest = (started / "manifest.json").read_bytes()
     monkeypatch.setattr(DriveIteration, "record_response", interrupted)
-    code, _, err = run_cli(["session", "run", str(started), "--seed", str(RIG_SEED)])
+    code, _, err = run_cli(["session", "run", str(started), "--seed", "3"])
     monkeypatch.undo()
     assert code == 130 and err.rstrip().endswith("Aborted."), err
     assert (started / "manifest.json").read_bytes() == manifest
@@ -222,7 +225,7 @@ def test_a_run_interrupted_after_the_rig_keeps_the_response_and_the_next_run_ste
     code, out, err = run_cli(["session", "status", str(started)])
     assert code == 0, err
     assert f"a response measured but not stepped: {kept}" in out
-    code, out, err = run_cli(["session", "run", str(started), "--seed", str(RIG_SEED)])
+    code, out, err = run_cli(["session", "run", str(started), "--seed", "3"])
     assert code == 0, err
     assert "measured before an interruption" in caplog.text
     status = json.loads(run_cli(["session", "status", str(started), "--json"])[1])
@@ -232,11 +235,11 @@ def test_a_run_interrupted_after_the_rig_keeps_the_response_and_the_next_run_ste
 
 
 def test_two_writers_at_once_the_second_names_the_first(run_cli: RunCli, started: Path,
-                                                        truth: RigModel,
+                                                        truth: RigModel, make_rig: MakeRig,
                                                         tmp_path: Path) -> None:
     from rigdrive.session import Session
 
-    response = play_to_file(truth, started / "iter_000" / "drive.drv", tmp_path / "r.csv")
+    response = play_to_file(make_rig(truth), started / "iter_000" / "drive.drv", tmp_path / "r.csv")
     with Session.open_for_writing(started):
         code, _, err = run_cli(["session", "step", str(started), "--response", str(response)])
         assert_one_error_line(code, err, "being written by pid", "wait until it has finished")

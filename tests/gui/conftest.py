@@ -1,4 +1,7 @@
-"""Fixtures of the GUI and report tests: Qt offscreen, and small sessions built in code."""
+"""Fixtures of the GUI and report tests: Qt offscreen, and small sessions built in code.
+
+The sessions run on the root's ``truth`` rig with the root's ``target`` (nothing here
+redefines them: a test moved into or out of this folder keeps its rig)."""
 
 from __future__ import annotations
 
@@ -14,51 +17,32 @@ from pathlib import Path
 import pytest
 
 from drivefiles import TimeHistory
-from rig_models import ACCELERATION_CHANNELS, RigModel, load_model, scale_parameters
+from rig_models import RigModel
 from rigdrive.iteration import IterationSettings
 from rigdrive.rigs import SimulatedRig
 from rigdrive.session import Session
-from rigdrive.tracks import track_drive
-
-
-@pytest.fixture(scope="session")
-def model() -> RigModel:
-    return load_model("mid_size_tractor")
-
-
-@pytest.fixture(scope="session")
-def truth(model: RigModel) -> RigModel:
-    """The 'real' rig: the model with its parameters 15 % off."""
-    return scale_parameters(model, mass=1.15, tyre_stiffness=0.85, tyre_damping=1.2,
-                            name="rig truth")
-
-
-@pytest.fixture(scope="session")
-def target(truth: RigModel) -> TimeHistory:
-    """20 s of merry-go-round accelerations measured on the 'real' rig."""
-    played = SimulatedRig(truth, seed=1).play(track_drive(truth, 20.0, obstacle_height=0.06))
-    return played.select(ACCELERATION_CHANNELS)
 
 
 @pytest.fixture
-def new_session(tmp_path: Path, model: RigModel,
+def new_session(tmp_path: Path, nominal: RigModel,
                 target: TimeHistory) -> Callable[[int], Session]:
     """A function making a fresh session (nothing run yet) with an iteration limit."""
 
     def make(max_iterations: int) -> Session:
-        return Session.create(tmp_path / f"session_{max_iterations}", model, target,
+        return Session.create(tmp_path / f"session_{max_iterations}", nominal, target,
                               IterationSettings(max_iterations=max_iterations))
 
     return make
 
 
 @pytest.fixture(scope="session")
-def run_session(tmp_path_factory: pytest.TempPathFactory, model: RigModel, truth: RigModel,
-                target: TimeHistory) -> Path:
+def run_session(tmp_path_factory: pytest.TempPathFactory, nominal: RigModel, truth: RigModel,
+                target: TimeHistory,
+                make_rig: Callable[[RigModel], SimulatedRig]) -> Path:
     """A session run to its limit of 3 iterations (read-only: copy it before damaging it)."""
     folder = tmp_path_factory.mktemp("gui") / "session"
-    session = Session.create(folder, model, target, IterationSettings(max_iterations=3))
-    session.run(SimulatedRig(truth, seed=3))
+    session = Session.create(folder, nominal, target, IterationSettings(max_iterations=3))
+    session.run(make_rig(truth))
     return folder
 
 

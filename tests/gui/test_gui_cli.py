@@ -65,8 +65,8 @@ def test_session_run_view_returns_offscreen(new_session: object) -> None:
     assert reopened.verdict is not None and reopened.verdict in done.stdout
 
 
-def test_stream_view_records_the_response(model: RigModel, tmp_path: Path) -> None:
-    drive: TimeHistory = track_drive(model, 2.0, obstacle_height=0.05)
+def test_stream_view_records_the_response(nominal: RigModel, tmp_path: Path) -> None:
+    drive: TimeHistory = track_drive(nominal, 2.0, obstacle_height=0.05)
     write_csv(drive, tmp_path / "drive.csv")
     record = tmp_path / "response.csv"
     done = _run(["stream", str(tmp_path / "drive.csv"), "--model", "mid_size_tractor",

@@ -17,9 +17,12 @@ from rigdrive.iteration import StepResult
 from rigdrive.rigs import RigBackend, SimulatedRig
 from rigdrive.session import IterationEntry, Session
 
+MakeRig = Callable[[RigModel], SimulatedRig]
+
 
 def test_window_follows_each_iteration_and_the_result_returns(
-        qtbot: QtBot, new_session: Callable[[int], Session], truth: RigModel) -> None:
+        qtbot: QtBot, new_session: Callable[[int], Session], truth: RigModel, make_rig: MakeRig,
+        ) -> None:
     session = new_session(2)
     window = SessionWindow()
     qtbot.addWidget(window)
@@ -31,7 +34,7 @@ def test_window_follows_each_iteration_and_the_result_returns(
     def on_step(entry: IterationEntry, result: StepResult) -> None:
         steps.append((entry.iteration, threading.current_thread().name))
 
-    result = run_with_viewer(session, SimulatedRig(truth, seed=3), on_step,
+    result = run_with_viewer(session, make_rig(truth), on_step,
                              exit_when_done=True, window=window)
     assert result.stopped and result.iteration == 1
     # on_step ran in the worker, not in the GUI thread.
@@ -60,11 +63,12 @@ class _FailingRig(RigBackend):
 
 
 def test_offscreen_returns_without_the_user(
-        qtbot: QtBot, new_session: Callable[[int], Session], truth: RigModel) -> None:
+        qtbot: QtBot, new_session: Callable[[int], Session], truth: RigModel, make_rig: MakeRig,
+        ) -> None:
     """Nobody can close an offscreen window: by default the call returns when the run ends."""
     window = SessionWindow()
     qtbot.addWidget(window)
-    result = run_with_viewer(new_session(1), SimulatedRig(truth, seed=3), window=window)
+    result = run_with_viewer(new_session(1), make_rig(truth), window=window)
     assert result.stopped and window.isHidden()
 
 
@@ -79,13 +83,14 @@ def test_an_error_in_the_run_is_raised_in_the_caller(
 
 
 def test_closing_the_window_returns_once_the_run_ends(
-        qtbot: QtBot, new_session: Callable[[int], Session], truth: RigModel) -> None:
+        qtbot: QtBot, new_session: Callable[[int], Session], truth: RigModel, make_rig: MakeRig,
+        ) -> None:
     session = new_session(1)
     window = SessionWindow()
     qtbot.addWidget(window)
     # The user closes the window as soon as the first iteration shows: the run still ends.
     window.iteration_list.model().rowsInserted.connect(window.close)
-    result = run_with_viewer(session, SimulatedRig(truth, seed=3), exit_when_done=False,
+    result = run_with_viewer(session, make_rig(truth), exit_when_done=False,
                              window=window)
     assert result.stopped
     assert Session.open(session.path).state in ("converged", "stopped")

@@ -28,14 +28,14 @@ def no_leaked_buses() -> Iterator[None]:
 
 
 @pytest.fixture(scope="module")
-def drive(model: RigModel) -> TimeHistory:
-    return track_drive(model, 3.0, obstacle_height=0.05)
+def drive(nominal: RigModel) -> TimeHistory:
+    return track_drive(nominal, 3.0, obstacle_height=0.05)
 
 
 @pytest.mark.parametrize("fd", [False, True], ids=["classic", "fd"])
-def test_view_shows_setpoints_feedback_and_buffer(qtbot: QtBot, model: RigModel,
+def test_view_shows_setpoints_feedback_and_buffer(qtbot: QtBot, nominal: RigModel,
                                                   drive: TimeHistory, fd: bool) -> None:
-    rig = CanRig(model, interface="virtual", channel=f"rigdrive-gui-{next(_channels)}",
+    rig = CanRig(nominal, interface="virtual", channel=f"rigdrive-gui-{next(_channels)}",
                  fd=fd, seed=2)
     window = StreamWindow(rig, drive)
     qtbot.addWidget(window)
