@@ -7,6 +7,7 @@ import dataclasses
 import hashlib
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -22,13 +23,14 @@ from rig_models import (
     ACCELERATION_CHANNELS,
     CONTROL_CHANNELS,
     DRIVE_CHANNELS,
+    PAN_CHANNELS,
     ModelFileError,
     RigModel,
 )
 from rigdrive.errors import DriveLimitError, InputError, SessionError, SessionLockedError
 from rigdrive.iteration import DriveIteration, IterationSettings
 from rigdrive.rigs import RigBackend, SimulatedRig
-from rigdrive.session import MANIFEST, Session, model_digest, stored_values
+from rigdrive.session import MANIFEST, Session, control_checksum, model_digest, stored_values
 
 MakeRig = Callable[[RigModel], SimulatedRig]
 SETTINGS = IterationSettings(max_iterations=2)  # two runs: enough to resume between them
@@ -303,6 +305,53 @@ def test_the_response_to_this_drive_passes_the_echo_check(
     assert result.iteration == 1
 
 
+def _replayed(rig: RigBackend, drive: TimeHistory, *, pans: bool = True) -> TimeHistory:
+    """A new measurement (the rig's own noise) of ``drive``: with its pan channels, or with
+    the drive channels in their place as a controller's log would hold them."""
+    response = rig.play(drive)
+    if pans:
+        return response
+    kept = response.select(ACCELERATION_CHANNELS)
+    return TimeHistory(np.vstack([kept.values, drive.values]), kept.fs,
+                       kept.names + drive.names, kept.units + drive.units)
+
+
+def test_a_response_to_the_previous_drive_close_to_this_one_is_refused(
+        nominal: RigModel, truth: RigModel, make_rig: MakeRig, target: TimeHistory,
+        tmp_path: Path) -> None:
+    """Two iterations on, the drives differ by less than the echo check's 50 %: a fresh
+    measurement of the previous drive is caught because it fits that drive best."""
+    session = Session.create(tmp_path / "session", nominal, target,
+                             IterationSettings(max_iterations=4))
+    for k in (0, 1):
+        session.step(hand_response(session, make_rig(truth), tmp_path), iteration=k)
+    again = _replayed(SimulatedRig(truth, seed=99), session.drive(1))
+    with pytest.raises(SessionError, match="iteration 1's drive fits best") as refused:
+        session.step(again, iteration=2)
+    mismatch = re.search(r"mismatch (\d+)%", str(refused.value))
+    assert mismatch is not None and int(mismatch.group(1)) < 50  # closer than the 50 % rule
+
+
+def test_a_response_whose_pans_follow_no_drive_is_refused(
+        fresh: Path, response_zero: TimeHistory) -> None:
+    """The first iteration has one drive, which fits best whatever the pans: the 50 % rule
+    alone refuses pans that did not move."""
+    still = np.array(response_zero.values)
+    still[[response_zero.index(n) for n in PAN_CHANNELS]] = 0.0
+    _refused(fresh, response_zero.with_values(still), SessionError,
+             r"mismatch 100% .* iteration 0's drive fits best")
+
+
+def test_a_response_carrying_another_drive_in_its_drive_channels_is_refused(
+        stepped_once_folder: Path, tmp_path: Path, truth: RigModel) -> None:
+    folder = tmp_path / "session"
+    shutil.copytree(stepped_once_folder, folder)
+    previous = _replayed(SimulatedRig(truth, seed=99), Session.open(folder).drive(0),
+                         pans=False)
+    assert "pan_FL" not in previous.names and "drive_FL" in previous.names
+    _refused(folder, previous, SessionError, "iteration 0's drive fits best")
+
+
 def test_stepping_a_stopped_session_is_refused(uninterrupted: Session, truth: RigModel,
                                                make_rig: MakeRig,
                                                tmp_path: Path) -> None:
@@ -541,6 +590,16 @@ def test_the_target_as_response_is_refused(fresh: Path, target: TimeHistory) -> 
     _refused(fresh, target, SessionError, "control channels are the target's")
     _refused(fresh, target.select(CONTROL_CHANNELS),
              SessionError, "the target's")
+
+
+def test_the_target_a_little_changed_is_still_the_target(fresh: Path,
+                                                        target: TimeHistory) -> None:
+    """Not the same bytes (another checksum), but no rig comes within a millionth of it."""
+    rng = np.random.default_rng(5)
+    changed = target.values * (1.0 + 3e-7 * rng.standard_normal(target.values.shape))
+    nudged = target.with_values(changed)
+    assert control_checksum(nudged) != control_checksum(target)
+    _refused(fresh, nudged, SessionError, "control channels are the target's")
 
 
 # -- creating: everything checked before anything is written ---------------------------------

@@ -466,7 +466,8 @@ HEADER_VALUES = st.one_of(
                      "BINARY_IEEE_BIG_END", "FLOATING_POINT", "SHORT_INTEGER", "ASCII", "0.0",
                      "mm", "g", "N", "acc_z_FL", "DRIVE"]),
     st.text(alphabet=st.characters(min_codepoint=1, max_codepoint=255), max_size=96),
-).filter(lambda text: not (text.strip().isdigit() and int(text) > 1_000_000))
+).filter(  # isdecimal, not isdigit: "²" is a digit that int() does not read
+    lambda text: not (text.strip().isdecimal() and int(text) > 1_000_000))
 
 
 @pytest.fixture(scope="module")
