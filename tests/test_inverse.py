@@ -136,7 +136,8 @@ def test_blocks_and_workers_do_not_show_in_the_drive(random_drive: Drive,
     whole = Inverter(model)
     cut = Inverter(model)
     cut.block_seconds = 35.0
-    assert len(cut._blocks(target.shape[1])[1]) >= 5 and len(whole._blocks(target.shape[1])[1]) == 1
+    seconds = target.shape[1] / fs
+    assert seconds >= 5 * cut.block_seconds and seconds < whole.block_seconds
     for unilateral in (False, True):
         one, many = whole.inverse(target, unilateral), cut.inverse(target, unilateral)
         np.testing.assert_allclose(many, one, rtol=0, atol=1e-6 * np.abs(one).max())

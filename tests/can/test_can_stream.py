@@ -12,28 +12,56 @@ import numpy as np
 import pytest
 
 from rigdrive.can import (
+    CLASSIC,
     FD,
     CanRig,
     Fault,
+    RigNode,
     RigState,
     Streamer,
     StreamSettings,
     load_database,
     open_bus,
     run_lockstep,
-    simulated_node,
 )
 from rigdrive.can._protocol import ACCELERATION_SCALE, POSITION_SCALE
 from rigdrive.errors import DriveLimitError
 from rigdrive.rigs import SimulatedRig
 
 
+class RecordingPlant:
+    """The simulated rig under a node, keeping every command its actuators were given (the
+    node's buffered setpoints and its own ramps alike)."""
+
+    def __init__(self, rig: SimulatedRig) -> None:
+        self.rig = rig
+        self.commands: list[np.ndarray] = []
+
+    @property
+    def fs(self) -> float:
+        return self.rig.fs
+
+    @property
+    def pan_position(self) -> np.ndarray:
+        return self.rig.pan_position
+
+    def advance(self, setpoints: np.ndarray) -> np.ndarray:
+        self.commands.append(np.array(setpoints))
+        return self.rig.advance(setpoints)
+
+    @property
+    def last_command(self) -> np.ndarray:
+        return self.commands[-1][:, -1]
+
+
 def _stream(model, channel, drive_values, *, fd=False, host_runs=None, inject=None, seed=0,
             settings=None, settle=0):
-    """Run one lock-step stream; return (result, node)."""
+    """Run one lock-step stream; return (result, node); ``node.plant`` records the commands."""
     settings = settings or StreamSettings(profile=FD if fd else StreamSettings().profile)
-    with simulated_node(model, channel, fd=fd, seed=seed, record_played=True) as node, \
+    with open_bus("virtual", channel, fd=fd) as node_bus, \
             open_bus("virtual", channel, fd=fd) as bus:
+        node = RigNode(node_bus, RecordingPlant(SimulatedRig(model, seed=seed)), model,
+                       profile=FD if fd else CLASSIC, record_played=True)
         streamer = Streamer(bus, model, drive_values, settings=settings,
                             clock=lambda: node.tick / node.fs)
 
@@ -101,7 +129,7 @@ def test_stalled_sender_makes_the_rig_ramp_to_neutral_and_report_underrun(
     played = np.stack(node.played_setpoints, axis=1)
     assert len(node.played_sequences) < drive.n_samples       # the drive did not finish
     assert node.state == RigState.IDLE
-    np.testing.assert_allclose(node._last_setpoint, 0.0, atol=1e-12)  # ramped to neutral
+    np.testing.assert_allclose(node.plant.last_command, 0.0, atol=1e-12)  # ramped to neutral
     assert np.abs(played[:, -1]).max() > 1e-4  # the underrun happened off neutral
 
 
@@ -117,7 +145,7 @@ def test_rig_fault_stops_the_streamer_and_ramps_out(model, channel, make_drive) 
     assert result.aborted and "EXTERNAL" in (result.abort_reason or "")
     assert result.samples_sent < drive.n_samples
     assert node.state == RigState.IDLE and node.underruns == 0
-    np.testing.assert_allclose(node._last_setpoint, 0.0, atol=1e-12)
+    np.testing.assert_allclose(node.plant.last_command, 0.0, atol=1e-12)
 
 
 def test_lost_status_aborts_the_stream(model, channel, make_drive) -> None:
@@ -146,7 +174,7 @@ def test_bus_error_aborts_to_a_ramp_out(model, channel, make_drive) -> None:
     # The host cannot send any more: the rig's own heartbeat watchdog or underrun brings it home.
     assert node.faults & (Fault.UNDERRUN | Fault.HEARTBEAT_LOST)
     assert node.state == RigState.IDLE
-    np.testing.assert_allclose(node._last_setpoint, 0.0, atol=1e-12)
+    np.testing.assert_allclose(node.plant.last_command, 0.0, atol=1e-12)
 
 
 def test_sigint_aborts_and_the_handler_is_restored(model, channel, make_drive) -> None:
@@ -170,11 +198,16 @@ def test_corrupted_frames_are_rejected_and_counted(model, channel, make_drive) -
     database = load_database()
     front = database.get_message_by_name("SetpointFront")
 
+    host_setpoints: list[bytes] = []
+
     def inject(tick, node, streamer):
-        # After the host's frames of this round: replay its last setpoint frame unchanged
-        # (repeated alive counter) and a copy with one flipped bit (bad CRC).
-        if tick in (200, 408, 616) and streamer._next_seq > 0:
-            last = streamer._rows[0][streamer._next_seq - 1].tobytes()
+        # After the host's frames of this round: replay its last setpoint frame as the bus
+        # carried it (a repeated alive counter) and a copy with one flipped bit (bad CRC).
+        while (seen := rogue.recv(timeout=0)) is not None:
+            if seen.arbitration_id == front.frame_id:
+                host_setpoints.append(bytes(seen.data))
+        if tick in (200, 408, 616) and host_setpoints:
+            last = host_setpoints[-1]
             rogue.send(can.Message(arbitration_id=front.frame_id, data=last,
                                    is_extended_id=False))
             bad_counter.append(tick)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import itertools
 import subprocess
@@ -20,6 +21,8 @@ from rig_models import (
     RigModel,
     drive_frequency_response,
     load_model,
+    model_from_dict,
+    model_to_dict,
     scale_parameters,
     static_wheel_loads,
 )
@@ -179,15 +182,25 @@ def test_same_seed_same_response_and_other_seed_other_noise(small_drive: np.ndar
     np.testing.assert_array_equal(first.values[8:], other.values[8:])
 
 
-def test_noise_is_the_seeded_stream_on_the_accelerations_only() -> None:
-    """Noise = ``standard_normal((n, 12)).T`` of PCG64(seed), longer than one noise chunk."""
-    drive = 1e-3 * np.sin(2 * np.pi * 3.0 * np.arange(70_000) / FS) * np.ones((4, 1))
+def test_noise_is_white_independent_and_of_its_level_on_the_accelerations_only() -> None:
+    """Over more than one of the generator's chunks: zero mean, the model's RMS, no
+    correlation between channels or samples, no value drawn twice; the pans carry none."""
+    n = 150_000  # more than two chunks of drawn noise
+    drive = 1e-3 * np.sin(2 * np.pi * 3.0 * np.arange(n) / FS) * np.ones((4, 1))
     noisy = SimulatedRig(MODEL, seed=3).advance(drive)
     quiet = SimulatedRig(_with_simulation(MODEL, sensor_noise=0.0), seed=3).advance(drive)
-    stream = np.random.Generator(np.random.PCG64(3)).standard_normal((drive.shape[1], 12)).T
-    expected = MODEL.simulation.sensor_noise * stream[:8]
-    np.testing.assert_allclose(noisy[:8] - quiet[:8], expected, rtol=0, atol=1e-12)
     np.testing.assert_array_equal(noisy[8:], quiet[8:])
+    noise = (noisy[:8] - quiet[:8]) / MODEL.simulation.sensor_noise
+    bound = 5 / np.sqrt(n)  # five standard errors of a mean or a correlation
+    assert np.abs(noise.mean(axis=1)).max() < bound
+    np.testing.assert_allclose(noise.std(axis=1), 1.0, rtol=0.02)
+    between_channels = np.corrcoef(noise) - np.eye(8)
+    assert np.abs(between_channels).max() < bound
+    lag_one = [np.corrcoef(row[:-1], row[1:])[0, 1] for row in noise]
+    assert np.abs(lag_one).max() < bound
+    # A stream that restarted for a later block of samples would repeat its values (at
+    # 1e-12, 150 000 normal draws collide with a chance of 0.5 %).
+    assert all(np.unique(np.round(row, 12)).size == n for row in noise)
 
 
 def test_play_twice_resets_the_rig(small_drive: np.ndarray) -> None:
@@ -317,48 +330,56 @@ def _rough_drive() -> np.ndarray:
     return drive
 
 
-def _play_with(model: RigModel, **changes: object) -> np.ndarray:
-    rig = SimulatedRig(model)
-    rig._parameters = rig._parameters._replace(**changes)
-    return rig.advance(_rough_drive())
-
-
 STOPPED = dataclasses.replace(QUIET, front_axle=dataclasses.replace(QUIET.front_axle,
                                                                    roll_stop_deg=1.0))
 
 
-def test_every_field_of_the_parameter_record_reaches_the_kernel() -> None:
-    """Changing any one field changes the response: none is ignored, none is shadowed by
-    another."""
-    rig = SimulatedRig(STOPPED)
-    parameters = rig._parameters
-    reference = rig.advance(_rough_drive())
-    step = rig.advance_detailed(_rough_drive())
+def _leaves(data: object, path: tuple[object, ...] = ()) -> list[tuple[object, ...]]:
+    """Paths of the numbers and flags in a model dict (``("wheels", "FL", "position", 2)``)."""
+    if isinstance(data, dict):
+        return [p for key, value in data.items() for p in _leaves(value, (*path, key))]
+    if isinstance(data, list):
+        return [p for i, value in enumerate(data) for p in _leaves(value, (*path, i))]
+    return [path] if isinstance(data, bool | int | float) else []
+
+
+#: Figures the simulated rig does not read: the rolling radius is for field paths; the
+#: acceleration limit is checked on drives (the servo saturates stroke and velocity, as
+#: DESIGN.md's rig does); the noise seed does nothing on a rig without noise; the rate sets
+#: the time base itself.
+NOT_FOR_THE_RIG = {"radius", "max_acceleration", "seed", "sample_rate"}
+
+
+def test_every_figure_of_the_model_file_reaches_the_rig() -> None:
+    """Changing any one figure of the model changes the response to a drive that lifts
+    wheels, hits the axle stops and both actuator limits: none is ignored."""
+    reference = SimulatedRig(STOPPED).advance(_rough_drive())
+    step = SimulatedRig(STOPPED).advance_detailed(_rough_drive())
     assert step.airborne.any() and step.axle_stop.any()
     assert step.stroke_saturated.any() and step.velocity_saturated.any()
-    for name, value in parameters._asdict().items():
-        if name in ("history_length", "stage_shift"):  # the delay line's layout
-            continue
-        if isinstance(value, bool):
-            changed: object = not value
-        elif isinstance(value, np.ndarray):
-            changed = value * 1.05 + 0.02 * (np.abs(value).max() or 1.0)
-        else:
-            changed = value * 1.05 if value else 1e-3
-        response = _play_with(STOPPED, **{name: changed})
-        assert not np.array_equal(response, reference), f"{name} does not reach the kernel"
+    data = model_to_dict(STOPPED)
+    leaves = [p for p in _leaves(data) if not NOT_FOR_THE_RIG & set(map(str, p))]
+    assert len(leaves) > 40
+    for path in leaves:
+        changed = copy.deepcopy(data)
+        table = changed
+        for key in path[:-1]:
+            table = table[key]
+        value = table[path[-1]]
+        table[path[-1]] = (not value if isinstance(value, bool)
+                           else value + 1 if isinstance(value, int)
+                           else value * 1.05 if value else 1e-3)
+        response = SimulatedRig(model_from_dict(changed)).advance(_rough_drive())
+        assert not np.array_equal(response, reference), f"{path} does not reach the rig"
 
 
-@pytest.mark.parametrize(("rig_field", "parameter"), [
-    ("stroke", "stroke"), ("max_velocity", "max_velocity")])
-def test_named_limits_act_as_what_they_are_named(rig_field: str, parameter: str) -> None:
-    """A rig built from a model with another limit equals the record with that field
-    replaced, bit for bit; and stroke and velocity limits act on stroke and velocity."""
+@pytest.mark.parametrize("rig_field", ["stroke", "max_velocity"])
+def test_named_limits_act_as_what_they_are_named(rig_field: str) -> None:
+    """The stroke limit bounds the pans, the velocity limit their speed."""
     value = {"stroke": 0.05, "max_velocity": 0.3}[rig_field]
     other = dataclasses.replace(STOPPED, rig=dataclasses.replace(STOPPED.rig,
                                                                  **{rig_field: value}))
     from_model = SimulatedRig(other).advance(_rough_drive())
-    np.testing.assert_array_equal(_play_with(STOPPED, **{parameter: value}), from_model)
     pans = from_model[8:]
     speed = np.abs(np.diff(pans, axis=-1)) * FS
     if rig_field == "stroke":
