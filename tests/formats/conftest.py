@@ -3,6 +3,8 @@ with or without ``../shared/interop``)."""
 
 from __future__ import annotations
 
+import warnings
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -51,6 +53,30 @@ def own_files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
         "kerb.dac": write_dac(kerb, folder / "kerb.dac"),
         "lab.csv": _lab_csv(folder / "lab.csv", rng.normal(size=(2, 600))),
     }
+
+
+def _agrees_with_rpc3_file(path: Path, ours: TimeHistory) -> None:
+    """rpc3-file, a reader independent of ours, reads ``path`` as we read it: names, units,
+    rate, and every sample (it returns float32 of the numbers stored)."""
+    import rpc3
+
+    rpc3.rpc3.progressbar = False
+    with warnings.catch_warnings():
+        # rpc3-file warns on a partly filled last group, which the format allows.
+        warnings.filterwarnings("ignore", "Partially filled last group", UserWarning)
+        channels, _ = rpc3.read(str(path))
+    assert [c.name for c in channels] == list(ours.names)
+    assert [c.unit for c in channels] == list(ours.units)
+    for channel, values in zip(channels, ours.values, strict=True):
+        assert 1.0 / channel.dt == pytest.approx(ours.fs, rel=1e-12)
+        assert channel.data.size == ours.n_samples
+        np.testing.assert_array_equal(channel.data, values.astype(np.float32))
+
+
+@pytest.fixture(scope="session")
+def agrees_with_rpc3_file() -> Callable[[Path, TimeHistory], None]:
+    """``agrees_with_rpc3_file(path, ours)``: rpc3-file reads the file as ``ours``."""
+    return _agrees_with_rpc3_file
 
 
 def _lab_csv(path: Path, values: np.ndarray) -> Path:

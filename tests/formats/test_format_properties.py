@@ -7,7 +7,7 @@ runs everywhere, ``../shared/interop`` or not.
 from __future__ import annotations
 
 import struct
-import warnings
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -80,23 +80,13 @@ def test_rpc3_short_integer_round_trip_within_half_a_step(folder: Path,
 @SETTINGS
 @given(histories(max_channels=4, elements=st.floats(-1e3, 1e3, allow_nan=False)),
        st.booleans())
-def test_independent_reader_reads_what_write_rpc3_writes(folder: Path, history: TimeHistory,
-                                                         floating_point: bool) -> None:
-    import rpc3
-
-    rpc3.rpc3.progressbar = False
+def test_independent_reader_reads_what_write_rpc3_writes(
+        folder: Path, agrees_with_rpc3_file: Callable[[Path, TimeHistory], None],
+        history: TimeHistory, floating_point: bool) -> None:
     path = write_rpc3(history, folder / "x.rsp", floating_point=floating_point)
     ours = read_rpc3(path)
-    with warnings.catch_warnings():
-        # rpc3-file warns on a partly filled last group, which the format allows.
-        warnings.filterwarnings("ignore", "Partially filled last group", UserWarning)
-        channels, _ = rpc3.read(str(path))
-    assert [c.name for c in channels] == list(history.names)
-    assert [c.unit for c in channels] == list(history.units)
-    for channel, values in zip(channels, ours.values, strict=True):
-        assert 1.0 / channel.dt == pytest.approx(history.fs, rel=1e-12)
-        assert channel.data.size == history.n_samples
-        np.testing.assert_array_equal(channel.data, values.astype(np.float32))
+    assert (ours.names, ours.units, ours.fs) == (history.names, history.units, history.fs)
+    agrees_with_rpc3_file(path, ours)
 
 
 @SETTINGS

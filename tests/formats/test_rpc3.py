@@ -7,7 +7,6 @@ files rigdrive writes itself (``own_files``).
 from __future__ import annotations
 
 import tracemalloc
-import warnings
 from collections.abc import Callable
 from pathlib import Path
 
@@ -389,25 +388,15 @@ def test_nice_full_scale(peak: float, nice: float) -> None:
     assert nice_full_scale(peak) == pytest.approx(nice, rel=1e-12)
 
 
-def test_independent_reader_agrees_with_the_writer(tmp_path: Path) -> None:
-    import rpc3
-
-    rpc3.rpc3.progressbar = False
+def test_independent_reader_agrees_with_the_writer(
+        tmp_path: Path, agrees_with_rpc3_file: Callable[[Path, TimeHistory], None]) -> None:
     history = drive()
     for floating_point in (False, True):
         path = write_rpc3(history, tmp_path / "d.drv", full_scale=0.125,
                           floating_point=floating_point)
         ours = read_rpc3(path)
-        with warnings.catch_warnings():
-            # rpc3-file warns on a partly filled last group, which the format allows.
-            warnings.filterwarnings("ignore", "Partially filled last group", UserWarning)
-            channels, _ = rpc3.read(str(path))
-        assert [c.name for c in channels] == list(history.names)
-        assert [c.unit for c in channels] == list(history.units)
-        for channel, values in zip(channels, ours.values, strict=True):
-            assert 1.0 / channel.dt == 1024.0
-            # rpc3-file returns float32; ours float64 of the same stored numbers.
-            np.testing.assert_array_equal(channel.data, values.astype(np.float32))
+        assert ours.fs == 1024.0
+        agrees_with_rpc3_file(path, ours)
 
 
 def test_dispatch_by_extension(tmp_path: Path) -> None:
