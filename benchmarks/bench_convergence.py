@@ -137,19 +137,22 @@ def main() -> None:
         print(f"(no {BELGIAN}: the Belgian-block target is left out)")
     jobs = [(d, t, m, args.seconds, args.runs) for d in range(args.draws) for t in targets
             for m in args.methods.split(",")]
-    start = time.perf_counter()
-    with multiprocessing.get_context("spawn").Pool(args.jobs) as pool:
-        outcomes = pool.map(run_case, jobs, chunksize=1)
-    print(f"{len(jobs)} loops in {time.perf_counter() - start:.0f} s "
-          f"({args.seconds:g} s targets, {args.runs} rig runs each)\n")
+    print(f"{len(jobs)} loops ({args.seconds:g} s targets, {args.runs} rig runs each), "
+          f"a line as each ends\n")
     print(f"{'draw':>4} {'target':<15} {'method':<9} {'lift':>5} {'to 5%':>5} {'to 2%':>5} "
-          f"{'best %':>7} {'damage':>12} {'s/step':>6}  errors % per rig run")
-    for o in outcomes:
-        to5, to2 = o.runs_to(0.05), o.runs_to(0.02)
-        errors = " ".join("id" if e is None else f"{100 * e:.1f}" for e in o.errors)
-        print(f"{o.draw:>4} {o.target:<15} {o.method:<9} {100 * o.lift:>4.1f}% "
-              f"{to5 or '-':>5} {to2 or '-':>5} {100 * o.best:>7.2f} "
-              f"{min(o.damage):>5.3f}-{max(o.damage):<5.3f} {o.step_seconds:>6.2f}  {errors}")
+          f"{'best %':>7} {'damage':>12} {'s/step':>6}  errors % per rig run", flush=True)
+    start = time.perf_counter()
+    outcomes = []
+    with multiprocessing.get_context("spawn").Pool(args.jobs) as pool:
+        for o in pool.imap(run_case, jobs, chunksize=1):
+            outcomes.append(o)
+            to5, to2 = o.runs_to(0.05), o.runs_to(0.02)
+            errors = " ".join("id" if e is None else f"{100 * e:.1f}" for e in o.errors)
+            print(f"{o.draw:>4} {o.target:<15} {o.method:<9} {100 * o.lift:>4.1f}% "
+                  f"{to5 or '-':>5} {to2 or '-':>5} {100 * o.best:>7.2f} "
+                  f"{min(o.damage):>5.3f}-{max(o.damage):<5.3f} {o.step_seconds:>6.2f}  "
+                  f"{errors}", flush=True)
+    print(f"\n{len(jobs)} loops in {time.perf_counter() - start:.0f} s")
     summary(outcomes, args.runs)
 
 

@@ -104,6 +104,15 @@ def inventory_csv(path: str | os.PathLike[str], *, delimiter: str | None = None,
                   decimal: str | None = None, encoding: str | None = None) -> FileInventory:
     """List the columns of a CSV file: name, unit, raster of the time column, numbers or text.
 
+    Parameters
+    ----------
+    path
+        The file.
+    delimiter, decimal
+        Field separator and decimal mark; None: sniffed, as :func:`read_csv` does.
+    encoding
+        Text encoding; None: UTF-8 (a BOM is skipped), else Windows-1252.
+
     Raises
     ------
     FileFormatError
@@ -147,19 +156,14 @@ def write_csv(history: TimeHistory, path: str | os.PathLike[str], delimiter: str
     Path
         The written file.
     """
-    import pandas as pd
-
     path = Path(path)
     _check_separators(path, delimiter, decimal)
-    header = [TIME_COLUMN] + [
-        f"{n} [{u}]" if u else n for n, u in zip(history.names, history.units, strict=True)
-    ]
-    frame = pd.DataFrame(
-        np.vstack([history.time, history.values]).T, columns=header
-    )
+    frame = history.to_dataframe()
+    frame.columns = [f"{n} [{u}]" if u else n
+                     for n, u in zip(history.names, history.units, strict=True)]
     with atomic_path(path) as temporary:
         # No float_format: pandas then writes repr precision, which reads back exactly.
-        frame.to_csv(temporary, sep=delimiter, decimal=decimal, index=False)
+        frame.to_csv(temporary, sep=delimiter, decimal=decimal, index_label=TIME_COLUMN)
     return path
 
 

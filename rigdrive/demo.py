@@ -1,15 +1,14 @@
 """The embedded demo: a merry-go-round target made on a rig the model gets wrong, inverted with
 the shipped model and iterated on that rig until it reproduces the target.
 
-The demo's rig is the shipped model with scaled parameters, which flatters every model-based
-method; convergence on rigs the model does not describe is what
-``benchmarks/bench_convergence.py`` measures. The "field" here is the simulated rig itself, run with parameters 10-20 % off the shipped
-model (masses and inertias +15 %/+12 %, tyre stiffness -15 %, tyre damping +20 %, actuator
-bandwidth -15 %), over pan motion made from a synthetic merry-go-round track at 7.5 km/h
-(Fuchs et al. 2025, section 3.1). Lift-off, progressive tyres, servo lag and sensor noise are
-all in it. Optionally the same loop runs with the classic method (RPC: an identification run,
-then the measured FRF's inverse) and with the paper's fixed model inverse on the same rig, side
-by side, counted in rig runs.
+The demo's rig is the shipped model with scaled parameters (masses and inertias +15 %/+12 %,
+tyre stiffness -15 %, tyre damping +20 %, actuator bandwidth -15 %), driven over pan motion made
+from a synthetic merry-go-round track at 7.5 km/h (Fuchs et al. 2025, section 3.1); lift-off,
+progressive tyres, servo lag and sensor noise are all in it. A rig made from the model flatters
+every model-based method: convergence on rigs the model does not describe is what
+``benchmarks/bench_convergence.py`` measures. Optionally the same loop runs with the classic
+method (RPC: an identification run, then the measured FRF's inverse) and with the paper's fixed
+model inverse on the same rig, side by side, counted in rig runs.
 """
 
 from __future__ import annotations
@@ -25,13 +24,23 @@ import numpy as np
 
 import drivefiles
 from drivefiles import TimeHistory
-from rig_models import RigModel, load_model, scale_parameters
+from rig_models import (
+    ACCELERATION_CHANNELS,
+    CONTROL_CHANNELS,
+    RigModel,
+    load_model,
+    scale_parameters,
+)
 from rigdrive.errors import InputError
-from rigdrive.inverse import CONTROL_CHANNELS
 from rigdrive.iteration import IterationSettings, StepResult, run_iteration
 from rigdrive.rigs import SimulatedRig
 from rigdrive.session import IterationEntry, Session
 from rigdrive.tracks import track_drive
+
+__all__ = [
+    "DEFAULT_OUT", "MARKER", "RIG_ERRORS", "RIG_SEED", "DemoResult", "demo_rig_model",
+    "make_target", "run_demo",
+]
 
 logger = logging.getLogger(__name__)
 
@@ -64,9 +73,9 @@ class DemoResult:
         Parameters
         ----------
         method
-            A key of :attr:`history`.
+            The loop: ``"rigdrive"``, ``"frf"`` or ``"model"`` (a key of :attr:`history`).
         level
-            Relative RMS error.
+            Relative RMS error, e.g. 0.05.
         """
         for run, error in enumerate(self.history.get(method, []), start=1):
             if error is not None and error <= level:
@@ -75,13 +84,28 @@ class DemoResult:
 
 
 def demo_rig_model(model: RigModel) -> RigModel:
-    """The demo's "real" rig: the shipped model with :data:`RIG_ERRORS` applied."""
+    """The demo's "real" rig: the shipped model with :data:`RIG_ERRORS` applied.
+
+    Parameters
+    ----------
+    model
+        The shipped model.
+    """
     return scale_parameters(model, name=f"{model.name} (the demo's real rig)", **RIG_ERRORS)
 
 
 def make_target(model: RigModel, duration: float,
                 seed: int = 1) -> tuple[TimeHistory, dict[str, float]]:
     """The demo's field target: the merry-go-round played on the demo's real rig.
+
+    Parameters
+    ----------
+    model
+        The model of the demo's real rig (:func:`demo_rig_model`).
+    duration
+        Length of the target, s.
+    seed
+        Seed of the track's obstacles and of the sensor noise.
 
     Returns
     -------
@@ -91,7 +115,7 @@ def make_target(model: RigModel, duration: float,
     truth = demo_rig_model(model)
     response = SimulatedRig(truth, seed=seed).play(track_drive(truth, duration, seed=seed,
                                                                obstacle_height=0.06))
-    target = response.select([n for n in response.names if n.startswith("acc_")])
+    target = response.select(ACCELERATION_CHANNELS)
     return (TimeHistory(target.values, target.fs, target.names, target.units,
                         {"source": "rigdrive demo: merry-go-round at 7.5 km/h"}),
             dict(response.meta["lift_off_fraction"]))
@@ -138,9 +162,10 @@ def run_demo(out: Path = DEFAULT_OUT, *, duration: float = 60.0, compare: bool =
 
     def session_step(entry: IterationEntry, _: StepResult) -> None:
         assert entry.metrics is not None
-        errors.append(max(entry.metrics[c]["rms_error"] for c in CONTROL_CHANNELS))
+        error = max(entry.metrics[c]["rms_error"] for c in CONTROL_CHANNELS)
+        errors.append(error)
         if on_step is not None:
-            on_step("rigdrive", entry.iteration, errors[-1])
+            on_step("rigdrive", entry.iteration, error)
 
     session.run(SimulatedRig(truth, seed=RIG_SEED), session_step)
     result.history["rigdrive"] = errors

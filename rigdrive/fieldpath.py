@@ -51,11 +51,17 @@ import numpy.typing as npt
 
 import drivefiles
 from drivefiles import TimeHistory, atomic_path
-from rig_models import WHEELS, RigModel
-from rigdrive.errors import InputError, SessionError
-from rigdrive.inverse import (
+from rig_models import (
+    ACCELERATION_CHANNELS,
     CONTROL_CHANNELS,
     DRIVE_CHANNELS,
+    LENGTH_UNIT,
+    PAN_CHANNELS,
+    WHEELS,
+    RigModel,
+)
+from rigdrive.errors import InputError, SessionError
+from rigdrive.inverse import (
     InversionSettings,
     Inverter,
     cosine_taper,
@@ -75,6 +81,13 @@ from rigdrive.tracks import TRACK_TOLERANCE, Road, disc_erosion
 if TYPE_CHECKING:
     from rigdrive.session import Session
 
+__all__ = [
+    "DEFAULT_MAX_GRADIENT", "ROAD_FORMAT", "LongitudinalForces", "ProfileResult",
+    "ProfileSettings", "RoadGeometry", "VirtualField", "check_road_output", "eliminate_peaks",
+    "iterate_road", "profile_from_session", "profile_from_target", "read_road", "road_points",
+    "session_paths", "sidecar_path", "write_road",
+]
+
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
 
@@ -83,7 +96,6 @@ BoolArray = npt.NDArray[np.bool_]
 #: sorting leaves behind are far steeper.
 DEFAULT_MAX_GRADIENT = 1.0
 
-PAN_CHANNELS: tuple[str, ...] = tuple(f"pan_{w}" for w in WHEELS)
 ROAD_FORMAT = "rigdrive-road"
 _SIDE = {"L": "left", "R": "right"}
 _FUSION_FLOOR = 1e-3  # weight of the faded ends of a path, so that one estimate always counts
@@ -139,7 +151,6 @@ class ProfileSettings:
             method="model", gain=self.gain, max_iterations=self.max_iterations,
             rms_tolerance=self.rms_tolerance, damage_band=self.damage_band,
             basquin_slope=self.basquin_slope, band=self.band, taper=self.taper,
-            first_drive_scale=1.0,
         )
 
 
@@ -160,6 +171,11 @@ class LongitudinalForces:
 
     def shift(self, n_samples: int) -> FloatArray:
         """Contact point shift ``c = F_long / k_long`` (4, n), m.
+
+        Parameters
+        ----------
+        n_samples
+            Length of the source the forces must cover.
 
         Raises
         ------
@@ -513,11 +529,22 @@ class VirtualField(RigBackend):
     def play(self, drive: TimeHistory) -> TimeHistory:
         """Make the road under ``drive`` (paths as ``drive_*``) and roll over it.
 
+        Parameters
+        ----------
+        drive
+            Wheel centre paths as ``drive_*`` channels, m, at the model's rate.
+
         Returns
         -------
         TimeHistory
             The field simulator's response, on the drive's time base.
+
+        Raises
+        ------
+        RigError
+            If the rig is closed.
         """
+        self.require_open()
         road, _ = self.geometry.road(drive.select(DRIVE_CHANNELS).values, self.source)
         self.last_road = road
         return self.simulator.run(road, self.geometry.speed, drive.n_samples)
@@ -609,7 +636,7 @@ def iterate_road(paths: TimeHistory, reference: TimeHistory, geometry: RoadGeome
     all_notes = (*notes, *road.meta["notes"])
     road = Road(road.start, road.step, road.elevation, road.tracks, road.track_y,
                 {**road.meta, "notes": list(all_notes), "evaluation": evaluation})
-    predicted = best.response.select([n for n in best.response.names if n.startswith("acc_")])
+    predicted = best.response.select(ACCELERATION_CHANNELS)
     return ProfileResult(road, predicted, dict(best.metrics), errors, best.iteration,
                          result.verdict, tuple(all_notes))
 
@@ -652,7 +679,7 @@ def profile_from_target(target: TimeHistory, model: RigModel, speed: float,
     geometry = RoadGeometry(model, speed, model.rig.sample_rate, settings, longitudinal)
     inverter = Inverter(field_model(model), settings.inversion)
     values = inverter.inverse(inverter.control_values(target))
-    paths = TimeHistory(values, inverter.fs, DRIVE_CHANNELS, ("m",) * len(DRIVE_CHANNELS),
+    paths = TimeHistory(values, inverter.fs, DRIVE_CHANNELS, (LENGTH_UNIT,) * len(DRIVE_CHANNELS),
                         {"kind": "wheel centre paths"})
     note = ("wheel centre paths from the target by the field model's inverse (no bars, no "
             "actuator; flights take a smooth path below the wheel)")
@@ -710,9 +737,9 @@ def session_paths(session: Session, model: RigModel) -> tuple[TimeHistory, TimeH
             values = np.vstack([np.interp(time - actuator.delay, time, row) for row in values])
         note = (f"wheel centre paths: the pan motion the position loop makes of session run "
                 f"{best}'s drive (its best; the response has no pan channels)")
-    paths = TimeHistory(values, drive.fs, DRIVE_CHANNELS, ("m",) * len(DRIVE_CHANNELS),
+    paths = TimeHistory(values, drive.fs, DRIVE_CHANNELS, (LENGTH_UNIT,) * len(DRIVE_CHANNELS),
                         {"kind": "wheel centre paths", "iteration": best})
-    accelerations = response.select([n for n in response.names if n.startswith("acc_")])
+    accelerations = response.select([n for n in response.names if n in ACCELERATION_CHANNELS])
     return paths, accelerations, note
 
 
@@ -763,7 +790,13 @@ def profile_from_session(folder: str | os.PathLike[str], model: RigModel, speed:
 # -- road files ---------------------------------------------------------------------------------
 
 def sidecar_path(path: str | os.PathLike[str]) -> Path:
-    """The JSON beside a road file that holds its tracks, speed, radii and source."""
+    """The JSON beside a road file that holds its tracks, speed, radii and source.
+
+    Parameters
+    ----------
+    path
+        The road file.
+    """
     return Path(path).with_suffix(".json")
 
 
@@ -771,6 +804,13 @@ def check_road_output(path: str | os.PathLike[str],
                       inputs: Sequence[str | os.PathLike[str] | None]) -> None:
     """Check a road output and its sidecar before the work (:func:`rigdrive.guards.check_output`:
     writable, none of ``inputs``, not into a session folder).
+
+    Parameters
+    ----------
+    path
+        The road file to write.
+    inputs
+        The command's input files, none of which may be overwritten.
 
     Raises
     ------
@@ -792,6 +832,13 @@ def check_road_output(path: str | os.PathLike[str],
 def write_road(road: Road, path: str | os.PathLike[str]) -> tuple[Path, Path]:
     """Write a road: CSV (``x [m]``, ``z_<track> [m]``) or RPC III (channels over distance,
     ``DELTA_T`` in m), and its sidecar JSON; both atomically.
+
+    Parameters
+    ----------
+    road
+        The road.
+    path
+        The road file: ``.csv`` or an RPC III suffix.
 
     Returns
     -------
@@ -828,6 +875,11 @@ def write_road(road: Road, path: str | os.PathLike[str]) -> tuple[Path, Path]:
 
 def read_road(path: str | os.PathLike[str]) -> Road:
     """Read a road written by :func:`write_road` (or by hand: see the sidecar's keys).
+
+    Parameters
+    ----------
+    path
+        The road file (``.csv`` or RPC III) with its sidecar beside it.
 
     Raises
     ------
@@ -908,7 +960,7 @@ def _road_in_metres(history: TimeHistory, path: Path) -> tuple[TimeHistory, list
         if not history.unit(name):
             raise InputError(f"{path}: column {name!r} has no unit; write '{name} [m]'")
     converted, notes = to_si(history)
-    wrong = [n for n in converted.names if converted.unit(n) != "m"]
+    wrong = [n for n in converted.names if converted.unit(n) != LENGTH_UNIT]
     if wrong:
         raise InputError(f"{path}: columns {', '.join(wrong)} are not lengths "
                          f"({', '.join(history.unit(n) for n in wrong)}); elevations are in m")

@@ -31,6 +31,11 @@ from scipy import signal
 from rig_models import RigModel, drive_frequency_response
 from rigdrive.errors import InputError
 
+__all__ = [
+    "IDENTIFICATION_LIMIT_SHARE", "CrossSpectra", "FirFilterBank", "FrequencyFilter", "LocalFrf",
+    "band_weight", "identification_noise", "pink_noise_drive", "tikhonov_inverse",
+]
+
 FloatArray = npt.NDArray[np.float64]
 ComplexArray = npt.NDArray[np.complex128]
 
@@ -53,7 +58,17 @@ def _next_fft_length(n: int) -> int:
 def band_weight(frequencies: FloatArray, band: tuple[float, float],
                 roll_off: float) -> FloatArray:
     """1 inside ``band``, falling to 0 by half-cosines over ``low / (1 + roll_off) .. low`` and
-    ``high .. high (1 + roll_off)`` (``roll_off`` 0: a sharp edge)."""
+    ``high .. high (1 + roll_off)``.
+
+    Parameters
+    ----------
+    frequencies
+        Hz.
+    band
+        ``(low, high)`` Hz.
+    roll_off
+        Relative width of the edges (0: sharp).
+    """
     f = np.asarray(frequencies, dtype=np.float64)
     low, high = band
     weight = ((f >= low) & (f <= high)).astype(np.float64)
@@ -126,7 +141,8 @@ def identification_noise(n_samples: int, model: RigModel, band: tuple[float, flo
         Random seed.
     """
     from drivefiles import TimeHistory
-    from rigdrive.inverse import DRIVE_CHANNELS, cosine_taper, limit_usage
+    from rig_models import DRIVE_CHANNELS
+    from rigdrive.inverse import cosine_taper, limit_usage
 
     fs = model.rig.sample_rate
     rng = np.random.default_rng(seed)
@@ -201,7 +217,7 @@ class CrossSpectra:
         index = starts[:, None] + np.arange(nperseg)[None, :]
         d = np.fft.rfft(drive[:, index] * window, axis=-1)  # (n_in, n_seg, n_f)
         r = np.fft.rfft(response[:, index] * window, axis=-1)
-        return cls(np.fft.rfftfreq(nperseg, 1.0 / fs),
+        return cls(np.asarray(np.fft.rfftfreq(nperseg, 1.0 / fs), dtype=np.float64),
                    np.einsum("isf,jsf->fij", d, d.conj()),
                    np.einsum("isf,jsf->fij", r, d.conj()), int(starts.size))
 
@@ -214,8 +230,9 @@ class CrossSpectra:
             If the drive spectrum is singular (drives not independent enough).
         """
         try:
-            h: ComplexArray = np.linalg.solve(self.drive.transpose(0, 2, 1),
-                                              self.cross.transpose(0, 2, 1)).transpose(0, 2, 1)
+            h = np.asarray(np.linalg.solve(self.drive.transpose(0, 2, 1),
+                                           self.cross.transpose(0, 2, 1)).transpose(0, 2, 1),
+                           dtype=np.complex128)
         except np.linalg.LinAlgError as exc:
             raise InputError("the drives are not independent: their cross-spectral matrix is "
                              "singular, no H1 estimate") from exc
@@ -276,7 +293,14 @@ class LocalFrf:
         return cls(fs, band, model, LOCAL_HALF_WIDTH * fs / n_samples)
 
     def add(self, drive: FloatArray, response: FloatArray) -> None:
-        """Add one pair of ``(4, n)`` drive and control-channel response.
+        """Add one pair.
+
+        Parameters
+        ----------
+        drive
+            The drive played (4, n).
+        response
+            Its control-channel response (4, n).
 
         Raises
         ------
@@ -319,7 +343,7 @@ class LocalFrf:
         scale = np.real(np.einsum("kaa->k", self.normal)) / self.normal.shape[1]
         normal = self.normal + 1e-9 * scale[:, None, None] * np.eye(self.normal.shape[1])
         # A first pass without the prior gives the noise level the prior is weighed against.
-        theta = np.linalg.solve(normal, self.right)
+        theta = np.asarray(np.linalg.solve(normal, self.right), dtype=np.complex128)
         dof = np.maximum(1.0, self.bins_seen - 4 * p)
         noise = self._residual(theta).sum(axis=1) / (4 * dof)
         prior_var = (PRIOR_RELATIVE_SIGMA * np.linalg.norm(self.prior, axis=(1, 2)) / 2) ** 2
@@ -329,7 +353,7 @@ class LocalFrf:
         normal[:, constant, constant] += weight[:, None]
         right = self.right.copy()
         right[:, constant, :] += weight[:, None, None] * self.prior.transpose(0, 2, 1)
-        theta = np.linalg.solve(normal, right)
+        theta = np.asarray(np.linalg.solve(normal, right), dtype=np.complex128)
         coherence = np.clip(1.0 - self._residual(theta) / np.maximum(self.response_power,
                                                                       1e-300), 0.0, 1.0)
         h: ComplexArray = theta[:, constant, :].transpose(0, 2, 1)
@@ -359,7 +383,8 @@ def tikhonov_inverse(response: ComplexArray, relative: float = TIKHONOV) -> Comp
     n_in = response.shape[2]
     # Where the response is zero (DC of an acceleration), so is the inverse.
     load = np.where(load > 0, load, 1.0)
-    inverse: ComplexArray = np.linalg.solve(normal + load[:, None, None] * np.eye(n_in), h_h)
+    inverse = np.asarray(np.linalg.solve(normal + load[:, None, None] * np.eye(n_in), h_h),
+                         dtype=np.complex128)
     return inverse
 
 
@@ -384,13 +409,20 @@ class FrequencyFilter:
         self.band, self.roll_off = band, roll_off
 
     def apply(self, values: FloatArray, fs: float) -> FloatArray:
-        """Filter ``(n_in, n)`` signals into ``(n_out, n)`` (zero-padded to twice the length,
-        so that nothing wraps around)."""
+        """Filter signals (zero-padded to twice their length, so that nothing wraps around).
+
+        Parameters
+        ----------
+        values
+            ``(n_in, n)``.
+        fs
+            Their sample rate (Hz).
+        """
         values = np.asarray(values, dtype=np.float64)
         n = values.shape[-1]
         n_fft = _next_fft_length(2 * n)
         spectrum = np.fft.rfft(values, n_fft, axis=-1)
-        f = np.fft.rfftfreq(n_fft, 1.0 / fs)
+        f = np.asarray(np.fft.rfftfreq(n_fft, 1.0 / fs), dtype=np.float64)
         weight = band_weight(f, self.band, self.roll_off)
         weight[(f < self.frequencies[0]) | (f > self.frequencies[-1])] = 0.0
         keep = np.nonzero(weight)[0]
@@ -434,7 +466,13 @@ class FirFilterBank:
         self.centre = length // 2
 
     def apply(self, values: FloatArray) -> FloatArray:
-        """Filter ``(n_in, n)`` signals into ``(n_out, n)``, zero-phase (the centre removed)."""
+        """Filter signals, zero-phase (the centre removed).
+
+        Parameters
+        ----------
+        values
+            ``(n_in, n)`` into ``(n_out, n)``.
+        """
         values = np.asarray(values, dtype=np.float64)
         n = values.shape[-1]
         out = np.zeros((self.taps.shape[0], n))

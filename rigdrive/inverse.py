@@ -35,17 +35,56 @@ import numpy.typing as npt
 from scipy import signal
 
 from drivefiles import TimeHistory
-from rig_models import WHEELS, RigModel, linear_rig, static_wheel_loads
+from rig_models import (
+    ACCELERATION_UNIT,
+    CONTROL_CHANNELS,
+    COORDINATES,
+    DRIVE_CHANNELS,
+    LENGTH_UNIT,
+    WHEELS,
+    RigModel,
+    linear_rig,
+    static_wheel_loads,
+)
 from rigdrive.errors import DriveLimitError, InputError
+from rigdrive.preprocess import normalise_unit
+
+__all__ = [
+    # The inverse's input and output channels, re-exported from rig_models on purpose: the
+    # inverse speaks in them (``control_channels=CONTROL_CHANNELS``, drives in DRIVE_CHANNELS).
+    "CONTROL_CHANNELS", "DRIVE_CHANNELS",
+    "InversionResult", "InversionSettings", "Inverter", "LimitViolation", "LimitedStep",
+    "check_limits", "cosine_taper", "invert", "limit_usage", "predicted_pan",
+    "project_into_limits", "step_within_limits",
+]
 
 FloatArray = npt.NDArray[np.float64]
 
-CONTROL_CHANNELS: tuple[str, ...] = tuple(f"acc_z_{w}" for w in WHEELS)
-DRIVE_CHANNELS: tuple[str, ...] = tuple(f"drive_{w}" for w in WHEELS)
-ACCELERATION_UNIT = "m/s^2"
+#: Z, phi, theta, alpha: the coordinates the four vertical hub channels see.
+_VERTICAL = [COORDINATES.index(name) for name in ("Z", "phi", "theta", "alpha")]
+#: Y, psi: restrained by the bars, seen by no vertical channel.
+_LATERAL = [COORDINATES.index(name) for name in ("Y", "psi")]
+_N_COORDINATES = len(COORDINATES)
 
-_VERTICAL = [0, 2, 3, 5]  # Z, phi, theta, alpha: what the four vertical hub channels see
-_LATERAL = [1, 4]  # Y, psi: restrained by the bars, seen by no vertical channel
+# The band limit's filters and where their corners sit against the band's edges.
+#: High-pass corner / band's lower edge: the 4th-order Butterworth forward and backward,
+#: ``1 / (1 + 0.52^8)``, is 0.5 % below unity at the lower edge.
+_HIGHPASS_CORNER_RATIO = 0.52
+#: Low-pass corner / band's upper edge: the 8th-order Butterworth forward and backward,
+#: ``1 / (1 + 1.33^-16)``, is 1.0 % below unity at the upper edge.
+_LOWPASS_CORNER_RATIO = 1.33
+#: Highest low-pass corner as a fraction of the rig's rate: a digital Butterworth needs its
+#: corner below the Nyquist frequency (0.5); 0.45 leaves it a roll-off to work with.
+_HIGHEST_CORNER_FRACTION = 0.45
+#: The core runs at this many times the band's upper edge or more: the bilinear transform
+#: warps frequency by ``(w T)^2 / 12``, 0.8 % at a twentieth of the rate, so the round trip
+#: stays inside 1 %; faster controllers are decimated to it.
+_CORE_RATE_PER_BAND_EDGE = 20
+#: A block's margin lets the slowest transient decay by ``e^-16 = 1.1e-7`` of its start.
+_TRANSIENT_E_FOLDINGS = 16.0
+#: ... but at most this long (s): an undamped lateral mode (no bars, no damping) would ring
+#: forever.
+_LONGEST_MARGIN = 60.0
 _Result = TypeVar("_Result")
 
 
@@ -78,12 +117,15 @@ class InversionSettings:
 
         Placed so that the pair stays within 0.6 % of unity gain at the band's lower edge.
         """
-        return 0.52 * self.band[0]
+        return _HIGHPASS_CORNER_RATIO * self.band[0]
 
     @property
     def lowpass_corner(self) -> float:
-        """Corner (Hz) of the 8th-order Butterworth low-pass, applied forward and backward."""
-        return 1.33 * self.band[1]
+        """Corner (Hz) of the 8th-order Butterworth low-pass, applied forward and backward.
+
+        Placed so that the pair stays within about 1 % of unity gain at the band's upper edge.
+        """
+        return _LOWPASS_CORNER_RATIO * self.band[1]
 
 
 @dataclass(frozen=True)
@@ -156,7 +198,15 @@ _QUANTITIES = ("stroke", "velocity", "acceleration")
 def predicted_pan(drive: TimeHistory, model: RigModel) -> FloatArray:
     """Pan motion (4, n) the model's position loop makes of a drive (delay left out: it only
     shifts the motion in time). The pans start at rest where the drive starts (a drive need
-    not start at neutral)."""
+    not start at neutral).
+
+    Parameters
+    ----------
+    drive
+        Drive channels in m.
+    model
+        Supplies the position loop (``[rig.actuator]``); without one the pan is the drive.
+    """
     if model.rig.actuator is None:
         return drive.values
     from rigdrive import _inverse_kernels as kernels
@@ -171,6 +221,13 @@ def limit_usage(drive: TimeHistory, model: RigModel) -> dict[str, FloatArray]:
     Stroke is taken on the command itself; velocity and acceleration on the pan motion the
     position loop makes of it (:func:`predicted_pan`, central differences), as those limits
     are the actuator's.
+
+    Parameters
+    ----------
+    drive
+        Drive channels in m at the rig's rate.
+    model
+        Supplies the ``[rig]`` limits and the position loop.
     """
     # Arrays are asked for: numpy's passes make them as fast as a kernel would.
     pan = predicted_pan(drive, model)
@@ -182,7 +239,15 @@ def limit_usage(drive: TimeHistory, model: RigModel) -> dict[str, FloatArray]:
 
 def check_limits(drive: TimeHistory, model: RigModel) -> tuple[LimitViolation, ...]:
     """Check a drive against ``[rig]`` stroke, velocity and acceleration (see
-    :func:`limit_usage`); one violation per channel and quantity, at its worst sample."""
+    :func:`limit_usage`); one violation per channel and quantity, at its worst sample.
+
+    Parameters
+    ----------
+    drive
+        Drive channels in m at the rig's rate.
+    model
+        Supplies the ``[rig]`` limits and the position loop.
+    """
     from rigdrive import _inverse_kernels as kernels
 
     limits = _limits(model)
@@ -216,6 +281,21 @@ def step_within_limits(base: TimeHistory, step: FloatArray, model: RigModel, *,
     halves ``alpha`` over a cosine bump of ``window`` seconds around every sample still
     over; the last pass takes the step out there altogether, leaving ``base``. The window
     is long because ``alpha`` itself must not add velocity: ``alpha' step`` is a velocity.
+
+    Parameters
+    ----------
+    base
+        The drive stepped from, inside the limits.
+    step
+        The proposed step, (4, n), m.
+    model
+        Supplies the ``[rig]`` limits and the position loop.
+    window
+        Length of the cosine bump that cuts ``alpha`` back, s.
+    passes
+        Halvings at most; the last takes the step out where it is still over.
+    margin
+        Share of each limit the stepped drive may use.
     """
     from rigdrive import _inverse_kernels as kernels
 
@@ -309,7 +389,17 @@ def project_into_limits(drive: TimeHistory, model: RigModel, *, margin: float = 
 
 
 def cosine_taper(n_samples: int, fs: float, duration: float) -> FloatArray:
-    """A window that rises from 0 to 1 over ``duration`` seconds and falls back at the end."""
+    """A window that rises from 0 to 1 over ``duration`` seconds and falls back at the end.
+
+    Parameters
+    ----------
+    n_samples
+        Length of the window.
+    fs
+        Sample rate, Hz.
+    duration
+        Length of each fade, s (at most half the window).
+    """
     window = np.ones(n_samples)
     n_fade = min(round(duration * fs), n_samples // 2)
     if n_fade > 0:
@@ -481,15 +571,14 @@ class Inverter:
         self.settings = settings or InversionSettings()
         self.fs = float(model.rig.sample_rate)
         _low, high = self.settings.band
-        if self.settings.lowpass_corner >= 0.45 * self.fs:
+        highest_corner = _HIGHEST_CORNER_FRACTION * self.fs
+        if self.settings.lowpass_corner >= highest_corner:
             raise InputError(
                 f"band upper edge {high:g} Hz leaves no room for a roll-off below the Nyquist "
                 f"frequency of the rig's {self.fs:g} Hz; lower it to at most "
-                f"{0.45 * self.fs / 1.33:.4g} Hz"
+                f"{highest_corner / _LOWPASS_CORNER_RATIO:.4g} Hz"
             )
-        # Bilinear filters warp frequency by (w T)^2 / 12: at twenty times the band's top
-        # that keeps the round trip inside 1 %; only faster controllers are decimated.
-        self.decimation = max(1, int(self.fs // (20 * high)))
+        self.decimation = max(1, int(self.fs // (_CORE_RATE_PER_BAND_EDGE * high)))
         fs_core = self.fs / self.decimation
         self._fs_core = fs_core
         step = 1.0 / fs_core
@@ -528,9 +617,10 @@ class Inverter:
         force_map = projection @ np.hstack([rig.stiffness, rig.damping, rig.mass])
         # With q_l'' = M_ll^-1 (f_l - D_ll q_l' - K_ll q_l) the force is linear in the
         # vertical q, q', q'' and the lateral state [q_l; q_l'].
-        vertical = [order * 6 + i for order in range(3) for i in _VERTICAL]
-        lateral = [order * 6 + i for order in range(2) for i in _LATERAL]
-        through_lateral = force_map[:, [12 + i for i in _LATERAL]] @ inverse_mass
+        # Columns of force_map: q, q', q'' stacked, one block of the coordinates each.
+        vertical = [order * _N_COORDINATES + i for order in range(3) for i in _VERTICAL]
+        lateral = [order * _N_COORDINATES + i for order in range(2) for i in _LATERAL]
+        through_lateral = force_map[:, [2 * _N_COORDINATES + i for i in _LATERAL]] @ inverse_mass
         force_vertical = force_map[:, vertical] + through_lateral @ lateral_load
         force_lateral = force_map[:, lateral] - through_lateral @ np.hstack(
             [rig.stiffness[ll], rig.damping[ll]])
@@ -575,11 +665,13 @@ class Inverter:
         self._advance_taps = (
             -frac * (frac - 1) * (frac - 2) / 6, (frac + 1) * (frac - 1) * (frac - 2) / 2,
             -(frac + 1) * frac * (frac - 2) / 2, (frac + 1) * frac * (frac - 1) / 6)
-        # Enough for every transient to decay below 1e-7 of its start (the slowest pole);
-        # an undamped lateral mode (no bars, no damping) would ring forever: capped.
-        lateral_decay = -np.linalg.eigvals(lateral_a).real / (2 * np.pi)
-        slowest = min(self.settings.highpass_corner * 0.38, *lateral_decay)
-        self.margin = min(16.0 / (2 * np.pi * max(slowest, 1e-3)), 60.0)
+        # Enough for every transient to decay below 1e-7 of its start: the slowest pole of
+        # the high-pass (a Butterworth's decays at sin(pi / 8) = 0.38 of its corner) or of
+        # the lateral motion; a mode that does not decay at all takes the longest margin.
+        decay = -np.concatenate([poles, np.linalg.eigvals(lateral_a)]).real / (2 * np.pi)
+        slowest = float(decay.min())
+        self.margin = (min(_TRANSIENT_E_FOLDINGS / (2 * np.pi * slowest), _LONGEST_MARGIN)
+                       if slowest > 0 else _LONGEST_MARGIN)
 
     flight_threshold = 0.1
     """A tyre whose total force falls below this fraction of its static load is in flight."""
@@ -713,7 +805,13 @@ class Inverter:
 
     def flights(self, accelerations: npt.ArrayLike) -> npt.NDArray[np.bool_]:
         """Where the target ``accelerations`` leave each tyre unloaded, (4, n) bool: what
-        :meth:`inverse` gives its flight paths."""
+        :meth:`inverse` gives its flight paths.
+
+        Parameters
+        ----------
+        accelerations
+            Target accelerations of the four control channels, (4, n), m/s^2.
+        """
         from rigdrive import _inverse_kernels as kernels
 
         prepared = self._prepared(accelerations)
@@ -784,13 +882,20 @@ class Inverter:
             differs from the rig's.
         """
         drive = self.inverse(self.control_values(target, control_channels))
-        history = TimeHistory(drive, self.fs, DRIVE_CHANNELS, ("m",) * len(DRIVE_CHANNELS),
+        history = TimeHistory(drive, self.fs, DRIVE_CHANNELS, (LENGTH_UNIT,) * len(DRIVE_CHANNELS),
                               {"model": self.model.name, "kind": "drive"})
         return InversionResult(history, check_limits(history, self.model))
 
     def control_values(self, history: TimeHistory,
                        control_channels: Sequence[str] = CONTROL_CHANNELS) -> FloatArray:
         """The control channels of a target or response as a (4, n) array, validated.
+
+        Parameters
+        ----------
+        history
+            A target or response at the rig's rate.
+        control_channels
+            The four vertical hub channels, in FL, FR, RL, RR order.
 
         Raises
         ------
@@ -813,7 +918,7 @@ class Inverter:
             )
         for name in control_channels:
             unit = history.unit(name)
-            if unit not in ("", ACCELERATION_UNIT, "m/s²", "m/s2"):
+            if normalise_unit(unit) not in ("", ACCELERATION_UNIT):
                 raise InputError(
                     f"channel {name!r} is in {unit!r}; the inversion needs {ACCELERATION_UNIT}"
                 )

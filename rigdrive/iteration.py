@@ -28,20 +28,18 @@ import numpy as np
 import numpy.typing as npt
 
 from drivefiles import TimeHistory
-from rig_models import RigModel
+from rig_models import CONTROL_CHANNELS, DRIVE_CHANNELS, RigModel
 from rigdrive.errors import DriveLimitError, InputError
 from rigdrive.guards import check_first_drive
-from rigdrive.inverse import (
-    CONTROL_CHANNELS,
-    DRIVE_CHANNELS,
-    InversionSettings,
-    Inverter,
-    project_into_limits,
-    step_within_limits,
-)
+from rigdrive.inverse import InversionSettings, Inverter, project_into_limits, step_within_limits
 from rigdrive.learning import DEFAULT_GAIN, METHODS, LearningOperator, make_operator
 from rigdrive.metrics import ChannelMetrics, compare
 from rigdrive.rigs import RigBackend
+
+__all__ = [
+    "Decision", "DriveIteration", "IdentificationRun", "IterationPolicy", "IterationRecord",
+    "IterationSettings", "StepResult", "run_iteration",
+]
 
 FloatArray = npt.NDArray[np.float64]
 logger = logging.getLogger(__name__)
@@ -71,9 +69,6 @@ class IterationSettings:
         Basquin exponent of the pseudo-damage.
     band, taper
         Control band (Hz) and fades (s), as :class:`~rigdrive.inverse.InversionSettings`.
-    first_drive_scale
-        Share of the model file's inverse in the adaptive method's first run (beside its
-        identification noise): the first run on a rig the model has not seen is gentle.
     """
 
     method: str = "adaptive"
@@ -84,7 +79,6 @@ class IterationSettings:
     basquin_slope: float = 5.0
     band: tuple[float, float] = (0.5, 50.0)
     taper: float = 1.0
-    first_drive_scale: float = 0.25
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -98,9 +92,6 @@ class IterationSettings:
         low, high = self.damage_band
         if not 0 < low < 1 < high:
             raise InputError(f"damage_band must satisfy 0 < low < 1 < high, got {self.damage_band}")
-        if not 0 <= self.first_drive_scale <= 1:
-            raise InputError(
-                f"first_drive_scale must satisfy 0 <= scale <= 1, got {self.first_drive_scale}")
         if not 1 <= self.basquin_slope <= 30:  # also refuses nan; 3-15 is what metals have
             raise InputError(
                 f"basquin_slope must lie in [1, 30] (Basquin exponent), got {self.basquin_slope}")
@@ -122,13 +113,12 @@ class IterationSettings:
             "method": self.method, "gain": self.gain, "max_iterations": self.max_iterations,
             "rms_tolerance": self.rms_tolerance, "damage_band": list(self.damage_band),
             "basquin_slope": self.basquin_slope, "band": list(self.band), "taper": self.taper,
-            "first_drive_scale": self.first_drive_scale,
         }
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> IterationSettings:
         """Inverse of :meth:`as_dict`; a retired method continues as its successor
-        (:data:`RETIRED_METHODS`).
+        (:data:`RETIRED_METHODS`), a retired setting (``first_drive_scale``) is ignored.
 
         Parameters
         ----------
@@ -140,7 +130,6 @@ class IterationSettings:
             method=method, gain=data["gain"], max_iterations=data["max_iterations"],
             rms_tolerance=data["rms_tolerance"], damage_band=tuple(data["damage_band"]),
             basquin_slope=data["basquin_slope"], band=tuple(data["band"]), taper=data["taper"],
-            first_drive_scale=data["first_drive_scale"],
         )
 
 
@@ -322,9 +311,8 @@ class DriveIteration:
         self.target = target
         self.records: list[IterationRecord] = []
         self.identification: IdentificationRun | None = None
-        self.operator: LearningOperator = make_operator(
-            settings.method, model, settings.inversion, settings.first_drive_scale,
-            target.n_samples)
+        self.operator: LearningOperator = make_operator(settings.method, model,
+                                                        settings.inversion)
 
     @property
     def fs(self) -> float:
@@ -363,6 +351,11 @@ class DriveIteration:
 
     def record_identification(self, response: TimeHistory) -> None:
         """Take the identification run's response; the first drive can be made next.
+
+        Parameters
+        ----------
+        response
+            The rig's response to :meth:`identification_drive`.
 
         Raises
         ------

@@ -3,20 +3,22 @@
 Three operators, chosen by ``IterationSettings.method``:
 
 - ``"adaptive"`` (rigdrive's default, :class:`AdaptiveInverse`): the rig's frequency response
-  is *measured*, not assumed. The first run plays a gentle share of the model file's inverse
-  with uncorrelated identification noise on every actuator
-  (:func:`~rigdrive.frf.identification_noise`, inside the rig's limits), so that one run both
-  starts the iteration and measures the rig: no run is spent on identification alone. (A
-  target shorter than a minute cannot resolve the body's modes in its own length: it gets
-  two minutes of that noise in an identification run first, and the measured inverse as its
-  first drive.) Every
-  run's drive/response pair is added to a leakage-robust local fit of the response
-  (:class:`~rigdrive.frf.LocalFrf`, the model file's response its prior), and the correction
-  is the Tikhonov inverse of that measured response applied to the error, each output's error
-  weighted by the fit's multiple coherence there (the share of its response the linear fit
-  explains: where lift-off or noise dominate, the step is smaller). The step covers the
-  control band with half-cosine edges a quarter beyond it, because the metrics' band-pass still
-  sees errors there.
+  is *measured*, not assumed, and measured better than the textbook does it. An
+  identification run plays two minutes of uncorrelated noise on every actuator, shaped to stay
+  inside the rig's limits (:func:`~rigdrive.frf.identification_noise`); then every run's
+  drive/response pair is added to it in a leakage-robust local fit of the response
+  (:class:`~rigdrive.frf.LocalFrf`, the model file's response its prior), so the operator
+  learns the rig at the amplitude the target drives it at, run by run. The first drive and
+  every correction are the Tikhonov inverse of that response applied to the error, each
+  output's error weighted by the fit's multiple coherence (the share of its response the
+  linear fit explains: where lift-off or noise dominate, the step is smaller) and, per
+  third-octave band, by the progress made there since the last step (at the noise floor a
+  full gain doubles a run's noise). The gain is one; the step covers the control band with
+  half-cosine edges a quarter beyond it, because the metrics' band-pass still sees errors
+  there. (Measured against a first run that carries the identification noise on top of the
+  model's inverse, saving the identification run: on targets of two minutes it was as good
+  or worse at every run count, the model's inverse driving the rig far from where the
+  target does; see ``benchmarks/bench_convergence.py``.)
 - ``"frf"`` (:class:`FrfInverse`): the classic method as its textbook has it (RPC): an
   identification run of 120 s of uncorrelated pink noise of 3 mm rms, Welch H1 with 8 s Hann
   segments and 50 % overlap, the Tikhonov inverse (1e-3 of the largest singular value
@@ -52,6 +54,11 @@ from rigdrive.frf import (
 )
 from rigdrive.inverse import InversionSettings, Inverter, cosine_taper
 
+__all__ = [
+    "BAND_ROLL_OFF", "DEFAULT_GAIN", "METHODS", "AdaptiveInverse", "FrfInverse",
+    "LearningOperator", "ModelInverse", "make_operator",
+]
+
 FloatArray = npt.NDArray[np.float64]
 State = dict[str, npt.NDArray[Any]]
 
@@ -62,10 +69,8 @@ BAND_ROLL_OFF = 0.25
 BAND_PROGRESS = 0.5
 BAND_STALL_RATIO = 0.9
 BAND_GAIN_FLOOR = 0.5
-#: Targets at least this long (s) measure the rig in their first run; shorter ones get an
-#: identification run of :data:`IDENTIFICATION_SECONDS` first (a short record cannot resolve
-#: the body's lightly damped modes).
-COMBINED_MIN_SECONDS = 60.0
+#: Length (s) of the adaptive method's identification run: two minutes resolve the body's
+#: lightly damped modes (a target-length record of 20 s misses them by 25 %).
 IDENTIFICATION_SECONDS = 120.0
 #: The textbook identification run.
 TEXTBOOK_IDENTIFICATION_SECONDS = 120.0
@@ -92,32 +97,75 @@ class LearningOperator(abc.ABC):
         self.fs = float(model.rig.sample_rate)
 
     def identification_drive(self) -> FloatArray:
-        """The drive of the identification run (only if :attr:`identification_seconds`)."""
+        """The drive (4, n) of the identification run (only if :attr:`identification_seconds`).
+
+        Raises
+        ------
+        InputError
+            If the operator wants no identification run.
+        """
         raise InputError(f"the {type(self).__name__} needs no identification run")
 
     def identify(self, drive: FloatArray, response: FloatArray) -> None:  # noqa: B027
-        """Take the identification run's drive and control-channel response (4, n)."""
+        """Take the identification run's measurement; nothing by default.
+
+        Parameters
+        ----------
+        drive
+            The identification drive played (4, n).
+        response
+            Its control-channel response (4, n).
+        """
 
     @abc.abstractmethod
     def first_drive(self, target: FloatArray) -> FloatArray:
-        """The drive of the first iteration for control-channel ``target`` (4, n)."""
+        """The drive (4, n) of the first iteration.
+
+        Parameters
+        ----------
+        target
+            Control-channel target accelerations (4, n).
+        """
 
     def learn(self, drive: FloatArray, response: FloatArray) -> None:  # noqa: B027
-        """Take note of one more (drive, control-channel response) pair; nothing by default."""
+        """Take note of one more drive/response pair; nothing by default.
+
+        Parameters
+        ----------
+        drive
+            The drive played (4, n).
+        response
+            Its control-channel response (4, n).
+        """
 
     @abc.abstractmethod
     def increment(self, error: FloatArray, gain: float,
                   previous_error: FloatArray | None = None) -> FloatArray:
-        """Drive increment (4, n) that corrects the control-channel ``error`` (4, n) at
-        ``gain``; ``previous_error`` is the error the previous step corrected (None at the
-        first), for operators that adapt their gain to the progress made."""
+        """The drive increment (4, n) that corrects an error.
+
+        Parameters
+        ----------
+        error
+            Control-channel error ``target - response`` (4, n) of the run stepped from.
+        gain
+            Gain of the step (the method's, times the policy's scale).
+        previous_error
+            The error the previous step corrected (None at the first), for operators that
+            adapt their gain to the progress made.
+        """
 
     def state(self) -> State:
         """What the operator learnt, as arrays (stored by sessions); empty by default."""
         return {}
 
     def load_state(self, state: State) -> None:  # noqa: B027
-        """Take up a :meth:`state` (a resumed session); nothing by default."""
+        """Take up what :meth:`state` gave (a resumed session); nothing by default.
+
+        Parameters
+        ----------
+        state
+            Arrays by name.
+        """
 
     @property
     def pairs_learned(self) -> int:
@@ -133,7 +181,15 @@ class LearningOperator(abc.ABC):
 
 
 class ModelInverse(LearningOperator):
-    """The paper's operator: the model file's linear inverse, whatever the rig does."""
+    """The paper's operator: the model file's linear inverse, whatever the rig does.
+
+    Parameters
+    ----------
+    model
+        The model file's rig.
+    settings
+        Band and fades.
+    """
 
     def __init__(self, model: RigModel, settings: InversionSettings) -> None:
         super().__init__(model, settings)
@@ -149,7 +205,15 @@ class ModelInverse(LearningOperator):
 
 class FrfInverse(LearningOperator):
     """The classic operator: the inverse of a frequency response measured once, with pink
-    noise, before the first drive (see the module)."""
+    noise, before the first drive (see the module).
+
+    Parameters
+    ----------
+    model
+        The model file's rig (its rate and limits).
+    settings
+        Band and fades.
+    """
 
     identification_seconds = TEXTBOOK_IDENTIFICATION_SECONDS
 
@@ -160,7 +224,8 @@ class FrfInverse(LearningOperator):
 
     def identification_drive(self) -> FloatArray:
         from drivefiles import TimeHistory
-        from rigdrive.inverse import DRIVE_CHANNELS, project_into_limits
+        from rig_models import DRIVE_CHANNELS
+        from rigdrive.inverse import project_into_limits
 
         noise = pink_noise_drive(round(self.identification_seconds * self.fs), self.fs,
                                  TEXTBOOK_IDENTIFICATION_RMS, self.settings.band)
@@ -197,35 +262,26 @@ class FrfInverse(LearningOperator):
 
 
 class AdaptiveInverse(LearningOperator):
-    """rigdrive's operator: the measured response's inverse, weighted by coherence (see the
-    module).
+    """rigdrive's operator: the measured response's inverse, weighted by coherence and by
+    progress (see the module).
 
     Parameters
     ----------
     model
-        The model file's rig: the first drive and the prior of the measured response.
+        The model file's rig: its limits shape the identification noise, its response is the
+        prior of the measured one.
     settings
         Band and fades.
-    first_drive_scale
-        Share of the model's inverse in the first run (beside the identification noise).
-    target_samples
-        Length of the target: one shorter than :data:`COMBINED_MIN_SECONDS` is too short to
-        measure the rig in the same run, and gets an identification run of
-        :data:`IDENTIFICATION_SECONDS` of noise first.
     """
 
-    def __init__(self, model: RigModel, settings: InversionSettings,
-                 first_drive_scale: float = 0.25, target_samples: int | None = None) -> None:
+    def __init__(self, model: RigModel, settings: InversionSettings) -> None:
         super().__init__(model, settings)
-        self.first_drive_scale = first_drive_scale
         low, high = settings.band
         self.estimate_band = (low / (1 + BAND_ROLL_OFF), high * (1 + BAND_ROLL_OFF))
-        # A record resolves the band's low edge with its fit window of LOCAL_HALF_WIDTH bins
-        # when it lasts 1.5 LOCAL_HALF_WIDTH / low_edge seconds or more.
-        resolving = 1.5 * LOCAL_HALF_WIDTH / self.estimate_band[0]
-        if target_samples is not None and target_samples < self.fs * max(COMBINED_MIN_SECONDS,
-                                                                         resolving):
-            self.identification_seconds = max(IDENTIFICATION_SECONDS, resolving)
+        # The identification record resolves the band's low edge with the fit's window of
+        # LOCAL_HALF_WIDTH bins when it lasts 1.5 LOCAL_HALF_WIDTH / low_edge seconds.
+        self.identification_seconds = max(IDENTIFICATION_SECONDS,
+                                          1.5 * LOCAL_HALF_WIDTH / self.estimate_band[0])
         self._frf: LocalFrf | None = None
         self._identified = False
         self._skipped = 0
@@ -237,8 +293,6 @@ class AdaptiveInverse(LearningOperator):
         self._band_gain = np.ones((4, count))
 
     def identification_drive(self) -> FloatArray:
-        if not self.identification_seconds:
-            return super().identification_drive()
         return identification_noise(round(self.identification_seconds * self.fs), self.model,
                                     self.settings.band)
 
@@ -248,14 +302,9 @@ class AdaptiveInverse(LearningOperator):
         self._filter = None
 
     def first_drive(self, target: FloatArray) -> FloatArray:
-        if self._identified:
-            first: FloatArray = self._faded(
-                self.correction_filter().apply(self._faded(target), self.fs))
-            return first
-        model_part = self.first_drive_scale * Inverter(self.model, self.settings).inverse(target)
-        noise = identification_noise(target.shape[1], self.model, self.settings.band)
-        combined: FloatArray = model_part + noise
-        return combined
+        first: FloatArray = self._faded(
+            self.correction_filter().apply(self._faded(target), self.fs))
+        return first
 
     def _local_frf(self, n_samples: int) -> LocalFrf:
         if self._frf is None:
@@ -264,7 +313,15 @@ class AdaptiveInverse(LearningOperator):
 
     def learn(self, drive: FloatArray, response: FloatArray) -> None:
         """Add the pair to the fit (a record shorter than the fit's window, after a longer
-        identification run, adds nothing and is only counted)."""
+        identification run, adds nothing and is only counted).
+
+        Parameters
+        ----------
+        drive
+            The drive played (4, n).
+        response
+            Its control-channel response (4, n).
+        """
         frf = self._local_frf(drive.shape[1])
         if drive.shape[1] * frf.half_width >= self.fs:
             frf.add(drive, response)
@@ -299,14 +356,15 @@ class AdaptiveInverse(LearningOperator):
         step = self.correction_filter().apply(faded, self.fs)
         return gain * self._faded(step)
 
-    def _band_powers(self, values: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    def _band_powers(self, values: FloatArray
+                     ) -> tuple[npt.NDArray[np.complex128], FloatArray, FloatArray]:
         """``(spectrum, frequencies, power per output and third-octave band)``."""
         spectrum = np.fft.rfft(values, axis=-1)
-        f = np.fft.rfftfreq(values.shape[-1], 1.0 / self.fs)
+        f = np.asarray(np.fft.rfftfreq(values.shape[-1], 1.0 / self.fs), dtype=np.float64)
         edges = self._band_edges
         index = np.clip(np.searchsorted(edges, f) - 1, 0, edges.size - 2)
         power = np.stack([np.bincount(index, np.abs(row) ** 2, minlength=edges.size - 1)
-                          for row in spectrum])
+                          for row in spectrum]).astype(np.float64)
         return spectrum, f, power
 
     def _band_scheduled(self, error: FloatArray, previous: FloatArray) -> FloatArray:
@@ -377,8 +435,7 @@ METHODS: tuple[str, ...] = ("adaptive", "frf", "model")
 DEFAULT_GAIN: dict[str, float] = {"adaptive": 1.0, "frf": 0.7, "model": 0.7}
 
 
-def make_operator(method: str, model: RigModel, settings: InversionSettings,
-                  first_drive_scale: float, target_samples: int | None = None
+def make_operator(method: str, model: RigModel, settings: InversionSettings
                   ) -> LearningOperator:
     """The operator of ``method`` (one of :data:`METHODS`).
 
@@ -388,11 +445,6 @@ def make_operator(method: str, model: RigModel, settings: InversionSettings,
         ``"adaptive"``, ``"frf"`` or ``"model"``.
     model, settings
         The model file's rig; band and fades.
-    first_drive_scale
-        Share of the model's inverse in the adaptive method's first run.
-    target_samples
-        Length of the target (the adaptive method measures the rig in an identification run
-        first when it is short).
 
     Raises
     ------
@@ -400,7 +452,7 @@ def make_operator(method: str, model: RigModel, settings: InversionSettings,
         If ``method`` is unknown.
     """
     if method == "adaptive":
-        return AdaptiveInverse(model, settings, first_drive_scale, target_samples)
+        return AdaptiveInverse(model, settings)
     if method == "frf":
         return FrfInverse(model, settings)
     if method == "model":

@@ -22,14 +22,19 @@ import numpy as np
 import numpy.typing as npt
 
 from drivefiles import TimeHistory, atomic_path
+from rig_models import CONTROL_CHANNELS, DRIVE_CHANNELS, WHEELS
 from rigdrive.errors import InputError
-from rigdrive.inverse import CONTROL_CHANNELS
 from rigdrive.metrics import psd
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
     from rigdrive.session import IterationEntry, Session
+
+__all__ = [
+    "Convergence", "convergence", "drive_channel", "editing_figure", "peak_decimate",
+    "render_report", "write_report",
+]
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -85,15 +90,21 @@ def convergence(entries: Sequence[IterationEntry]) -> Convergence:
 def drive_channel(channel: str) -> str:
     """The drive channel of the wheel a response channel belongs to (``acc_z_FL`` → ``drive_FL``).
 
+    Parameters
+    ----------
+    channel
+        A response channel (``acc_z_FL``, ``pan_RR``).
+
     Raises
     ------
     InputError
         If the channel's name does not end in a wheel (``_FL``, ``_FR``, ``_RL``, ``_RR``).
     """
     wheel = channel.rsplit("_", 1)[-1]
-    if wheel not in ("FL", "FR", "RL", "RR"):
-        raise InputError(f"channel {channel!r} names no wheel (expected a _FL/_FR/_RL/_RR suffix)")
-    return f"drive_{wheel}"
+    if wheel not in WHEELS:
+        raise InputError(f"channel {channel!r} names no wheel (expected a suffix "
+                         f"{'/'.join('_' + w for w in WHEELS)})")
+    return DRIVE_CHANNELS[WHEELS.index(wheel)]
 
 
 # -- the HTML report ---------------------------------------------------------------------------
@@ -116,11 +127,17 @@ def render_report(session: Session) -> str:
     series = convergence(entries)
     settings = session.settings
     best = session.best_iteration
-    shown = best if best is not None else entries[-1].iteration
     target = session.target()
-    response = session.response(shown)
-    drive = session.drive(shown)
     rig = session.model.rig
+    if entries:
+        shown = best if best is not None else entries[-1].iteration
+        response = session.response(shown)
+        drive = session.drive(shown)
+        drive_caption = f"iteration {shown}"
+    else:  # only the identification run's drive so far
+        shown, response = -1, None
+        drive = session.identification_drive()
+        drive_caption = "the identification run"
 
     editing = manifest["target"].get("editing")
     sections = [
@@ -146,8 +163,8 @@ def render_report(session: Session) -> str:
                    f"power spectral densities, {caption}"),
         ]
     sections += [
-        f"<h2>Drive, iteration {shown}, and the rig's stroke</h2>",
-        _image(_drive_figure(drive, rig.stroke), f"drive of iteration {shown}"),
+        f"<h2>Drive, {drive_caption}, and the rig's stroke</h2>",
+        _image(_drive_figure(drive, rig.stroke), f"drive of {drive_caption}"),
         "<h2>Model</h2>", _model_table(session),
         "<h2>Settings</h2>", _key_value_table(settings.as_dict()),
     ]

@@ -29,9 +29,8 @@ import numpy.typing as npt
 from scipy import signal
 
 from drivefiles import TimeHistory
-from rig_models import RigModel
+from rig_models import ACCELERATION_CHANNELS, DRIVE_CHANNELS, LENGTH_UNIT, RigModel
 from rigdrive.inverse import (
-    DRIVE_CHANNELS,
     InversionResult,
     InversionSettings,
     check_limits,
@@ -41,6 +40,10 @@ from rigdrive.iteration import IterationRecord, StepResult
 from rigdrive.metrics import remove_linear_trend
 from rigdrive.rigs import FieldSimulator, WheelPaths, check_speed, wheel_radii
 from rigdrive.tracks import Road
+
+__all__ = [
+    "VIRTUAL_RIG_TOLERANCE", "RetargetResult", "pan_command", "retarget",
+]
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -165,11 +168,11 @@ def retarget(road: Road, model: RigModel, speed: float,
     n = simulator.samples_on(road, speed) if n_samples is None else int(n_samples)
     fs = model.rig.sample_rate
     values = pan_command(paths, model, speed, n, settings)
-    drive = TimeHistory(values, fs, DRIVE_CHANNELS, ("m",) * len(DRIVE_CHANNELS),
+    drive = TimeHistory(values, fs, DRIVE_CHANNELS, (LENGTH_UNIT,) * len(DRIVE_CHANNELS),
                         {"model": model.name, "kind": "drive", "road": road.meta.get("file", ""),
                          "speed": speed})
     field_run = simulator.run(road, speed, n)
-    predicted = field_run.select([c for c in field_run.names if c.startswith("acc_")])
+    predicted = field_run.select(ACCELERATION_CHANNELS)
     notes = [f"{wheel} rolls on track {road.tracks[track]!r} "
              f"(y = {road.track_y[track]:+.3f} m), radius {radius:.3f} m"
              for (wheel, track), radius in zip(paths.tracks.items(),
@@ -199,7 +202,7 @@ def _towards_field(drive: TimeHistory, predicted: TimeHistory, model: RigModel,
                                                                       sensor_noise=0.0))
     iteration = IterationSettings(method="model", max_iterations=runs + 1,
                                   rms_tolerance=VIRTUAL_RIG_TOLERANCE, band=settings.band,
-                                  taper=settings.taper, first_drive_scale=1.0)
+                                  taper=settings.taper)
     loop, result = run_iteration(model, predicted, SimulatedRig(quiet), iteration, on_step,
                                  first_drive=drive)
     errors = [r.max_rms_error for r in loop.records if r.response is not None]

@@ -54,7 +54,14 @@ import numpy as np
 
 import drivefiles
 from drivefiles import DriveFileError, TimeHistory, atomic_path
-from rig_models import RigModel, model_from_dict, model_to_dict
+from rig_models import (
+    CONTROL_CHANNELS,
+    DRIVE_CHANNELS,
+    PAN_CHANNELS,
+    RigModel,
+    model_from_dict,
+    model_to_dict,
+)
 from rigdrive.errors import (
     DriveLimitError,
     InputError,
@@ -63,7 +70,7 @@ from rigdrive.errors import (
     SessionLockedError,
 )
 from rigdrive.guards import check_target_span, refuse_session_output
-from rigdrive.inverse import CONTROL_CHANNELS, DRIVE_CHANNELS, check_limits, predicted_pan
+from rigdrive.inverse import check_limits, predicted_pan
 from rigdrive.iteration import (
     DriveIteration,
     IdentificationRun,
@@ -74,6 +81,12 @@ from rigdrive.iteration import (
 from rigdrive.metrics import ChannelMetrics
 from rigdrive.preprocess import load_drive, write_drive
 from rigdrive.rigs import RigBackend
+
+__all__ = [
+    "IDENTIFY_FOLDER", "LEARNED_FILE", "MANIFEST", "IterationEntry", "Session", "SessionLock",
+    "control_checksum", "is_session_file", "iteration_folder", "model_digest", "sha256",
+    "stored_values",
+]
 
 logger = logging.getLogger(__name__)
 
@@ -97,7 +110,13 @@ _SHA256 = re.compile(r"[0-9a-f]{64}")
 
 
 def sha256(path: Path) -> str:
-    """Hex sha256 of a file."""
+    """Hex sha256 of a file.
+
+    Parameters
+    ----------
+    path
+        The file.
+    """
     digest = hashlib.sha256()
     with open(path, "rb") as handle:
         for chunk in iter(lambda: handle.read(1 << 20), b""):
@@ -106,20 +125,38 @@ def sha256(path: Path) -> str:
 
 
 def stored_values(history: TimeHistory) -> TimeHistory:
-    """``history`` as the session stores it: float32 samples, as its RPC III files read back."""
+    """``history`` as the session stores it: float32 samples, as its RPC III files read back.
+
+    Parameters
+    ----------
+    history
+        A target, drive or response.
+    """
     return history.with_values(history.values.astype(np.float32).astype(np.float64))
 
 
 def control_checksum(history: TimeHistory) -> str:
     """sha256 of a target's or response's control channels as stored (float32): two
-    responses with the same checksum are the same measurement, whatever else they hold."""
+    responses with the same checksum are the same measurement, whatever else they hold.
+
+    Parameters
+    ----------
+    history
+        A target or response with the four control channels.
+    """
     values = np.ascontiguousarray(history.select(CONTROL_CHANNELS).values, dtype="<f4")
     return hashlib.sha256(values.tobytes()).hexdigest()
 
 
 def model_digest(data: dict[str, Any]) -> str:
     """sha256 of a model as the manifest holds it (canonical JSON): the session's model is
-    the one it started with as long as this matches."""
+    the one it started with as long as this matches.
+
+    Parameters
+    ----------
+    data
+        The model as a dict (:func:`rig_models.model_to_dict`).
+    """
     text = json.dumps(data, sort_keys=True, allow_nan=False, separators=(",", ":"))
     return hashlib.sha256(text.encode()).hexdigest()
 
@@ -129,13 +166,27 @@ def _now() -> str:
 
 
 def iteration_folder(iteration: int) -> str:
-    """``iter_NNN`` for an iteration number."""
+    """``iter_NNN`` for an iteration number.
+
+    Parameters
+    ----------
+    iteration
+        Number of the iteration.
+    """
     return f"iter_{iteration:03d}"
 
 
 def is_session_file(folder: str | os.PathLike[str], path: str | os.PathLike[str]) -> bool:
     """Whether ``path`` is (or would be) one of the files a session in ``folder`` writes:
-    its manifest, lock, target, or anything in an ``iter_NNN`` or ``identify`` folder."""
+    its manifest, lock, target, or anything in an ``iter_NNN`` or ``identify`` folder.
+
+    Parameters
+    ----------
+    folder
+        The session folder.
+    path
+        The file in question.
+    """
     root = Path(folder).resolve()
     candidate = Path(path).resolve()
     if not candidate.is_relative_to(root) or candidate == root:
@@ -250,7 +301,15 @@ class IterationEntry:
         return dict(self.__dict__)
 
     def step_json(self, session: Path, next_drive: str | None) -> dict[str, Any]:
-        """The object ``session step --json`` prints for this iteration."""
+        """The object ``session step --json`` prints for this iteration.
+
+        Parameters
+        ----------
+        session
+            The session folder (paths in the object are given in it).
+        next_drive
+            The next drive's path inside the folder; None when the session stopped.
+        """
         return {
             "iteration": self.iteration, "identification": False, "converged": self.converged,
             "verdict": self.verdict or "", "channels": self.metrics or {},
@@ -268,6 +327,15 @@ class Session:
     Use :meth:`create` for a new session, :meth:`open` for an existing one, and
     :meth:`open_for_writing` to hold the session's lock over several operations (every
     writing method takes the lock itself otherwise).
+
+    Parameters
+    ----------
+    path
+        The session folder.
+    manifest
+        The manifest as read (validated) or about to be written.
+    manifest_bytes
+        The manifest as last read or written, to tell whether another writer changed it.
     """
 
     def __init__(self, path: Path, manifest: dict[str, Any],
@@ -283,6 +351,11 @@ class Session:
     @classmethod
     def open(cls, path: str | os.PathLike[str]) -> Session:
         """Open a session folder and verify its manifest and every file against its checksum.
+
+        Parameters
+        ----------
+        path
+            The session folder.
 
         Raises
         ------
@@ -305,6 +378,11 @@ class Session:
     @contextlib.contextmanager
     def open_for_writing(cls, path: str | os.PathLike[str]) -> Iterator[Session]:
         """Lock the session folder, then open it: ``with Session.open_for_writing(d) as s``.
+
+        Parameters
+        ----------
+        path
+            The session folder.
 
         Raises
         ------
@@ -560,12 +638,24 @@ class Session:
         return self._read(self._manifest["target"]["file"])
 
     def drive(self, iteration: int) -> TimeHistory:
-        """The drive of one iteration, read as every drive is (:func:`load_drive`)."""
+        """The drive of one iteration, read as every drive is (:func:`load_drive`).
+
+        Parameters
+        ----------
+        iteration
+            Number of the iteration.
+        """
         drive, _ = load_drive(self._file(self.entries[iteration].drive))
         return self._on_time_base(drive)
 
     def response(self, iteration: int) -> TimeHistory | None:
-        """The response of one iteration, if recorded."""
+        """The response of one iteration, if recorded.
+
+        Parameters
+        ----------
+        iteration
+            Number of the iteration.
+        """
         entry = self.entries[iteration]
         return self._read(entry.response) if entry.response else None
 
@@ -613,6 +703,11 @@ class Session:
 
     def set_max_iterations(self, limit: int) -> None:
         """Change the iteration limit of a session still awaiting a response.
+
+        Parameters
+        ----------
+        limit
+            The new limit of rig runs.
 
         Raises
         ------
@@ -780,7 +875,7 @@ class Session:
             return
         with atomic_path(self.path / LEARNED_FILE) as temporary:
             with open(temporary, "wb") as handle:
-                np.savez(handle, **state)
+                np.savez(handle, **state)  # type: ignore[arg-type]  # numpy's stub: kwds
         self._register(LEARNED_FILE)
 
     def _check_echo(self, response: TimeHistory, loop: DriveIteration) -> None:
@@ -823,6 +918,13 @@ class Session:
         response that the rig measured is never thrown away: if the step fails, it is kept
         at ``iter_NNN/response.rsp`` (the message says so), and the next run steps it
         instead of playing the drive again (:attr:`kept_response`).
+
+        Parameters
+        ----------
+        rig
+            The rig backend that plays the drives (the caller closes it).
+        on_step
+            Called after each step with the new entry and the step's result.
         """
         with self._writing():
             if self.state not in ("awaiting_response", "awaiting_identification"):
@@ -838,7 +940,7 @@ class Session:
                                    "interruption: %s", _run_name(k), kept)
                     result = self._step_kept(kept, k, loop)
                 else:
-                    drive = self.identification_drive() if identifying else self.drive(k)
+                    drive = self.identification_drive() if k is None else self.drive(k)
                     response = rig.play(drive)
                     try:
                         result, _ = self._step(response, None, f"rig {rig.name}", loop)
@@ -859,7 +961,7 @@ class Session:
             response = drivefiles.read(kept)
             result, _ = self._step(response, iteration, f"{kept.name} kept from an "
                                                         "interrupted run", loop)
-        except (RigdriveError, DriveFileError) as error:
+        except RigdriveError as error:
             raise SessionError(
                 f"{kept}: the response kept from an interrupted run cannot be stepped "
                 f"({error}); delete it to play the drive of {_run_name(iteration)} again"
@@ -883,7 +985,7 @@ class Session:
                 return
         message = (f"the rig's response to {_run_name(iteration)} is kept in {kept}; the "
                    "next `session run` steps it first")
-        if isinstance(error, RigdriveError | DriveFileError):
+        if isinstance(error, RigdriveError):
             error.args = (f"{error}; {message}",)
         else:
             logger.warning(message)
@@ -1055,8 +1157,8 @@ def _check_follows(response: TimeHistory, drives: list[TimeHistory], model: RigM
     SessionError
         Naming the drive that fits best.
     """
-    if all(f"pan_{w[-2:]}" in response.names for w in DRIVE_CHANNELS):
-        measured = response.select([f"pan_{w[-2:]}" for w in DRIVE_CHANNELS]).values
+    if all(n in response.names for n in PAN_CHANNELS):
+        measured = response.select(PAN_CHANNELS).values
         expected = [predicted_pan(d, model) for d in drives]
     elif all(n in response.names for n in DRIVE_CHANNELS):
         measured = response.select(DRIVE_CHANNELS).values
@@ -1070,8 +1172,8 @@ def _check_follows(response: TimeHistory, drives: list[TimeHistory], model: RigM
     if mismatch[current] > 0.5 or closest != current:
         raise SessionError(
             f"{where}: the response's pan positions do not follow the drive of {what} "
-            f"(mismatch {mismatch[current]:.0%} of its rms; drive {closest} of the session "
-            "fits best): it is the response to another drive"
+            f"(mismatch {mismatch[current]:.0%} of its rms; iteration {closest}'s drive fits "
+            "best): it is the response to another drive"
         )
 
 
@@ -1096,7 +1198,7 @@ def _check_json(value: Any, where: Path, key: str = "") -> None:
 
 
 def _refuse_constant(name: str) -> Any:
-    raise ValueError(f"{name} is not a JSON number")
+    raise SessionError(f"{name} is not a JSON number")
 
 
 def _parse_manifest(raw: bytes, where: Path) -> dict[str, Any]:

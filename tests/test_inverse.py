@@ -11,11 +11,9 @@ import numpy as np
 import pytest
 
 from drivefiles import TimeHistory
-from rig_models import RigModel, actuator_response, load_model
+from rig_models import CONTROL_CHANNELS, DRIVE_CHANNELS, RigModel, actuator_response, load_model
 from rigdrive.errors import DriveLimitError, InputError
 from rigdrive.inverse import (
-    CONTROL_CHANNELS,
-    DRIVE_CHANNELS,
     InversionSettings,
     Inverter,
     check_limits,
@@ -138,7 +136,8 @@ def test_blocks_and_workers_do_not_show_in_the_drive(random_drive: Drive,
     whole = Inverter(model)
     cut = Inverter(model)
     cut.block_seconds = 35.0
-    assert len(cut._blocks(target.shape[1])[1]) >= 5 and len(whole._blocks(target.shape[1])[1]) == 1
+    seconds = target.shape[1] / fs
+    assert seconds >= 5 * cut.block_seconds and seconds < whole.block_seconds
     for unilateral in (False, True):
         one, many = whole.inverse(target, unilateral), cut.inverse(target, unilateral)
         np.testing.assert_allclose(many, one, rtol=0, atol=1e-6 * np.abs(one).max())
@@ -415,6 +414,15 @@ def test_a_unit_that_is_not_an_acceleration_is_refused() -> None:
         invert(accelerations(_small_target(), 1024.0, unit="g"), MODELS["mid_size_tractor"])
     with pytest.raises(InputError, match="'m'"):
         invert(accelerations(_small_target(), 1024.0, unit="m"), MODELS["mid_size_tractor"])
+
+
+@pytest.mark.parametrize("unit", ["m/s²", "m/s2", "[m/s^2]", "m s^-2", "meterspersecondsquared"])
+def test_every_spelling_of_m_per_s2_the_readers_know_is_taken(unit: str) -> None:
+    model = MODELS["mid_size_tractor"]
+    values = _small_target()
+    expected = invert(accelerations(values, 1024.0), model).drive.values
+    np.testing.assert_array_equal(invert(accelerations(values, 1024.0, unit=unit), model)
+                                  .drive.values, expected)
 
 
 @pytest.mark.parametrize("shape", [(3, 4096), (4096,), (5, 4096), (4, 4096, 1), (4, 1), (4, 0)])

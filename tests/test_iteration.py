@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 
 from drivefiles import TimeHistory
-from rig_models import RigModel, scale_parameters
+from rig_models import CONTROL_CHANNELS, DRIVE_CHANNELS, RigModel, scale_parameters
 from rigdrive import learning
 from rigdrive.errors import InputError
-from rigdrive.inverse import CONTROL_CHANNELS, DRIVE_CHANNELS, check_limits
+from rigdrive.inverse import check_limits
 from rigdrive.iteration import (
     DriveIteration,
     IterationPolicy,
@@ -26,8 +26,8 @@ from rigdrive.iteration import (
 from rigdrive.metrics import ChannelMetrics
 from rigdrive.rigs import ReferenceRig, RigDraw, SimulatedRig, draw_reference_rig, reference_target
 
-RIG_SEED = 3
 MakeTarget = Callable[..., tuple[TimeHistory, TimeHistory]]
+MakeRig = Callable[[RigModel], SimulatedRig]
 #: A drawn reference rig kept out of the method's development (draws 0-3 were used).
 HELD_OUT_DRAW = 5
 
@@ -123,11 +123,11 @@ def test_lift_off_happens_in_the_target(target: TimeHistory) -> None:
 
 
 def test_the_default_converges_on_a_rig_the_model_gets_wrong_in_three_rig_runs(
-        nominal: RigModel, truth: RigModel, target: TimeHistory) -> None:
+        nominal: RigModel, truth: RigModel, target: TimeHistory, make_rig: MakeRig) -> None:
     """A 20 s target is too short to measure the rig in its own run: an identification run
     first, then the measured inverse; 5 % at the third rig run."""
     seen: list[tuple[int, StepResult]] = []
-    loop, result = run_iteration(nominal, target, SimulatedRig(truth, seed=RIG_SEED),
+    loop, result = run_iteration(nominal, target, make_rig(truth),
                                  IterationSettings(max_iterations=6),
                                  on_step=lambda record, step: seen.append((record.iteration,
                                                                           step)))
@@ -190,12 +190,12 @@ def test_the_coherence_weighted_gain_matters(held_out: RigDraw,
 
 
 def test_the_papers_loop_at_full_gain_steps_back_instead_of_diverging(
-        nominal: RigModel, make_target: MakeTarget) -> None:
+        nominal: RigModel, make_target: MakeTarget, make_rig: MakeRig) -> None:
     far_off = scale_parameters(nominal, mass=1.3, inertia=1.3, tyre_stiffness=0.7,
                                tyre_damping=1.4, actuator_frequency=0.7, name="far-off rig")
     target, _ = make_target(far_off)
     settings = IterationSettings(method="model", gain=1.0, max_iterations=8)
-    iteration, result = run_iteration(nominal, target, SimulatedRig(far_off, seed=RIG_SEED),
+    iteration, result = run_iteration(nominal, target, make_rig(far_off),
                                       settings)
     history_ = errors(iteration)
     assert not result.converged and result.stopped
@@ -209,9 +209,9 @@ def test_the_papers_loop_at_full_gain_steps_back_instead_of_diverging(
 
 
 def test_every_drive_of_every_method_stays_inside_the_rig_limits(
-        nominal: RigModel, truth: RigModel, target: TimeHistory) -> None:
+        nominal: RigModel, truth: RigModel, target: TimeHistory, make_rig: MakeRig) -> None:
     for method in ("adaptive", "frf", "model"):
-        loop, _ = run_iteration(nominal, target, SimulatedRig(truth, seed=RIG_SEED),
+        loop, _ = run_iteration(nominal, target, make_rig(truth),
                                 IterationSettings(method=method, max_iterations=3))
         drives = [r.drive for r in loop.records]
         if loop.identification is not None:
@@ -223,7 +223,7 @@ def test_every_drive_of_every_method_stays_inside_the_rig_limits(
 # -- identification -------------------------------------------------------------------------
 
 def test_the_textbook_method_identifies_first(nominal: RigModel, truth: RigModel,
-                                              target: TimeHistory) -> None:
+                                              target: TimeHistory, make_rig: MakeRig) -> None:
     loop = DriveIteration(nominal, target, IterationSettings(method="frf"))
     assert loop.needs_identification and loop.rig_runs == 0
     with pytest.raises(InputError, match="identification run comes first"):
@@ -235,26 +235,28 @@ def test_the_textbook_method_identifies_first(nominal: RigModel, truth: RigModel
     assert np.max(np.abs(correlation - np.eye(4))) < 0.1  # uncorrelated actuators
     with pytest.raises(InputError, match="samples"):
         loop.record_identification(target)  # 20 s, not the identification's 120 s
-    loop.record_identification(SimulatedRig(truth, seed=RIG_SEED).play(drive))
+    loop.record_identification(make_rig(truth).play(drive))
     assert not loop.needs_identification and loop.rig_runs == 1
     with pytest.raises(InputError, match="no identification run is awaiting"):
-        loop.record_identification(SimulatedRig(truth, seed=RIG_SEED).play(drive))
+        loop.record_identification(make_rig(truth).play(drive))
     first, _ = loop.first_drive()
     assert check_limits(first, nominal) == ()
 
 
-def test_a_long_target_measures_the_rig_in_its_first_run(nominal: RigModel,
-                                                        target: TimeHistory) -> None:
-    """A target of a minute or more needs no identification run: its first drive carries
-    the identification noise (uncorrelated across the actuators, unlike the model's inverse)."""
-    repeats = int(np.ceil(learning.COMBINED_MIN_SECONDS / target.duration))
-    long = target.with_values(np.tile(target.values, repeats))
-    loop = DriveIteration(nominal, long, IterationSettings(first_drive_scale=0.0))
-    assert not loop.needs_identification
+def test_the_default_identifies_first_inside_the_limits(nominal: RigModel, truth: RigModel,
+                                                      target: TimeHistory,
+                                                      make_rig: MakeRig) -> None:
+    """Two minutes of noise, uncorrelated across the actuators, inside half the pans' velocity
+    and acceleration limits; the first drive is the measured inverse of the target."""
+    loop = DriveIteration(nominal, target, IterationSettings())
+    assert loop.needs_identification
+    drive = loop.identification_drive()
+    assert drive.duration == pytest.approx(learning.IDENTIFICATION_SECONDS)
+    assert check_limits(drive, nominal) == ()
+    assert np.max(np.abs(np.corrcoef(drive.values) - np.eye(4))) < 0.1
+    loop.record_identification(make_rig(truth).play(drive))
     first, _ = loop.first_drive()
     assert check_limits(first, nominal) == ()
-    correlation = np.corrcoef(first.values)
-    assert np.max(np.abs(correlation - np.eye(4))) < 0.1
 
 
 # -- settings and responses that do not fit -------------------------------------------------
@@ -271,8 +273,6 @@ def test_a_long_target_measures_the_rig_in_its_first_run(nominal: RigModel,
     ({"damage_band": (0.0, 1.25)}, "damage_band"),
     ({"band": (50.0, 0.5)}, "band"),
     ({"taper": -1.0}, "taper"),
-    ({"first_drive_scale": -0.1}, "first_drive_scale"),
-    ({"first_drive_scale": 1.5}, "first_drive_scale"),
 ])
 def test_iteration_settings_refuse_what_cannot_work(changes: dict[str, object],
                                                     match: str) -> None:
@@ -291,8 +291,8 @@ def test_settings_survive_their_json_form() -> None:
 
 
 def test_a_retired_method_continues_as_its_successor() -> None:
-    stored = dict(IterationSettings().as_dict(), method="calibrated")
-    assert IterationSettings.from_dict(stored).method == "adaptive"
+    stored = dict(IterationSettings().as_dict(), method="calibrated", first_drive_scale=0.5)
+    assert IterationSettings.from_dict(stored) == IterationSettings(method="adaptive")
 
 
 @pytest.fixture
@@ -355,14 +355,15 @@ def test_a_second_response_to_the_same_drive_is_refused(
 
 @pytest.mark.parametrize("with_state", [True, False])
 def test_a_loop_restored_from_its_runs_decides_the_same_next_drive(
-        nominal: RigModel, truth: RigModel, target: TimeHistory, with_state: bool) -> None:
+        nominal: RigModel, truth: RigModel, target: TimeHistory, with_state: bool,
+        make_rig: MakeRig) -> None:
     """What a resumed session does: rebuild the loop from the stored runs (and what the
     operator learnt, or learning it again) and hand in the last response: the next drive is
     the one the uninterrupted loop made, bit for bit."""
     settings = IterationSettings(max_iterations=3, rms_tolerance=0.001)
     states = []
     uninterrupted = DriveIteration(nominal, target, settings)
-    rig = SimulatedRig(truth, seed=RIG_SEED)
+    rig = make_rig(truth)
     uninterrupted.record_identification(rig.play(uninterrupted.identification_drive()))
     drive, _ = uninterrupted.first_drive()
     result = uninterrupted.record_response(rig.play(drive))

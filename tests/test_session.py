@@ -7,9 +7,11 @@ import dataclasses
 import hashlib
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -17,14 +19,21 @@ import pytest
 
 import drivefiles
 from drivefiles import TimeHistory
-from rig_models import ModelFileError, RigModel
+from rig_models import (
+    ACCELERATION_CHANNELS,
+    CONTROL_CHANNELS,
+    DRIVE_CHANNELS,
+    PAN_CHANNELS,
+    ModelFileError,
+    RigModel,
+)
 from rigdrive.errors import DriveLimitError, InputError, SessionError, SessionLockedError
 from rigdrive.inverse import check_limits
 from rigdrive.iteration import DriveIteration, IterationSettings
-from rigdrive.rigs import SimulatedRig
-from rigdrive.session import MANIFEST, Session, model_digest, stored_values
+from rigdrive.rigs import RigBackend, SimulatedRig
+from rigdrive.session import MANIFEST, Session, control_checksum, model_digest, stored_values
 
-RIG_SEED = 3
+MakeRig = Callable[[RigModel], SimulatedRig]
 # Session mechanics with the paper's operator: no identification run (tests of it are below).
 SETTINGS = IterationSettings(method="model", max_iterations=2)  # two runs: enough to resume
 
@@ -43,13 +52,13 @@ def snapshot(folder: Path) -> dict[str, str]:
             for p in sorted(folder.rglob("*"))}
 
 
-def hand_response(session: Session, truth: RigModel, folder: Path) -> TimeHistory:
-    """Play the drive the session awaits (an identification run's too) on the truth rig the
-    way a rig operator would: the drive file in, a response file out, read back."""
+def hand_response(session: Session, rig: RigBackend, folder: Path) -> TimeHistory:
+    """Play the drive the session awaits (an identification run's too) on a rig the way a rig
+    operator would: the drive file in, a response file out, read back."""
     name = session.next_drive_name
     assert name is not None
     drive = drivefiles.read(session.path / name)
-    response = SimulatedRig(truth, seed=RIG_SEED).play(drive)
+    response = rig.play(drive)
     path = folder / f"response_{name.replace('/', '_')}.csv"
     drivefiles.write_csv(response, path)
     return drivefiles.read_csv(path)
@@ -79,22 +88,22 @@ def fresh(fresh_folder: Path, tmp_path: Path) -> Path:
 
 @pytest.fixture(scope="module")
 def uninterrupted(tmp_path_factory: pytest.TempPathFactory, fresh_folder: Path,
-                  truth: RigModel) -> Session:
+                  truth: RigModel, make_rig: MakeRig) -> Session:
     """The reference: the fresh session run on the truth rig without interruption."""
     folder = tmp_path_factory.mktemp("uninterrupted") / "session"
     shutil.copytree(fresh_folder, folder)
     session = Session.open(folder)
-    session.run(SimulatedRig(truth, seed=RIG_SEED))
+    session.run(make_rig(truth))
     return session
 
 
 @pytest.fixture(scope="module")
 def stepped_once_folder(tmp_path_factory: pytest.TempPathFactory, fresh_folder: Path,
-                        truth: RigModel) -> Path:
+                        truth: RigModel, make_rig: MakeRig) -> Path:
     folder = tmp_path_factory.mktemp("stepped") / "session"
     shutil.copytree(fresh_folder, folder)
     session = Session.open(folder)
-    session.step(hand_response(session, truth, folder.parent), iteration=0)
+    session.step(hand_response(session, make_rig(truth), folder.parent), iteration=0)
     return folder
 
 
@@ -158,11 +167,13 @@ def test_create_refuses_an_existing_session(fresh: Path, nominal: RigModel,
 # -- run = hand-stepped = resumed -----------------------------------------------------------
 
 def test_run_and_hand_stepping_give_identical_drives_and_metrics(
-        fresh: Path, truth: RigModel, uninterrupted: Session, tmp_path: Path) -> None:
+        fresh: Path, truth: RigModel, make_rig: MakeRig,
+        uninterrupted: Session, tmp_path: Path) -> None:
     session = Session.open(fresh)
     while session.state == "awaiting_response":
         k = session.current.iteration
-        result, next_drive = session.step(hand_response(session, truth, tmp_path), iteration=k)
+        result, next_drive = session.step(hand_response(session, make_rig(truth), tmp_path),
+                                          iteration=k)
         assert (next_drive is None) == result.stopped
     assert session.state == uninterrupted.state
     assert session.verdict == uninterrupted.verdict
@@ -181,7 +192,7 @@ def test_the_reference_run_records_everything(uninterrupted: Session) -> None:
     assert uninterrupted.verdict is not None
     assert uninterrupted.verdict.startswith("iteration limit (2 runs) reached")
     assert all(e.response is not None and e.metrics for e in entries)
-    errors = [max(m["rms_error"] for c, m in e.metrics.items() if c.startswith("acc_z"))
+    errors = [max(m["rms_error"] for c, m in e.metrics.items() if c in CONTROL_CHANNELS)
               for e in entries]
     assert uninterrupted.best_iteration == int(np.argmin(errors))
     status = uninterrupted.status()
@@ -192,13 +203,14 @@ def test_the_reference_run_records_everything(uninterrupted: Session) -> None:
 
 
 def test_a_session_reopened_between_steps_resumes_where_it_was(
-        fresh: Path, truth: RigModel, uninterrupted: Session, tmp_path: Path) -> None:
+        fresh: Path, truth: RigModel, make_rig: MakeRig,
+        uninterrupted: Session, tmp_path: Path) -> None:
     first = Session.open(fresh)
-    first.step(hand_response(first, truth, tmp_path), iteration=0)
+    first.step(hand_response(first, make_rig(truth), tmp_path), iteration=0)
     del first  # the process ends here
     resumed = Session.open(fresh)
     assert resumed.current.iteration == 1
-    resumed.run(SimulatedRig(truth, seed=RIG_SEED))
+    resumed.run(make_rig(truth))
     drives, metrics = drives_and_metrics(resumed)
     expected_drives, expected_metrics = drives_and_metrics(uninterrupted)
     assert len(drives) == len(expected_drives)
@@ -209,10 +221,10 @@ def test_a_session_reopened_between_steps_resumes_where_it_was(
 
 
 def test_a_step_killed_before_its_commit_leaves_the_manifest_and_can_be_run_again(
-        fresh: Path, truth: RigModel, uninterrupted: Session, tmp_path: Path,
+        fresh: Path, truth: RigModel, make_rig: MakeRig, uninterrupted: Session, tmp_path: Path,
         monkeypatch: pytest.MonkeyPatch) -> None:
     session = Session.open(fresh)
-    response = hand_response(session, truth, tmp_path)
+    response = hand_response(session, make_rig(truth), tmp_path)
     before = manifest_bytes(fresh)
 
     def killed(self: Session) -> None:
@@ -235,9 +247,9 @@ def test_a_step_killed_before_its_commit_leaves_the_manifest_and_can_be_run_agai
 # -- bad input leaves the session as it was -------------------------------------------------
 
 @pytest.fixture
-def response_zero(fresh: Path, truth: RigModel, tmp_path: Path) -> TimeHistory:
+def response_zero(fresh: Path, truth: RigModel, make_rig: MakeRig, tmp_path: Path) -> TimeHistory:
     session = Session.open(fresh)
-    return hand_response(session, truth, tmp_path)
+    return hand_response(session, make_rig(truth), tmp_path)
 
 
 def _refused(folder: Path, response: TimeHistory, error: type[Exception], match: str,
@@ -288,26 +300,74 @@ def test_the_response_to_the_previous_drive_handed_in_again_is_refused(
 
 
 def test_the_response_to_this_drive_passes_the_echo_check(
-        stepped_once_folder: Path, tmp_path: Path, truth: RigModel) -> None:
+        stepped_once_folder: Path, tmp_path: Path, truth: RigModel, make_rig: MakeRig) -> None:
     folder = tmp_path / "session"
     shutil.copytree(stepped_once_folder, folder)
     session = Session.open(folder)
-    result, _ = session.step(hand_response(session, truth, tmp_path), iteration=1)
+    result, _ = session.step(hand_response(session, make_rig(truth), tmp_path), iteration=1)
     assert result.iteration == 1
 
 
+def _replayed(rig: RigBackend, drive: TimeHistory, *, pans: bool = True) -> TimeHistory:
+    """A new measurement (the rig's own noise) of ``drive``: with its pan channels, or with
+    the drive channels in their place as a controller's log would hold them."""
+    response = rig.play(drive)
+    if pans:
+        return response
+    kept = response.select(ACCELERATION_CHANNELS)
+    return TimeHistory(np.vstack([kept.values, drive.values]), kept.fs,
+                       kept.names + drive.names, kept.units + drive.units)
+
+
+def test_a_response_to_the_previous_drive_close_to_this_one_is_refused(
+        nominal: RigModel, truth: RigModel, make_rig: MakeRig, target: TimeHistory,
+        tmp_path: Path) -> None:
+    """Two iterations on, the drives differ by less than the echo check's 50 %: a fresh
+    measurement of the previous drive is caught because it fits that drive best."""
+    session = Session.create(tmp_path / "session", nominal, target,
+                             IterationSettings(method="model", max_iterations=4))
+    for k in (0, 1):
+        session.step(hand_response(session, make_rig(truth), tmp_path), iteration=k)
+    again = _replayed(SimulatedRig(truth, seed=99), session.drive(1))
+    with pytest.raises(SessionError, match="iteration 1's drive fits best") as refused:
+        session.step(again, iteration=2)
+    mismatch = re.search(r"mismatch (\d+)%", str(refused.value))
+    assert mismatch is not None and int(mismatch.group(1)) < 50  # closer than the 50 % rule
+
+
+def test_a_response_whose_pans_follow_no_drive_is_refused(
+        fresh: Path, response_zero: TimeHistory) -> None:
+    """The first iteration has one drive, which fits best whatever the pans: the 50 % rule
+    alone refuses pans that did not move."""
+    still = np.array(response_zero.values)
+    still[[response_zero.index(n) for n in PAN_CHANNELS]] = 0.0
+    _refused(fresh, response_zero.with_values(still), SessionError,
+             r"mismatch 100% .* iteration 0's drive fits best")
+
+
+def test_a_response_carrying_another_drive_in_its_drive_channels_is_refused(
+        stepped_once_folder: Path, tmp_path: Path, truth: RigModel) -> None:
+    folder = tmp_path / "session"
+    shutil.copytree(stepped_once_folder, folder)
+    previous = _replayed(SimulatedRig(truth, seed=99), Session.open(folder).drive(0),
+                         pans=False)
+    assert "pan_FL" not in previous.names and "drive_FL" in previous.names
+    _refused(folder, previous, SessionError, "iteration 0's drive fits best")
+
+
 def test_stepping_a_stopped_session_is_refused(uninterrupted: Session, truth: RigModel,
+                                               make_rig: MakeRig,
                                                tmp_path: Path) -> None:
     folder = tmp_path / "session"
     shutil.copytree(uninterrupted.path, folder)
     session = Session.open(folder)
     assert session.state in ("converged", "stopped")
-    response = SimulatedRig(truth, seed=RIG_SEED).play(session.drive(session.current.iteration))
+    response = make_rig(truth).play(session.drive(session.current.iteration))
     before = manifest_bytes(folder)
     with pytest.raises(SessionError, match=session.state):
         session.step(response)
     with pytest.raises(SessionError, match=session.state):
-        session.run(SimulatedRig(truth, seed=RIG_SEED))
+        session.run(make_rig(truth))
     with pytest.raises(SessionError):
         session.set_max_iterations(20)
     assert manifest_bytes(folder) == before
@@ -427,7 +487,7 @@ def test_write_drive_checks_the_limits_on_the_quantised_file(nominal: RigModel,
     fs = nominal.rig.sample_rate
     t = np.arange(round(20 * fs)) / fs
     drive = TimeHistory(np.tile(0.02 * np.sin(2 * np.pi * 0.7 * t), (4, 1)), fs,
-                        ("drive_FL", "drive_FR", "drive_RL", "drive_RR"), ("m",) * 4)
+                        DRIVE_CHANNELS, ("m",) * 4)
     assert not check_limits(drive, wide)  # as computed it is inside the limits
     with pytest.raises(DriveLimitError, match=r"as written .*\|acceleration\|"):
         write_drive(drive, tmp_path / "drive.drv", model=wide)
@@ -525,14 +585,24 @@ def test_the_same_response_without_its_pan_channels_is_refused(
     shutil.copytree(stepped_once_folder, folder)
     old = Session.open(folder).response(0)
     assert old is not None
-    accelerations_only = old.select([n for n in old.names if n.startswith("acc_")])
+    accelerations_only = old.select(ACCELERATION_CHANNELS)
     _refused(folder, accelerations_only, SessionError, "the one of iteration 0 again")
 
 
 def test_the_target_as_response_is_refused(fresh: Path, target: TimeHistory) -> None:
     _refused(fresh, target, SessionError, "control channels are the target's")
-    _refused(fresh, target.select(["acc_z_FL", "acc_z_FR", "acc_z_RL", "acc_z_RR"]),
+    _refused(fresh, target.select(CONTROL_CHANNELS),
              SessionError, "the target's")
+
+
+def test_the_target_a_little_changed_is_still_the_target(fresh: Path,
+                                                        target: TimeHistory) -> None:
+    """Not the same bytes (another checksum), but no rig comes within a millionth of it."""
+    rng = np.random.default_rng(5)
+    changed = target.values * (1.0 + 3e-7 * rng.standard_normal(target.values.shape))
+    nudged = target.with_values(changed)
+    assert control_checksum(nudged) != control_checksum(target)
+    _refused(fresh, nudged, SessionError, "control channels are the target's")
 
 
 # -- creating: everything checked before anything is written ---------------------------------
@@ -665,25 +735,28 @@ def test_a_file_linked_out_of_the_folder_is_refused(fresh: Path, tmp_path: Path)
 
 # -- a measured response is never thrown away ------------------------------------------------
 
-class CountingRig(SimulatedRig):
-    """The truth rig, counting its runs."""
+class CountingRig(RigBackend):
+    """A rig that counts its runs."""
 
-    plays = 0
+    def __init__(self, rig: RigBackend) -> None:
+        self.rig = rig
+        self.name = rig.name
+        self.plays = 0
 
     def play(self, drive: TimeHistory) -> TimeHistory:
         self.plays += 1
-        return super().play(drive)
+        return self.rig.play(drive)
 
 
 def test_a_response_whose_step_fails_is_kept_and_the_next_run_steps_it(
-        fresh: Path, truth: RigModel, uninterrupted: Session,
+        fresh: Path, truth: RigModel, make_rig: MakeRig, uninterrupted: Session,
         monkeypatch: pytest.MonkeyPatch) -> None:
     def interrupted(self: DriveIteration, response: TimeHistory) -> None:
         raise KeyboardInterrupt("Ctrl-C while the next drive was computed")
 
     before = manifest_bytes(fresh)
     monkeypatch.setattr(DriveIteration, "record_response", interrupted)
-    rig = CountingRig(truth, seed=RIG_SEED)
+    rig = CountingRig(make_rig(truth))
     with pytest.raises(KeyboardInterrupt):
         Session.open(fresh).run(rig)
     monkeypatch.undo()
@@ -691,10 +764,10 @@ def test_a_response_whose_step_fails_is_kept_and_the_next_run_steps_it(
     session = Session.open(fresh)
     kept = session.kept_response
     assert kept == fresh / "iter_000" / "response.rsp"
-    measured = SimulatedRig(truth, seed=RIG_SEED).play(session.drive(0))
+    measured = make_rig(truth).play(session.drive(0))
     np.testing.assert_array_equal(drivefiles.read(kept).values,
                                   measured.values.astype(np.float32))
-    again = CountingRig(truth, seed=RIG_SEED)
+    again = CountingRig(make_rig(truth))
     session.run(again)
     assert again.plays == len(uninterrupted.entries) - 1  # iteration 0 was not played again
     drives, metrics = drives_and_metrics(session)
@@ -705,14 +778,14 @@ def test_a_response_whose_step_fails_is_kept_and_the_next_run_steps_it(
 
 
 def test_an_input_error_after_a_rig_run_says_where_the_response_is(
-        fresh: Path, truth: RigModel, monkeypatch: pytest.MonkeyPatch) -> None:
+        fresh: Path, truth: RigModel, make_rig: MakeRig, monkeypatch: pytest.MonkeyPatch) -> None:
     def refused(self: DriveIteration, response: TimeHistory) -> None:
         raise InputError("something the step could not take")
 
     monkeypatch.setattr(DriveIteration, "record_response", refused)
     with pytest.raises(InputError, match=r"could not take; the rig's response to iteration 0 "
                                          r"is kept in .*iter_000/response\.rsp"):
-        Session.open(fresh).run(SimulatedRig(truth, seed=RIG_SEED))
+        Session.open(fresh).run(make_rig(truth))
     assert (fresh / "iter_000" / "response.rsp").is_file()
 
 
@@ -744,7 +817,7 @@ def as_version_1(folder: Path) -> None:
 
 
 def test_a_csv_session_of_version_1_opens_and_steps_like_a_new_one(
-        stepped_once_folder: Path, tmp_path: Path, truth: RigModel) -> None:
+        stepped_once_folder: Path, tmp_path: Path, truth: RigModel, make_rig: MakeRig) -> None:
     old, new = tmp_path / "old", tmp_path / "new"
     shutil.copytree(stepped_once_folder, old)
     shutil.copytree(stepped_once_folder, new)
@@ -755,7 +828,7 @@ def test_a_csv_session_of_version_1_opens_and_steps_like_a_new_one(
     for folder in (old, new):
         session = Session.open(folder)
         assert session.current.iteration == 1
-        session.step(hand_response(session, truth, folder.parent), iteration=1)
+        session.step(hand_response(session, make_rig(truth), folder.parent), iteration=1)
         results.append(Session.open(folder))
     old_session, new_session = results
     assert old_session.manifest["version"] == 2
@@ -794,13 +867,13 @@ def identifying_folder(tmp_path_factory: pytest.TempPathFactory, nominal: RigMod
 
 
 def test_an_identification_step_writes_the_first_drive_and_what_was_learnt(
-        identifying_folder: Path, truth: RigModel, tmp_path: Path) -> None:
+        identifying_folder: Path, truth: RigModel, make_rig: MakeRig, tmp_path: Path) -> None:
     folder = tmp_path / "session"
     shutil.copytree(identifying_folder, folder)
     session = Session.open(folder)
     with pytest.raises(SessionError, match="awaits its identification run"):
-        session.step(hand_response(session, truth, tmp_path), iteration=0)
-    result, next_drive = session.step(hand_response(session, truth, tmp_path))
+        session.step(hand_response(session, make_rig(truth), tmp_path), iteration=0)
+    result, next_drive = session.step(hand_response(session, make_rig(truth), tmp_path))
     assert result.iteration == -1 and not result.stopped
     assert next_drive == "iter_000/drive.drv"
     reopened = Session.open(folder)
@@ -815,15 +888,15 @@ def test_an_identification_step_writes_the_first_drive_and_what_was_learnt(
 
 
 def test_a_session_stepped_by_hand_and_reopened_makes_the_drives_of_a_run(
-        identifying_folder: Path, truth: RigModel, tmp_path: Path) -> None:
+        identifying_folder: Path, truth: RigModel, make_rig: MakeRig, tmp_path: Path) -> None:
     """One loop alive through `session run` and a loop rebuilt from the folder (and its
     learned.npz) at every hand-made step give the same drives, bit for bit."""
     run, by_hand = tmp_path / "run", tmp_path / "by_hand"
     shutil.copytree(identifying_folder, run)
     shutil.copytree(identifying_folder, by_hand)
-    Session.open(run).run(SimulatedRig(truth, seed=RIG_SEED))
+    Session.open(run).run(make_rig(truth))
     while (session := Session.open(by_hand)).next_drive_name is not None:
-        session.step(hand_response(session, truth, tmp_path))
+        session.step(hand_response(session, make_rig(truth), tmp_path))
     ran, stepped = Session.open(run), Session.open(by_hand)
     assert ran.verdict == stepped.verdict and len(ran.entries) == len(stepped.entries)
     for k in range(len(ran.entries)):

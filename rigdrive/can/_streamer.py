@@ -17,7 +17,7 @@ import can
 import numpy as np
 import numpy.typing as npt
 
-from rig_models import WHEELS
+from rig_models import DRIVE_CHANNELS, WHEELS
 from rigdrive.can._protocol import (
     CLASSIC,
     MAX_POSITION,
@@ -45,11 +45,8 @@ FloatArray = npt.NDArray[np.float64]
 ABORT_FAULTS = Fault.UNDERRUN | Fault.HEARTBEAT_LOST | Fault.EXTERNAL | Fault.SETPOINT_LIMIT
 
 
-DRIVE_NAMES: tuple[str, ...] = tuple(f"drive_{wheel}" for wheel in WHEELS)
-
-
 def check_drive_limits(values: FloatArray, fs: float, model: RigModel,
-                       names: tuple[str, ...] = DRIVE_NAMES) -> None:
+                       names: tuple[str, ...] = DRIVE_CHANNELS) -> None:
     """Refuse a drive outside the rig's limits or the setpoint frames' range.
 
     The limits are those of every drive rigdrive makes (:func:`rigdrive.inverse.check_limits`:
@@ -264,18 +261,25 @@ class Streamer:
         """Whether the stream is over (finished or aborted)."""
         return self._phase == _Phase.DONE
 
-    @property
-    def last_played(self) -> int:
-        """Sequence of the last sample the rig reported as played (-1: none yet)."""
-        return self._last_played
-
     def request_abort(self, reason: str) -> None:
-        """Abort at the next :meth:`step`: the rig is told to ramp to neutral."""
+        """Abort at the next :meth:`step`: the rig is told to ramp to neutral.
+
+        Parameters
+        ----------
+        reason
+            Why, for the result and the log (``"SIGINT"``).
+        """
         if self._abort_requested is None:
             self._abort_requested = reason
 
     def step(self, wait: float = 0.0) -> None:
-        """Receive what arrived (waiting up to ``wait`` s for the first frame), then act."""
+        """Receive what arrived (waiting up to ``wait`` s for the first frame), then act.
+
+        Parameters
+        ----------
+        wait
+            Seconds to wait for the first frame.
+        """
         try:
             self._receive(wait)
             self._act()
@@ -549,7 +553,13 @@ def encode_setpoints(codec: FrameCodec, plan: FloatArray) -> npt.NDArray[np.uint
 
 @contextlib.contextmanager
 def abort_on_signals(streamer: Streamer) -> Iterator[None]:
-    """Turn SIGINT and SIGTERM into an abort of ``streamer`` (main thread only; restored)."""
+    """Turn SIGINT and SIGTERM into an abort of ``streamer`` (main thread only; restored).
+
+    Parameters
+    ----------
+    streamer
+        The stream to abort.
+    """
     if threading.current_thread() is not threading.main_thread():
         yield
         return
@@ -566,7 +576,15 @@ def abort_on_signals(streamer: Streamer) -> Iterator[None]:
 
 
 def run_wall_clock(streamer: Streamer, poll: float = 0.002) -> StreamResult:
-    """Run ``streamer`` against a rig on a real bus until it is done; Ctrl-C aborts safely."""
+    """Run ``streamer`` against a rig on a real bus until it is done; Ctrl-C aborts safely.
+
+    Parameters
+    ----------
+    streamer
+        The stream, on a real bus.
+    poll
+        Seconds to wait for frames between steps.
+    """
     with abort_on_signals(streamer):
         while not streamer.done:
             streamer.step(wait=poll)

@@ -8,7 +8,16 @@ from typing import Any, TypeVar
 
 import click
 
+from drivefiles import RPC3_EXTENSIONS
+
 F = TypeVar("F", bound=Callable[..., Any])
+
+#: RPC III suffixes as the reader and writer know them, for help texts and messages.
+RPC3_SUFFIXES = " ".join(RPC3_EXTENSIONS)
+drive_output_option = click.option(
+    "-o", "--output", type=click.Path(path_type=Path), required=True,
+    help=f"Drive file to write: RPC III ({RPC3_SUFFIXES}, full scale = stroke), .csv, or DAC, "
+         "one file per channel (DIR/ or drive_{channel}.dac).")
 
 band_option = click.option(
     "--band", nargs=2, type=float, default=(0.5, 50.0), show_default=True,
@@ -64,7 +73,7 @@ def echo_report(report: Any) -> None:
 def load_target(path: Path, model: Any, channel_map: str | None, units: str | None = None,
                 **read_options: str | None) -> Any:
     """Read a TARGET or RESPONSE file for ``model``'s rig, printing what was done to it."""
-    from rigdrive.inverse import CONTROL_CHANNELS
+    from rig_models import CONTROL_CHANNELS
     from rigdrive.preprocess import load_field_data
 
     history, report = load_field_data(path, fs=model.rig.sample_rate, channel_map=channel_map,

@@ -8,7 +8,14 @@ from typing import Any
 
 import click
 
-from rigdrive.cli._common import band_option, map_option, rate_options, with_options
+from rigdrive.cli._common import (
+    RPC3_SUFFIXES,
+    band_option,
+    drive_output_option,
+    map_option,
+    rate_options,
+    with_options,
+)
 
 #: Virtual iterations when ``--max-iter`` is not given: a target's open-loop road is iterated
 #: (Fuchs et al. 2025, Fig. 8); a session's pans are measured, and only evaluated.
@@ -26,7 +33,7 @@ taper_option = click.option("--taper", type=float, default=1.0, show_default=Tru
               help="Model file of the measured tractor (with wheel radii).")
 @speed_option
 @click.option("-o", "--output", type=click.Path(path_type=Path, dir_okay=False), required=True,
-              help="Road file: .csv, or RPC III (.rsp .drv .tim .rpc); a sidecar .json beside.")
+              help=f"Road file: .csv, or RPC III ({RPC3_SUFFIXES}); a sidecar .json beside.")
 @map_option
 @band_option
 @taper_option
@@ -53,7 +60,7 @@ def profile(source: Path, model_file: str, speed: float, output: Path,
     Reports how closely the model, rolling over the road, reproduces the source's
     accelerations; the road itself is not unique (Fuchs et al. 2025, Fig. 14).
     """
-    from rig_models import load_model
+    from rig_models import CONTROL_CHANNELS, load_model
     from rigdrive.fieldpath import (
         DEFAULT_MAX_GRADIENT,
         ProfileSettings,
@@ -95,7 +102,7 @@ def profile(source: Path, model_file: str, speed: float, output: Path,
     for note in result.notes:
         click.echo(f"  {note}")
     road_file, sidecar = write_road(result.road, output)
-    ratios = [m.damage_ratio for c, m in result.metrics.items() if c.startswith("acc_z")]
+    ratios = [m.damage_ratio for c, m in result.metrics.items() if c in CONTROL_CHANNELS]
     click.echo(result.verdict)
     click.echo(f"the model rolling over the road reproduces the source's accelerations within "
                f"{result.max_rms_error:.2%} RMS (max channel), damage ratios "
@@ -107,16 +114,16 @@ def profile(source: Path, model_file: str, speed: float, output: Path,
 
 
 def _longitudinal(target: Any, stiffness: float) -> Any:
-    from rig_models import WHEELS
+    from rig_models import FORCE_UNIT, LONGITUDINAL_FORCE_CHANNELS, WHEELS
     from rigdrive.errors import InputError
     from rigdrive.fieldpath import LongitudinalForces
 
-    names = [f"force_x_{w}" for w in WHEELS]
+    names = LONGITUDINAL_FORCE_CHANNELS
     missing = [n for n in names if n not in target.names]
     if missing:
         raise InputError(f"--longitudinal-stiffness needs the channels {', '.join(names)} (N) "
                          f"in the target; missing {', '.join(missing)} (map them with --map)")
-    wrong = [n for n in names if target.unit(n) != "N"]
+    wrong = [n for n in names if target.unit(n) != FORCE_UNIT]
     if wrong:
         raise InputError(f"channels {', '.join(wrong)} must be forces in N, got "
                          f"{', '.join(target.unit(n) or 'no unit' for n in wrong)}")
@@ -128,9 +135,7 @@ def _longitudinal(target: Any, stiffness: float) -> Any:
 @click.option("--model", "model_file", required=True, metavar="OTHER",
               help="Model file of the tractor to drive (with wheel radii).")
 @speed_option
-@click.option("-o", "--output", type=click.Path(path_type=Path), required=True,
-              help="Drive file to write: RPC III (.drv .rsp .tim .rpc, full scale = stroke), "
-                   ".csv, or DAC, one file per channel (DIR/ or drive_{channel}.dac).")
+@drive_output_option
 @click.option("--target-out", type=click.Path(path_type=Path, dir_okay=False), default=None,
               help="Also write the tractor's predicted field accelerations (a session target).")
 @click.option("--rig-runs", type=click.IntRange(0, 20), default=0, show_default=True,

@@ -8,12 +8,23 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import click
 
-from rigdrive.cli._common import band_option, map_option, rate_options, units_option, with_options
+from rigdrive.backends import BACKENDS
+from rigdrive.cli._common import (
+    band_option,
+    drive_output_option,
+    map_option,
+    rate_options,
+    units_option,
+    with_options,
+)
 from rigdrive.errors import InputError
+
+if TYPE_CHECKING:
+    from rigdrive.rigs import RigBackend
 
 
 @click.group()
@@ -51,21 +62,17 @@ def _refuse_inputs_in_session(directory: Path, *inputs: str | Path | None) -> No
 @click.option("--slope", type=float, default=5.0, show_default=True, help="Basquin exponent.")
 @band_option
 @click.option("--taper", type=float, default=1.0, show_default=True, help="Fades in s.")
-@click.option("--first-scale", type=float, default=0.25, show_default=True,
-              help="Share of the model's inverse in the adaptive method's first run (beside "
-                   "its identification noise).")
 @click.option("--first-drive", type=click.Path(path_type=Path, dir_okay=False), default=None,
               help="Start from this drive (e.g. from `rigdrive retarget`) instead of the "
                    "model's inverse: at the rig's rate, the target's length, inside the "
-                   "rig's limits; played as it is (--first-scale does not apply).")
+                   "rig's limits; played as it is, and no identification run is made.")
 @click.option("--json", "as_json", is_flag=True,
               help="Print one JSON object: the drive to play next (next_drive).")
-@click.pass_context
-def start(context: click.Context, directory: Path, model_file: str, target: Path,
+def start(directory: Path, model_file: str, target: Path,
           channel_map: str | None, units: str | None, method: str,
           gain: float | None, max_iter: int, rms_tolerance: float,
           damage_band: tuple[float, float], slope: float, band: tuple[float, float],
-          taper: float, first_scale: float, first_drive: Path | None, as_json: bool) -> None:
+          taper: float, first_drive: Path | None, as_json: bool) -> None:
     """Create a session and write the drive to play first: DIR/iter_000/drive.drv, or for
     the frf method the identification run's DIR/identify/drive.drv.
 
@@ -79,18 +86,13 @@ def start(context: click.Context, directory: Path, model_file: str, target: Path
     from rigdrive.preprocess import load_drive
     from rigdrive.session import Session
 
-    given_scale = context.get_parameter_source("first_scale")
-    if first_drive is not None and given_scale is click.core.ParameterSource.COMMANDLINE:
-        raise InputError("--first-scale applies to the model's first drive, not to "
-                         "--first-drive (which is played as it is)")
     _refuse_inputs_in_session(directory, target, model_file, channel_map, first_drive)
     editing = load_edit_summary(target)
     rig_model = load_model(model_file)
     settings = IterationSettings(method=method, gain=gain, max_iterations=max_iter,
                                  rms_tolerance=rms_tolerance,
                                  damage_band=(damage_band[0], damage_band[1]),
-                                 basquin_slope=slope, band=(band[0], band[1]), taper=taper,
-                                 first_drive_scale=first_scale)
+                                 basquin_slope=slope, band=(band[0], band[1]), taper=taper)
     history, report = load_target(target, rig_model, channel_map, units)
     given = None
     if first_drive is not None:
@@ -149,8 +151,10 @@ def step(directory: Path, response: Path, iteration: int | None, channel_map: st
 
 @session.command()
 @click.argument("directory", type=click.Path(path_type=Path, file_okay=False))
-@click.option("--rig", "rig_kind", type=click.Choice(["sim", "can"]), default="sim",
-              show_default=True)
+@click.option("--rig", "rig_kind", type=click.Choice(list(BACKENDS)), default="sim",
+              show_default=True,
+              help="Rig backend: " + "; ".join(f"{name}: {what}" for name, (_, _, what)
+                                                in BACKENDS.items()) + ".")
 @click.option("--sim-model", metavar="MODEL", default=None,
               help="Model file the simulated rig runs (default: the session's model).")
 @click.option("--seed", type=click.IntRange(min=0), default=None,
@@ -170,6 +174,7 @@ def run(directory: Path, rig_kind: str, sim_model: str | None, seed: int | None,
     """Run the whole loop against a rig, with progress and the per-iteration table."""
     from tqdm import tqdm
 
+    from rig_models import CONTROL_CHANNELS
     from rigdrive.cli._common import metrics_table
     from rigdrive.errors import SessionError
     from rigdrive.session import Session
@@ -185,10 +190,10 @@ def run(directory: Path, rig_kind: str, sim_model: str | None, seed: int | None,
         rig = _make_rig(opened, rig_kind, sim_model, seed, interface, channel, bitrate)
         if max_iter is not None:
             opened.set_max_iterations(max_iter)
-        channels = [c for c in opened.target().names if c.startswith("acc_z")]
+        channels = [c for c in opened.target().names if c in CONTROL_CHANNELS]
         total = opened.settings.max_iterations
-        with tqdm(total=total, initial=opened.runs_made, desc="iterations", unit="run",
-                  leave=False) as bar:
+        with rig, tqdm(total=total, initial=opened.runs_made, desc="iterations",
+                       unit="run", leave=False) as bar:
             def on_step(entry: Any, result: Any) -> None:
                 bar.update(1)
                 bar.write(f"iteration {entry.iteration}: max RMS error "
@@ -204,20 +209,24 @@ def run(directory: Path, rig_kind: str, sim_model: str | None, seed: int | None,
 
 
 def _make_rig(opened: Any, rig_kind: str, sim_model: str | None, seed: int | None,
-              interface: str | None, channel: str | None, bitrate: int | None) -> Any:
+              interface: str | None, channel: str | None, bitrate: int | None) -> RigBackend:
     from rig_models import load_model
+    from rigdrive.backends import backend_class
 
     model = load_model(sim_model) if sim_model else opened.model
     if model.rig.sample_rate != opened.model.rig.sample_rate:
         raise InputError(f"--sim-model {sim_model}: its rig runs at {model.rig.sample_rate:g} "
                          f"Hz, the session's drives at {opened.model.rig.sample_rate:g} Hz")
-    if rig_kind == "sim":
-        if interface is not None or channel is not None or bitrate is not None:
-            raise InputError("--interface, --channel and --bitrate apply to --rig can only")
-        from rigdrive.rigs import SimulatedRig
-        return SimulatedRig(model, seed=seed)
-    from rigdrive.can import CanRig
-    return CanRig(model, interface=interface, channel=channel, bitrate=bitrate, seed=seed)
+    # The backends take different settings; the table says where each class lives.
+    rig_class: Any = backend_class(rig_kind)
+    if rig_kind == "can":
+        rig: RigBackend = rig_class(model, interface=interface, channel=channel,
+                                    bitrate=bitrate, seed=seed)
+        return rig
+    if interface is not None or channel is not None or bitrate is not None:
+        raise InputError("--interface, --channel and --bitrate apply to --rig can only")
+    rig = rig_class(model, seed=seed)
+    return rig
 
 
 @session.command()
@@ -225,6 +234,7 @@ def _make_rig(opened: Any, rig_kind: str, sim_model: str | None, seed: int | Non
 @click.option("--json", "as_json", is_flag=True, help="Print a JSON list instead of a table.")
 def status(directory: Path, as_json: bool) -> None:
     """Where a session stands, per iteration and channel."""
+    from rig_models import CONTROL_CHANNELS
     from rigdrive.cli._common import metrics_table
     from rigdrive.session import Session
 
@@ -232,7 +242,7 @@ def status(directory: Path, as_json: bool) -> None:
     if as_json:
         click.echo(json.dumps(opened.status()))
         return
-    channels = [c for c in opened.target().names if c.startswith("acc_z")]
+    channels = [c for c in opened.target().names if c in CONTROL_CHANNELS]
     click.echo(metrics_table(opened.entries, channels))
     state = opened.state.replace("_", " ")
     click.echo(f"state: {state}" + (f": {opened.verdict}" if opened.verdict else
@@ -247,9 +257,7 @@ def status(directory: Path, as_json: bool) -> None:
 
 @session.command()
 @click.argument("directory", type=click.Path(path_type=Path, file_okay=False))
-@click.option("-o", "--output", type=click.Path(path_type=Path), required=True,
-              help="Drive file to write: RPC III (.drv .rsp .tim .rpc, full scale = stroke), "
-                   ".csv, or DAC, one file per channel (DIR/ or drive_{channel}.dac).")
+@drive_output_option
 @with_options(*rate_options)
 def export(directory: Path, output: Path, rate: float | None, allow_any_rate: bool,
            drive_unit: str) -> None:

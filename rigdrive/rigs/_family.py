@@ -362,7 +362,9 @@ def reference_target(draw: RigDraw, kind: str, duration: float = 120.0, *,
     options = dict(TARGET_KINDS[kind])
     scale = options.pop("scale")
     speed = options.pop("speed") / 3.6
-    road = track_drive(draw.model, duration, speed=speed, seed=seed, **options)
+    road = track_drive(draw.model, duration, speed=speed, seed=seed,
+                       obstacle_height=options["obstacle_height"],
+                       roughness=options["roughness"])
     response = ReferenceRig(draw.tractor, seed=1000 + seed).play(
         road.with_values(road.values * scale))
     target = response.select([n for n in response.names if n.startswith("acc_")])

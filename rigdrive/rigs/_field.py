@@ -24,9 +24,18 @@ import numpy as np
 import numpy.typing as npt
 
 from drivefiles import TimeHistory
-from rig_models import FRONT_WHEELS, WHEELS, LateralBar, ModelFileError, Rig, RigModel
+from rig_models import (
+    FRONT_WHEELS,
+    RESPONSE_CHANNELS,
+    RESPONSE_UNITS,
+    WHEELS,
+    LateralBar,
+    ModelFileError,
+    Rig,
+    RigModel,
+)
 from rigdrive.errors import InputError
-from rigdrive.rigs._simulated import RESPONSE_CHANNELS, RESPONSE_UNITS, SimulatedRig
+from rigdrive.rigs._simulated import SimulatedRig
 from rigdrive.tracks import Road
 
 FloatArray = npt.NDArray[np.float64]
@@ -42,6 +51,11 @@ _BLOCK = 2**16  # output samples simulated at once (bounded memory on long roads
 
 def wheel_radii(model: RigModel) -> dict[str, float]:
     """Loaded rolling radius of every wheel, m.
+
+    Parameters
+    ----------
+    model
+        The tractor.
 
     Raises
     ------
@@ -63,6 +77,11 @@ def wheel_offsets(model: RigModel) -> dict[str, float]:
 
     The front wheels stand at 0 (the foremost, should they differ); the rear ones a
     wheelbase behind, at minus their distance from it.
+
+    Parameters
+    ----------
+    model
+        The tractor.
     """
     front = max(model.wheels[w].position[0] for w in FRONT_WHEELS)
     return {w: model.wheels[w].position[0] - front for w in WHEELS}
@@ -125,7 +144,17 @@ class WheelPaths:
 
     def at(self, speed: float, time: npt.ArrayLike, derivative: int = 0) -> FloatArray:
         """Path heights (4, n) in m at ``time`` (s) rolling at ``speed`` (m/s), FL FR RL RR;
-        with ``derivative`` 1 or 2 their first or second time derivative."""
+        with ``derivative`` 1 or 2 their first or second time derivative.
+
+        Parameters
+        ----------
+        speed
+            Forward speed, m/s.
+        time
+            Times, s (0: the front wheels at ``x = 0``).
+        derivative
+            0 for heights, 1 or 2 for their first or second time derivative.
+        """
         t = np.asarray(time, dtype=np.float64)
         return np.vstack([speed**derivative
                           * self._paths[w](speed * t + self.offsets[w], derivative)
@@ -133,7 +162,15 @@ class WheelPaths:
 
     def off_road(self, speed: float, duration: float) -> dict[str, float]:
         """Wheels that stand beyond the road's ends in ``duration`` seconds at ``speed``, and
-        for how many metres (their path holds its end value there)."""
+        for how many metres (their path holds its end value there).
+
+        Parameters
+        ----------
+        speed
+            Forward speed, m/s.
+        duration
+            Length of the run, s.
+        """
         out = {}
         for w in WHEELS:
             first, last = self.offsets[w], self.offsets[w] + speed * duration
@@ -195,6 +232,13 @@ class FieldSimulator:
     def samples_on(self, road: Road, speed: float) -> int:
         """Samples until the front wheels, starting at 0, reach the road's end.
 
+        Parameters
+        ----------
+        road
+            The road.
+        speed
+            Forward speed, m/s.
+
         Raises
         ------
         InputError
@@ -225,7 +269,7 @@ class FieldSimulator:
         Returns
         -------
         TimeHistory
-            :data:`~rigdrive.rigs.RESPONSE_CHANNELS` at :attr:`fs`: hub accelerations and, as
+            :data:`~rig_models.RESPONSE_CHANNELS` at :attr:`fs`: hub accelerations and, as
             ``pan_*``, each wheel path relative to where it started (m). ``meta``: ``rig``
             (``"field"``), ``speed``, ``seed``, ``off_road`` (wheel -> metres beyond the road).
 
@@ -257,6 +301,12 @@ class FieldSimulator:
 
 
 def check_speed(speed: float) -> None:
-    """Raise :class:`~rigdrive.errors.InputError` unless ``speed`` (m/s) is positive."""
+    """Raise :class:`~rigdrive.errors.InputError` unless ``speed`` (m/s) is positive.
+
+    Parameters
+    ----------
+    speed
+        Forward speed, m/s.
+    """
     if not (np.isfinite(speed) and speed > 0):
         raise InputError(f"speed must be positive, got {speed!r} m/s")

@@ -43,10 +43,9 @@ import numpy as np
 import numpy.typing as npt
 
 from drivefiles import TimeHistory
-from rig_models import GRAVITY, WHEELS
+from rig_models import DRIVE_CHANNELS, GRAVITY, RESPONSE_CHANNELS, RESPONSE_UNITS, WHEELS
 from rigdrive.errors import InputError
 from rigdrive.rigs._base import RigBackend
-from rigdrive.rigs._simulated import DRIVE_CHANNELS, RESPONSE_CHANNELS, RESPONSE_UNITS
 
 FloatArray = npt.NDArray[np.float64]
 Vector3 = tuple[float, float, float]
@@ -331,7 +330,7 @@ def reference_matrices(tractor: ReferenceTractor) -> ReferenceMatrices:
     element(_unit(_BETA), t.torsion_stiffness, t.torsion_damping)
 
     hub_z, hub_y, contact_y = (np.zeros((_N_W, _N_Q)) for _ in range(3))
-    for row, name in enumerate(WHEELS):
+    for index, name in enumerate(WHEELS):
         wheel = t.wheels[name]
         hub = wheel.position
         contact = (hub[0], hub[1], hub[2] - wheel.radius)
@@ -340,7 +339,7 @@ def reference_matrices(tractor: ReferenceTractor) -> ReferenceMatrices:
             contact_rows = _axle_point(contact, t.front_axle)
         else:
             hub_rows, contact_rows = _rear_point(hub), _rear_point(contact)
-        hub_z[row], hub_y[row], contact_y[row] = hub_rows[2], hub_rows[1], contact_rows[1]
+        hub_z[index], hub_y[index], contact_y[index] = hub_rows[2], hub_rows[1], contact_rows[1]
     bar_rows = np.array([hub_y[WHEELS.index(b.wheel)] for b in t.bars]).reshape(-1, _N_Q)
     stop_row = _unit(_ALPHA) - _unit(_PHI) - _unit(_BETA)
     return ReferenceMatrices(mass, stiffness, damping, hub_z, hub_y, contact_y, bar_rows,
@@ -372,7 +371,8 @@ def static_state(tractor: ReferenceTractor) -> tuple[FloatArray, FloatArray, Flo
     if np.any(loads <= 0):
         raise InputError(f"{tractor.name}: a wheel carries no static load: {loads}")
     lateral = -k_lat * (m.contact_y @ q_static)
-    return q_static, loads, lateral
+    return (np.asarray(q_static, dtype=np.float64), np.asarray(loads, dtype=np.float64),
+            np.asarray(lateral, dtype=np.float64))
 
 
 # -- the kernel -----------------------------------------------------------------------------
@@ -434,7 +434,8 @@ def _plant(tractor: ReferenceTractor) -> _Plant:
 
     area = np.array([a.piston_area for a in actuators])
     return _Plant(
-        inverse_mass=np.linalg.inv(m.mass), stiffness=m.stiffness, damping=m.damping,
+        inverse_mass=np.asarray(np.linalg.inv(m.mass), dtype=np.float64), stiffness=m.stiffness,
+        damping=m.damping,
         hub_z=m.hub_z, hub_y=m.hub_y, contact_y=m.contact_y, static_load=loads,
         # F = W (d / d_s)^n has the slope n W / d_s at d_s: the tyre's stiffness there.
         static_deflection=exponent * loads / stiffness, tyre_exponent=exponent,
@@ -722,6 +723,7 @@ class ReferenceRig(RigBackend):
         InputError
             If drive channels are missing, the rate differs or values are not finite.
         """
+        self.require_open()
         missing = [n for n in DRIVE_CHANNELS if n not in drive.names]
         if missing:
             raise InputError(f"drive lacks channels {missing}; the reference rig needs "
@@ -791,7 +793,13 @@ class ReferenceRig(RigBackend):
         return np.array([self.tractor.actuators[w].delay for w in WHEELS])
 
     def frequency_response(self, frequencies: npt.ArrayLike) -> npt.NDArray[np.complex128]:
-        """Small-signal drive-to-``acc_z`` frequency response ``(n_f, 4, 4)``, delays included."""
+        """Small-signal drive-to-``acc_z`` frequency response ``(n_f, 4, 4)``, delays included.
+
+        Parameters
+        ----------
+        frequencies
+            Hz.
+        """
         a, b, c = self.linearised()
         f = np.asarray(frequencies, dtype=np.float64)
         s = 2j * np.pi * f
@@ -799,4 +807,6 @@ class ReferenceRig(RigBackend):
         out = np.empty((f.size, _N_W, _N_W), dtype=np.complex128)
         for i, si in enumerate(s):
             out[i] = c @ np.linalg.solve(si * identity - a, b)
-        return out * np.exp(-s[:, None, None] * self.delays[None, None, :])
+        delayed: npt.NDArray[np.complex128] = out * np.exp(-s[:, None, None]
+                                                          * self.delays[None, None, :])
+        return delayed

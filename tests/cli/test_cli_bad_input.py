@@ -27,7 +27,7 @@ from hypothesis import strategies as st
 
 import drivefiles
 from drivefiles import TimeHistory
-from rig_models import RigModel, model_from_dict
+from rig_models import ACCELERATION_CHANNELS, RigModel, model_from_dict
 from rigdrive.iteration import IterationSettings
 from rigdrive.rigs import SimulatedRig
 from rigdrive.session import MANIFEST, Session
@@ -35,8 +35,8 @@ from rigdrive.session import MANIFEST, Session
 from .test_session_cli import assert_one_error_line
 
 RunCli = Callable[[list[str]], tuple[int, str, str]]
+MakeRig = Callable[[RigModel], SimulatedRig]
 SHIPPED = Path(__file__).resolve().parents[2] / "rig_models" / "mid_size_tractor.toml"
-RIG_SEED = 3
 AS_ROOT = hasattr(os, "geteuid") and os.geteuid() == 0
 
 MODEL_EDITS = {
@@ -73,7 +73,7 @@ class Workspace:
 
 @pytest.fixture(scope="module")
 def ws(tmp_path_factory: pytest.TempPathFactory, target: TimeHistory, nominal: RigModel,
-       truth: RigModel, converged_session_folder: Path) -> Workspace:
+       truth: RigModel, make_rig: MakeRig, converged_session_folder: Path) -> Workspace:
     root = tmp_path_factory.mktemp("bad_input")
     w = Workspace(root, converged_session_folder)
     p = w.paths
@@ -102,12 +102,12 @@ def ws(tmp_path_factory: pytest.TempPathFactory, target: TimeHistory, nominal: R
     p["S"] = root / "S"
     session = Session.create(p["S"], nominal, target,
                              IterationSettings(method="model", max_iterations=3))
-    response = SimulatedRig(truth, seed=RIG_SEED).play(session.drive(0))
+    response = make_rig(truth).play(session.drive(0))
     p["r0"] = drivefiles.write_csv(response, root / "r0.csv")
     p["r0_short"] = drivefiles.write_csv(response.with_values(response.values[:, :-2048]),
                                          root / "r0_short.csv")
     p["r0_acc"] = drivefiles.write_csv(
-        response.select([n for n in response.names if n.startswith("acc_")]),
+        response.select(ACCELERATION_CHANNELS),
         root / "r0_acc.csv")
     p["T"] = root / "T"
     shutil.copytree(p["S"], p["T"])
@@ -468,7 +468,8 @@ HEADER_VALUES = st.one_of(
                      "BINARY_IEEE_BIG_END", "FLOATING_POINT", "SHORT_INTEGER", "ASCII", "0.0",
                      "mm", "g", "N", "acc_z_FL", "DRIVE"]),
     st.text(alphabet=st.characters(min_codepoint=1, max_codepoint=255), max_size=96),
-).filter(lambda text: not (text.strip().isdigit() and int(text) > 1_000_000))
+).filter(  # isdecimal, not isdigit: "²" is a digit that int() does not read
+    lambda text: not (text.strip().isdecimal() and int(text) > 1_000_000))
 
 
 @pytest.fixture(scope="module")

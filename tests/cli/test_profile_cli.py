@@ -12,7 +12,7 @@ import pytest
 
 import drivefiles
 from drivefiles import TimeHistory
-from rig_models import load_model
+from rig_models import ACCELERATION_CHANNELS, load_model
 from rigdrive.cli import COMMANDS
 from rigdrive.fieldpath import ProfileSettings, profile_from_target, read_road, write_road
 from rigdrive.retarget import retarget
@@ -34,7 +34,7 @@ def field_target(tmp_path_factory: pytest.TempPathFactory) -> Path:
     road = merry_go_round_road(SECONDS * SPEED_KMH / 3.6 + 10, obstacle_height=0.06,
                                obstacle_length=1.0)
     run = FieldSimulator(model, seed=1).run(road, SPEED_KMH / 3.6, round(SECONDS * 1024))
-    target = run.select([n for n in run.names if n.startswith("acc_")])
+    target = run.select(ACCELERATION_CHANNELS)
     return drivefiles.write_csv(target, tmp_path_factory.mktemp("field") / "field.csv")
 
 
@@ -290,8 +290,7 @@ def test_session_start_refuses_a_first_drive_that_does_not_fit(
     for target_path, first, extra, fragments in (
             (shorter, drive_file, [], ("drive.drv", "samples", "sample by sample")),
             (target_file, over, [], ("loud.csv", "exceeds the rig's limits")),
-            (target_file, fast, [], ("fast.csv", "2048 Hz", "the rig plays 1024 Hz")),
-            (target_file, drive_file, ["--first-scale", "0.3"], ("--first-scale",))):
+            (target_file, fast, [], ("fast.csv", "2048 Hz", "the rig plays 1024 Hz"))):
         code, _, err = run_cli(["session", "start", str(tmp_path / "session"), "--model",
                                 "mid_size_tractor", "--target", str(target_path),
                                 "--first-drive", str(first), *extra])

@@ -7,7 +7,7 @@ runs everywhere, ``../shared/interop`` or not.
 from __future__ import annotations
 
 import struct
-import warnings
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -80,23 +80,13 @@ def test_rpc3_short_integer_round_trip_within_half_a_step(folder: Path,
 @SETTINGS
 @given(histories(max_channels=4, elements=st.floats(-1e3, 1e3, allow_nan=False)),
        st.booleans())
-def test_independent_reader_reads_what_write_rpc3_writes(folder: Path, history: TimeHistory,
-                                                         floating_point: bool) -> None:
-    import rpc3
-
-    rpc3.rpc3.progressbar = False
+def test_independent_reader_reads_what_write_rpc3_writes(
+        folder: Path, agrees_with_rpc3_file: Callable[[Path, TimeHistory], None],
+        history: TimeHistory, floating_point: bool) -> None:
     path = write_rpc3(history, folder / "x.rsp", floating_point=floating_point)
     ours = read_rpc3(path)
-    with warnings.catch_warnings():
-        # rpc3-file warns on a partly filled last group, which the format allows.
-        warnings.filterwarnings("ignore", "Partially filled last group", UserWarning)
-        channels, _ = rpc3.read(str(path))
-    assert [c.name for c in channels] == list(history.names)
-    assert [c.unit for c in channels] == list(history.units)
-    for channel, values in zip(channels, ours.values, strict=True):
-        assert 1.0 / channel.dt == pytest.approx(history.fs, rel=1e-12)
-        assert channel.data.size == history.n_samples
-        np.testing.assert_array_equal(channel.data, values.astype(np.float32))
+    assert (ours.names, ours.units, ours.fs) == (history.names, history.units, history.fs)
+    agrees_with_rpc3_file(path, ours)
 
 
 @SETTINGS
@@ -128,6 +118,40 @@ def test_csv_round_trip_is_exact(folder: Path, history: TimeHistory,
     np.testing.assert_array_equal(back.values, history.values)
     assert (back.names, back.units) == (history.names, history.units)
     assert back.fs == pytest.approx(history.fs, rel=1e-12)
+
+
+@SETTINGS
+@given(histories(fs=st.floats(0.01, 1e5),
+                 elements=st.floats(allow_nan=False, allow_infinity=False)))
+def test_dataframe_round_trip_is_exact_and_keeps_the_units(history: TimeHistory) -> None:
+    assume(history.n_samples >= 2)  # a time index needs two rows to give a rate
+    frame = history.to_dataframe()
+    assert frame.index.name == "time" and list(frame.columns) == list(history.names)
+    np.testing.assert_array_equal(frame.index.to_numpy(), history.time)
+    back = TimeHistory.from_dataframe(frame, meta={"source": "frame"})
+    np.testing.assert_array_equal(back.values, history.values)
+    assert (back.names, back.units, back.meta) == (history.names, history.units,
+                                                   {"source": "frame"})
+    assert back.fs == pytest.approx(history.fs, rel=1e-9)
+
+
+def test_a_frame_made_and_changed_by_pandas_becomes_a_history() -> None:
+    import pandas as pd
+
+    fs = 512.0
+    t = np.arange(1024) / fs
+    frame = pd.DataFrame({"acc_z_FL": np.sin(2 * np.pi * 4 * t), "speed": 2.0 + 0 * t},
+                         index=pd.Index(t, name="time"))
+    frame.attrs["units"] = {"acc_z_FL": "g", "speed": "m/s"}
+    every_other = TimeHistory.from_dataframe(frame.iloc[::2] * 2.0)
+    assert every_other.fs == pytest.approx(fs / 2)
+    assert every_other.units == ("g", "m/s")  # pandas keeps attrs through both operations
+    np.testing.assert_array_equal(every_other.channel("acc_z_FL"),
+                                  2.0 * np.sin(2 * np.pi * 4 * t[::2]))
+    given = TimeHistory.from_dataframe(frame, units={"acc_z_FL": "m/s^2"})
+    assert given.units == ("m/s^2", "")
+    with pytest.raises(DriveFileError, match=r"uniform|increasing"):
+        TimeHistory.from_dataframe(frame.drop(frame.index[100]))
 
 
 # --- fuzzing the readers with damaged files -----------------------------------------------------

@@ -13,7 +13,9 @@ from scipy import signal
 
 from drivefiles import TimeHistory
 from rig_models import (
+    DRIVE_CHANNELS,
     GRAVITY,
+    RESPONSE_CHANNELS,
     WHEELS,
     check_plausibility,
     drive_frequency_response,
@@ -23,8 +25,6 @@ from rig_models import (
 from rigdrive.errors import InputError
 from rigdrive.inverse import check_limits
 from rigdrive.rigs import (
-    DRIVE_CHANNELS,
-    RESPONSE_CHANNELS,
     ReferenceRig,
     ReferenceTractor,
     RigBackend,
