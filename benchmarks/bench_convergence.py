@@ -27,7 +27,7 @@ from __future__ import annotations
 import argparse
 import multiprocessing
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -85,7 +85,7 @@ def belgian_target(model, duration: float, draw: int):
 
 def run_case(job: tuple[int, str, str, float, int]) -> Outcome:
     draw_seed, target_kind, method, seconds, runs = job
-    from rigdrive.iteration import IterationSettings, run_iteration
+    from rigdrive.iteration import DriveIteration, IterationSettings, run_iteration
     from rigdrive.rigs import ReferenceRig, draw_reference_rig, reference_target
 
     draw = draw_reference_rig(draw_seed)
@@ -96,9 +96,9 @@ def run_case(job: tuple[int, str, str, float, int]) -> Outcome:
         target = reference_target(draw, target_kind, seconds, seed=draw_seed)
         lift = max(target.meta["lift_off_fraction"].values())
     rig = ReferenceRig(draw.tractor, seed=2000 + draw_seed)
-    identification = 1 if method == "frf" else 0
-    settings = IterationSettings(method=method, max_iterations=runs - identification,
-                                 rms_tolerance=0.01, damage_band=(0.95, 1.05))
+    settings = IterationSettings(method=method, rms_tolerance=0.01, damage_band=(0.95, 1.05))
+    identification = int(DriveIteration(draw.model, target, settings).needs_identification)
+    settings = replace(settings, max_iterations=runs - identification)
     play_seconds = 0.0
     original_play = rig.play
 
@@ -148,7 +148,7 @@ def main() -> None:
             outcomes.append(o)
             to5, to2 = o.runs_to(0.05), o.runs_to(0.02)
             errors = " ".join("id" if e is None else f"{100 * e:.1f}" for e in o.errors)
-            print(f"{o.draw:>4} {o.target:<15} {o.method:<9} {100 * o.lift:>4.1f}% "
+            print(f"{o.draw:>4} {o.target:<15} {o.method:<9} {100 * o.lift_off:>4.1f}% "
                   f"{to5 or '-':>5} {to2 or '-':>5} {100 * o.best:>7.2f} "
                   f"{min(o.damage):>5.3f}-{max(o.damage):<5.3f} {o.step_seconds:>6.2f}  "
                   f"{errors}", flush=True)

@@ -6,6 +6,11 @@ learning from the new pair, its increment, the limit guard). The identification 
 before the first drive, is not part of a step and is left out. The in-run baseline is the
 paper's fixed model inverse ("model"), which learns nothing.
 
+Then the same step through the command line, as a lab runs it with an external rig:
+``rigdrive session step DIR --response FILE`` on a session of the default method, once for the
+identification run's response and once for the first drive's; the in-run baseline is the
+process start-up (``rigdrive --version``).
+
 Run: ``.venv/bin/python benchmarks/bench_iteration.py [minutes]``
 """
 
@@ -13,14 +18,20 @@ from __future__ import annotations
 
 import itertools
 import statistics
+import subprocess
 import sys
+import tempfile
 import time
+from pathlib import Path
 
+import drivefiles
 from drivefiles import TimeHistory
 from rig_models import load_model
 from rigdrive.demo import demo_rig_model, make_target
 from rigdrive.iteration import IterationSettings, run_iteration
+from rigdrive.preprocess import load_drive
 from rigdrive.rigs import SimulatedRig
+from rigdrive.session import Session
 
 
 class TimedRig(SimulatedRig):
@@ -52,6 +63,34 @@ def per_iteration(method: str, minutes: float) -> tuple[float, float, float]:
     return total, rig_time, total - rig_time
 
 
+def cli_step(minutes: float) -> tuple[float, float, float]:
+    """Median wall time of ``rigdrive --version``, of the step that takes the identification
+    run's response and of the step that takes the first drive's, through the CLI."""
+    model = load_model("mid_size_tractor")
+    target, _ = make_target(model, 60.0 * minutes)
+    rig = SimulatedRig(demo_rig_model(model), seed=3)
+    rigdrive = str(Path(sys.executable).with_name("rigdrive"))
+    startup, identification, first = [], [], []
+    with tempfile.TemporaryDirectory() as folder:
+        for attempt in range(3):
+            session = Session.create(Path(folder) / f"s{attempt}", model, target,
+                                     IterationSettings())
+            for times in (identification, first):
+                drive, _ = load_drive(session.path / str(session.next_drive_name))
+                response = Path(folder) / f"response{attempt}_{len(times)}.rsp"
+                drivefiles.write(rig.play(drive), response)
+                start = time.perf_counter()
+                subprocess.run([rigdrive, "session", "step", str(session.path), "--response",
+                                str(response)], check=True, capture_output=True)
+                times.append(time.perf_counter() - start)
+                session = Session.open(session.path)
+            start = time.perf_counter()
+            subprocess.run([rigdrive, "--version"], check=True, capture_output=True)
+            startup.append(time.perf_counter() - start)
+    return (statistics.median(startup), statistics.median(identification),
+            statistics.median(first))
+
+
 def main() -> None:
     minutes = float(sys.argv[1]) if len(sys.argv) > 1 else 10.0
     print(f"drive iteration on a {minutes:g}-minute target at 1024 Hz, median of 3 iterations")
@@ -60,6 +99,10 @@ def main() -> None:
         total, rig_time, ours = per_iteration(method, minutes)
         print(f"  {label:22s}: {total:6.2f} s per iteration  (rig run {rig_time:5.2f} s, "
               f"rigdrive {ours:5.2f} s = {ours / (60 * minutes):.4f} s per s of target)")
+    startup, identification, first = cli_step(minutes)
+    print(f"`rigdrive session step` (adaptive), median of 3 sessions: identification response "
+          f"{identification:.2f} s, first drive's response {first:.2f} s; process start-up "
+          f"(`rigdrive --version`) {startup:.2f} s, so {first - startup:.2f} s of step work")
 
 
 if __name__ == "__main__":

@@ -552,8 +552,9 @@ def scale_parameters(model: RigModel, *, mass: float = 1.0, inertia: float = 1.0
     """Return a copy of ``model`` with its physical parameters multiplied by factors.
 
     The one meaning of "a parameter off by a factor", for the simulated rigs that the
-    inverting model gets wrong and for calibration alike. Every factor multiplies; geometry,
-    lateral tyre stiffness, bars, rig limits and ``[simulation]`` are left as they are.
+    inverting model gets wrong and for the engineer's model of a drawn rig alike. Every factor
+    multiplies; geometry, lateral tyre stiffness, bars, rig limits and ``[simulation]`` are
+    left as they are.
 
     Parameters
     ----------

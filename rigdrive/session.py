@@ -433,7 +433,8 @@ class Session:
                model_file: str | os.PathLike[str] | None = None,
                first_drive: TimeHistory | None = None,
                target_editing: dict[str, Any] | None = None) -> Session:
-        """Create a session and write its first drive ``iter_000/drive.drv``.
+        """Create a session and write the drive to play first: the identification run's
+        ``identify/drive.drv`` where the method measures the rig, else ``iter_000/drive.drv``.
 
         Everything is checked before anything is written: the target's length against the
         fades and the band, its control channels (a dead sensor is refused), the first drive

@@ -74,7 +74,8 @@ def start(directory: Path, model_file: str, target: Path,
           damage_band: tuple[float, float], slope: float, band: tuple[float, float],
           taper: float, first_drive: Path | None, as_json: bool) -> None:
     """Create a session and write the drive to play first: DIR/iter_000/drive.drv, or for
-    the frf method the identification run's DIR/identify/drive.drv.
+    the methods that measure the rig (adaptive, the default, and frf) the identification
+    run's DIR/identify/drive.drv.
 
     A target from `rigdrive edit` brings its editing summary along (shown by `rigdrive
     report`).

@@ -1,7 +1,7 @@
 """The reference rig: a simulated four-poster richer than any model file.
 
 rigdrive's reduced model (six coordinates, a linear tyre, an ideal second-order position loop)
-is what the inverse and the calibration know. A real rig differs in *structure*, not only in
+is what the inverse and the learning operators know. A real rig differs in *structure*, not only in
 parameters, so convergence is judged on this rig instead of on a rig made from the model:
 
 - the chassis is three bodies: the rear body (transmission, rear axle), a front frame (engine,

@@ -221,6 +221,14 @@ def test_rigdrive_help_lists_every_command() -> None:
     assert set(COMMANDS) <= listed
 
 
+def test_rigdrive_version_is_the_installed_package_version(run_cli: RunCli) -> None:
+    from importlib.metadata import version
+
+    code, out, err = run_cli(["--version"])
+    assert code == 0, err
+    assert out.split()[-1] == version("rigdrive")
+
+
 def test_a_run_interrupted_after_the_rig_keeps_the_response_and_the_next_run_steps_it(
         run_cli: RunCli, started: Path, monkeypatch: pytest.MonkeyPatch,
         caplog: pytest.LogCaptureFixture) -> None:
