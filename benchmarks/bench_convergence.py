@@ -37,6 +37,8 @@ BELGIAN = (Path(__file__).resolve().parents[1].parent / "shared" / "interop"
 METHODS = ("adaptive", "frf", "model")
 TARGETS = ("smooth", "merry_go_round", "rough", "belgian")
 TUNED_DRAWS = range(4)
+#: Every loop stops once it is accepted at this RMS error (damage ratios in 0.95-1.05).
+TOLERANCE = 0.01
 
 
 @dataclass
@@ -96,7 +98,8 @@ def run_case(job: tuple[int, str, str, float, int]) -> Outcome:
         target = reference_target(draw, target_kind, seconds, seed=draw_seed)
         lift = max(target.meta["lift_off_fraction"].values())
     rig = ReferenceRig(draw.tractor, seed=2000 + draw_seed)
-    settings = IterationSettings(method=method, rms_tolerance=0.01, damage_band=(0.95, 1.05))
+    settings = IterationSettings(method=method, rms_tolerance=TOLERANCE,
+                                 damage_band=(0.95, 1.05))
     identification = int(DriveIteration(draw.model, target, settings).needs_identification)
     settings = replace(settings, max_iterations=runs - identification)
     play_seconds = 0.0
@@ -161,7 +164,8 @@ def summary(outcomes: list[Outcome], runs: int) -> None:
     for o in outcomes:
         by_case.setdefault((o.draw, o.target), {})[o.method] = o
     print("\nadaptive against frf (textbook RPC), per target: cases where adaptive needs "
-          "fewer / as many / more rig runs, or ends lower / within 0.1 pt / higher")
+          "fewer / as many / more rig runs, or ends lower / within 0.1 pt / higher (both "
+          f"at or below the {100 * TOLERANCE:g} % acceptance counts as within)")
     never = runs + 1
     for group, draws in (("tuned draws", set(TUNED_DRAWS)), ("held-out draws", None)):
         print(f"  {group}:")
@@ -178,7 +182,8 @@ def summary(outcomes: list[Outcome], runs: int) -> None:
                 line.append(f"to {100 * level:g}% {sum(x < y for x, y in zip(a, f, strict=True))}"
                             f"/{sum(x == y for x, y in zip(a, f, strict=True))}"
                             f"/{sum(x > y for x, y in zip(a, f, strict=True))}")
-            diff = [c["adaptive"].best - c["frf"].best for c in cases]
+            diff = [max(c["adaptive"].best, TOLERANCE) - max(c["frf"].best, TOLERANCE)
+                    for c in cases]
             line.append(f"best {sum(d < -0.001 for d in diff)}/"
                         f"{sum(abs(d) <= 0.001 for d in diff)}/{sum(d > 0.001 for d in diff)}")
             damage = [max(abs(x - 1) for x in c["adaptive"].damage) for c in cases]
