@@ -23,7 +23,6 @@ frequency response to whole signals in one FFT (no frames, no per-sample loop).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -292,46 +291,6 @@ class LocalFrf:
             As the constructor.
         """
         return cls(fs, band, model, LOCAL_HALF_WIDTH * fs / n_samples)
-
-    #: The arrays that hold what the pairs taught (:meth:`arrays`).
-    ACCUMULATED = ("normal", "right", "response_power", "bins_seen")
-
-    def copy(self) -> LocalFrf:
-        """An independent copy (pairs added to it do not reach this fit)."""
-        twin = LocalFrf.__new__(LocalFrf)
-        twin.__dict__.update({name: (value.copy() if isinstance(value, np.ndarray) else value)
-                              for name, value in self.__dict__.items()})
-        return twin
-
-    def arrays(self) -> dict[str, npt.NDArray[Any]]:
-        """What the pairs taught, as arrays (with ``pairs``), for :meth:`load_arrays`."""
-        stored: dict[str, npt.NDArray[Any]] = {name: getattr(self, name).copy()
-                                               for name in self.ACCUMULATED}
-        stored["pairs"] = np.array(self.pairs)
-        return stored
-
-    def load_arrays(self, stored: dict[str, npt.NDArray[Any]]) -> None:
-        """Take up what :meth:`arrays` gave.
-
-        Parameters
-        ----------
-        stored
-            Arrays by name.
-
-        Raises
-        ------
-        InputError
-            If an array is missing or of another shape than this fit's.
-        """
-        for name in self.ACCUMULATED:
-            if name not in stored:
-                raise InputError(f"stored frequency-response fit lacks '{name}'")
-            value = np.asarray(stored[name])
-            if value.shape != getattr(self, name).shape:
-                raise InputError(f"stored frequency-response fit '{name}' has shape "
-                                 f"{value.shape}, expected {getattr(self, name).shape}")
-            setattr(self, name, value.astype(getattr(self, name).dtype))
-        self.pairs = int(stored["pairs"])
 
     def add(self, drive: FloatArray, response: FloatArray) -> None:
         """Add one pair.

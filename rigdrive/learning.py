@@ -5,15 +5,10 @@ Three operators, chosen by ``IterationSettings.method``:
 - ``"adaptive"`` (rigdrive's default, :class:`AdaptiveInverse`): the rig's frequency response
   is *measured*, not assumed, and measured better than the textbook does it. An
   identification run plays two minutes of uncorrelated noise on every actuator, shaped to stay
-  inside the rig's limits (:func:`~rigdrive.frf.identification_noise`), fitted by a
-  leakage-robust local fit of the response (:class:`~rigdrive.frf.LocalFrf`, the model file's
-  response its prior). Every run then adds its *secant* to the run before: the change of drive
-  the last correction made and the change of response it caused, which is the rig's response
-  along the loop's own path, at the target's amplitude and with its lift-off (the first run's
-  own pair, the secant from rest, serves until the loop has moved: a pair that spans the
-  whole nonlinear range biases the fit where the tail of the loop needs it; measured on draws
-  0, 2 and 3 of ``benchmarks/bench_convergence.py``, pooling whole pairs ended 18-28 % higher
-  on five of six lift-off cases). The first drive and
+  inside the rig's limits (:func:`~rigdrive.frf.identification_noise`); then every run's
+  drive/response pair is added to it in a leakage-robust local fit of the response
+  (:class:`~rigdrive.frf.LocalFrf`, the model file's response its prior), so the operator
+  learns the rig at the amplitude the target drives it at, run by run. The first drive and
   every correction are the Tikhonov inverse of that response applied to the error, each
   output's error weighted by the fit's multiple coherence (the share of its response the
   linear fit explains: where lift-off or noise dominate, the step is smaller) and, per
@@ -287,11 +282,9 @@ class AdaptiveInverse(LearningOperator):
         # LOCAL_HALF_WIDTH bins when it lasts 1.5 LOCAL_HALF_WIDTH / low_edge seconds.
         self.identification_seconds = max(IDENTIFICATION_SECONDS,
                                           1.5 * LOCAL_HALF_WIDTH / self.estimate_band[0])
-        self._frf: LocalFrf | None = None  # the identification run and the loop's secants
-        self._provisional: LocalFrf | None = None  # the same and the first run's own pair
-        self._previous: tuple[FloatArray, FloatArray] | None = None
+        self._frf: LocalFrf | None = None
         self._identified = False
-        self._learned = 0
+        self._skipped = 0
         self._filter: FrequencyFilter | None = None
         self._coherence: npt.NDArray[np.float64] | None = None
         low_edge, high_edge = self.estimate_band
@@ -319,12 +312,8 @@ class AdaptiveInverse(LearningOperator):
         return self._frf
 
     def learn(self, drive: FloatArray, response: FloatArray) -> None:
-        """Learn from one more run: after an identification run, from the *secant* to the
-        run before (what the last correction changed in the drive, and what that did to the
-        response: the rig's response along the loop's own path, lift-off included); the first
-        run's own pair (the secant from rest) serves only until the loop has moved. Without
-        an identification run every pair is added as it is. A record shorter than the fit's
-        window, after a longer identification run, adds nothing and is only counted.
+        """Add the pair to the fit (a record shorter than the fit's window, after a longer
+        identification run, adds nothing and is only counted).
 
         Parameters
         ----------
@@ -333,26 +322,12 @@ class AdaptiveInverse(LearningOperator):
         response
             Its control-channel response (4, n).
         """
-        self._learned += 1
-        self._filter = None
         frf = self._local_frf(drive.shape[1])
-        if drive.shape[1] * frf.half_width < self.fs:
-            return
-        if not self._identified:
+        if drive.shape[1] * frf.half_width >= self.fs:
             frf.add(drive, response)
-        elif self._previous is None:
-            self._provisional = frf.copy()
-            self._provisional.add(drive, response)
         else:
-            before_drive, before_response = self._previous
-            frf.add(drive - before_drive, response - before_response)
-            self._provisional = None
-        if self._identified:
-            self._previous = (drive.copy(), response.copy())
-
-    def _fit(self) -> LocalFrf | None:
-        """The fit the correction is made from."""
-        return self._provisional if self._provisional is not None else self._frf
+            self._skipped += 1
+        self._filter = None
 
     def correction_filter(self) -> FrequencyFilter:
         """Error -> drive increment: ``H^+ diag(coherence)`` of the pairs so far.
@@ -363,13 +338,12 @@ class AdaptiveInverse(LearningOperator):
             If no pair was learnt yet.
         """
         if self._filter is None:
-            fit = self._fit()
-            if fit is None:
+            if self._frf is None:
                 raise InputError("no drive/response pair learnt yet")
-            response, coherence = fit.solve()
+            response, coherence = self._frf.solve()
             inverse = tikhonov_inverse(response)
             self._coherence = coherence
-            self._filter = FrequencyFilter(fit.frequencies,
+            self._filter = FrequencyFilter(self._frf.frequencies,
                                            inverse * coherence[:, None, :],
                                            self.settings.band, BAND_ROLL_OFF)
         return self._filter
@@ -414,54 +388,44 @@ class AdaptiveInverse(LearningOperator):
 
     @property
     def pairs_learned(self) -> int:
-        return self._learned
+        return (0 if self._frf is None
+                else self._frf.pairs - int(self._identified) + self._skipped)
 
     def state(self) -> State:
         if self._frf is None:
             return {}
-        state: State = {"half_width": np.array(self._frf.half_width),
-                        "identified": np.array(self._identified),
-                        "learned": np.array(self._learned), **self._frf.arrays()}
-        if self._provisional is not None:
-            state.update({f"provisional_{name}": value
-                          for name, value in self._provisional.arrays().items()})
-        if self._previous is not None:
-            state["previous_drive"], state["previous_response"] = self._previous
-        return state
+        frf = self._frf
+        return {"half_width": np.array(frf.half_width), "pairs": np.array(frf.pairs),
+                "identified": np.array(self._identified), "skipped": np.array(self._skipped),
+                "normal": frf.normal.copy(),
+                "right": frf.right.copy(), "response_power": frf.response_power.copy(),
+                "bins_seen": frf.bins_seen.copy()}
 
     def load_state(self, state: State) -> None:
         if not state:
             return
-        required = {"half_width", "identified", "learned"}
-        if not required <= set(state):
-            raise InputError(f"stored operator state lacks {sorted(required - set(state))}")
         frf = LocalFrf(self.fs, self.estimate_band, self.model, float(state["half_width"]))
-        frf.load_arrays(state)
-        provisional = None
-        if "provisional_pairs" in state:
-            provisional = frf.copy()
-            provisional.load_arrays({name.removeprefix("provisional_"): value
-                                     for name, value in state.items()
-                                     if name.startswith("provisional_")})
-        previous = None
-        if "previous_drive" in state:
-            previous = (np.asarray(state["previous_drive"], dtype=np.float64),
-                        np.asarray(state["previous_response"], dtype=np.float64))
-        self._frf, self._provisional, self._previous = frf, provisional, previous
+        for name in ("normal", "right", "response_power", "bins_seen"):
+            stored = np.asarray(state[name])
+            if stored.shape != getattr(frf, name).shape:
+                raise InputError(f"stored operator state '{name}' has shape {stored.shape}, "
+                                 f"expected {getattr(frf, name).shape}")
+            setattr(frf, name, stored.astype(getattr(frf, name).dtype))
+        frf.pairs = int(state["pairs"])
+        self._frf = frf
         self._identified = bool(state["identified"])
-        self._learned = int(state["learned"])
+        self._skipped = int(state["skipped"])
         self._filter = None
 
     def describe(self) -> dict[str, Any]:
-        fit = self._fit()
-        if fit is None:
+        if self._frf is None:
             return {}
         self.correction_filter()
         assert self._coherence is not None
-        inside = ((fit.frequencies >= self.settings.band[0])
-                  & (fit.frequencies <= self.settings.band[1]))
+        inside = ((self._frf.frequencies >= self.settings.band[0])
+                  & (self._frf.frequencies <= self.settings.band[1]))
         coherence = self._coherence[inside]
-        return {"pairs": fit.pairs, "coherence_median": float(np.median(coherence)),
+        return {"pairs": self._frf.pairs, "coherence_median": float(np.median(coherence)),
                 "coherence_min": float(coherence.min()),
                 "band_gain_min": float(self._band_gain.min())}
 

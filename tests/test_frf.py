@@ -149,63 +149,6 @@ def test_local_frf_normal_equations_are_sums_over_pairs(short_pairs: list[DriveP
     assert np.allclose(c_forward, c_backward, rtol=0, atol=1e-9)
 
 
-def test_local_frf_copy_is_independent_and_its_arrays_restore_the_same_fit(
-        short_pairs: list[DrivePair], nominal: RigModel) -> None:
-    original = _fitted(short_pairs[:1], nominal)
-    twin = original.copy()
-    twin.add(*short_pairs[1])
-    assert original.pairs == 1 and twin.pairs == 2
-    assert np.array_equal(original.normal, _fitted(short_pairs[:1], nominal).normal)
-    restored = LocalFrf(FS, BAND, nominal, twin.half_width)
-    restored.load_arrays(twin.arrays())
-    assert restored.pairs == 2
-    for got, expected in zip(restored.solve(), twin.solve(), strict=True):
-        assert np.array_equal(got, expected)
-    damaged = twin.arrays()
-    damaged["normal"] = damaged["normal"][1:]
-    with pytest.raises(InputError, match="'normal' has shape"):
-        restored.load_arrays(damaged)
-    del damaged["normal"]
-    with pytest.raises(InputError, match="lacks 'normal'"):
-        restored.load_arrays(damaged)
-
-
-def test_the_adaptive_operator_learns_the_secants_between_runs_after_identifying(
-        long_pair: DrivePair, short_pairs: list[DrivePair], nominal: RigModel) -> None:
-    """After an identification run, the first run's own pair serves until a second run gives
-    the secant between them; from then on the fit holds the identification and the secants."""
-    from rigdrive.inverse import InversionSettings
-    from rigdrive.learning import AdaptiveInverse
-
-    operator = AdaptiveInverse(nominal, InversionSettings(band=BAND))
-    first, second, third = short_pairs
-    operator.identify(*long_pair)
-    identified = operator.state()
-    operator.learn(*first)
-    state = operator.state()
-    assert np.array_equal(state["normal"], identified["normal"])  # not yet in the fit
-    provisional = LocalFrf(FS, operator.estimate_band, nominal, float(state["half_width"]))
-    provisional.load_arrays(identified)
-    provisional.add(*first)
-    assert np.allclose(state["provisional_normal"], provisional.normal, rtol=1e-12)
-    operator.learn(*second)
-    operator.learn(*third)
-    state = operator.state()
-    assert "provisional_normal" not in state and operator.pairs_learned == 3
-    expected = LocalFrf(FS, operator.estimate_band, nominal, float(state["half_width"]))
-    expected.load_arrays(identified)
-    for (drive, response), (before_drive, before_response) in (
-            (second, first), (third, second)):
-        expected.add(drive - before_drive, response - before_response)
-    scale = np.abs(expected.normal).max()
-    assert np.allclose(state["normal"], expected.normal, rtol=0, atol=1e-12 * scale)
-    assert np.array_equal(state["previous_drive"], third[0])
-    resumed = AdaptiveInverse(nominal, InversionSettings(band=BAND))
-    resumed.load_state(state)
-    error = third[1]
-    assert np.array_equal(resumed.increment(error, 1.0), operator.increment(error, 1.0))
-
-
 def test_local_frf_prior_does_not_matter_where_the_drives_excite(
         long_pair: DrivePair, nominal: RigModel) -> None:
     other = scale_parameters(nominal, name="far off", mass=1.6, tyre_stiffness=0.6,
