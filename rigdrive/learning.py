@@ -18,7 +18,10 @@ Three operators, chosen by ``IterationSettings.method``:
   there. (Measured against a first run that carries the identification noise on top of the
   model's inverse, saving the identification run: on targets of two minutes it was as good
   or worse at every run count, the model's inverse driving the rig far from where the
-  target does; see ``benchmarks/bench_convergence.py``.)
+  target does; see ``benchmarks/bench_convergence.py``. Also measured there: learning from
+  the secants between runs instead of the pairs themselves, the local Jacobian along the
+  loop's path, ended lower on 6 of 8 held-out merry-go-round draws but higher on 5 of 8
+  rough-road draws, up to 11.4 % where pooled pairs reach 4.9 %.)
 - ``"frf"`` (:class:`FrfInverse`): the classic method as its textbook has it (RPC): an
   identification run of 120 s of uncorrelated pink noise of 3 mm rms, Welch H1 with 8 s Hann
   segments and 50 % overlap, the Tikhonov inverse (1e-3 of the largest singular value
