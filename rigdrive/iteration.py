@@ -626,7 +626,8 @@ def run_iteration(model: RigModel, target: TimeHistory, rig: RigBackend,
     on_step
         Called after each rig run with the run's record and the decision (progress).
     first_drive
-        Start from this drive instead of the operator's (:meth:`DriveIteration.first_drive`).
+        Start from this drive instead of the operator's (:meth:`DriveIteration.first_drive`),
+        after the identification run where the method makes one (the operator learns from it).
 
     Raises
     ------
@@ -634,7 +635,7 @@ def run_iteration(model: RigModel, target: TimeHistory, rig: RigBackend,
         If the first drive cannot be brought inside the rig's limits.
     """
     iteration = DriveIteration(model, target, settings)
-    if first_drive is None and iteration.needs_identification:
+    if iteration.needs_identification:
         iteration.record_identification(rig.play(iteration.identification_drive()))
     drive, _ = iteration.first_drive(first_drive)
     while True:

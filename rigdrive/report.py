@@ -214,8 +214,12 @@ img { max-width: 100%; }
 
 def _heading(session: Session, manifest: dict[str, Any]) -> str:
     state = session.state
-    verdict = session.verdict or f"still iterating: iteration {session.runs_made} " \
-        "awaits its response"
+    if session.verdict:
+        verdict = session.verdict
+    elif session.state == "awaiting_identification":
+        verdict = "still iterating: the identification run awaits its response"
+    else:
+        verdict = f"still iterating: iteration {session.current.iteration} awaits its response"
     rows = {
         "session": str(session.path), "created": manifest.get("created", ""),
         "updated": manifest.get("updated", ""), "state": state.replace("_", " "),

@@ -93,6 +93,9 @@ logger = logging.getLogger(__name__)
 MANIFEST = "manifest.json"
 TARGET_FILE = "target.rsp"
 DRIVE_FILE = "drive.drv"
+#: A drive given to :meth:`Session.create`, kept in ``identify/`` until the identification run
+#: is measured, then played as iteration 0.
+GIVEN_FIRST_DRIVE_FILE = "first_drive.drv"
 RESPONSE_FILE = "response.rsp"
 LOCK_FILE = ".rigdrive.lock"
 IDENTIFY_FOLDER = "identify"
@@ -475,11 +478,15 @@ class Session:
         check_target_span(stored_target, settings.band, settings.taper)
         iteration = DriveIteration(model, stored_target, settings)
         iteration.metrics(stored_target)  # the metrics refuse a dead control channel
-        identify = first_drive is None and iteration.needs_identification
+        identify = iteration.needs_identification
+        given = None
         if identify:
             drive = iteration.identification_drive()
             note = (f"identification run: {drive.duration:g} s of uncorrelated noise on every "
-                    "actuator; its response gives the first drive")
+                    "actuator; " + ("the given first drive follows it" if first_drive is not None
+                                    else "its response gives the first drive"))
+            if first_drive is not None:  # checked now, played after the identification run
+                given, _ = DriveIteration(model, stored_target, settings).first_drive(first_drive)
         else:
             drive, note = iteration.first_drive(first_drive)
         model_data = model_to_dict(model)
@@ -513,7 +520,7 @@ class Session:
             with session._writing(lock):
                 session._store(stored_target, TARGET_FILE)
                 if identify:
-                    session._write_identification(drive, note)
+                    session._write_identification(drive, note, given)
                 else:
                     session._write_drive(IterationEntry(0, "", 1.0, None, note), drive)
                 session._commit()
@@ -619,7 +626,11 @@ class Session:
         entry = self.identification
         if entry is None:
             raise SessionError(f"{self.path}: the session has no identification run")
-        drive, _ = load_drive(self._file(entry["drive"]))
+        return self._load_drive(entry["drive"])
+
+    def _load_drive(self, name: str) -> TimeHistory:
+        """A stored drive, read as every drive is (:func:`load_drive`)."""
+        drive, _ = load_drive(self._file(name))
         return self._on_time_base(drive)
 
     def _read(self, name: str) -> TimeHistory:
@@ -646,8 +657,7 @@ class Session:
         iteration
             Number of the iteration.
         """
-        drive, _ = load_drive(self._file(self.entries[iteration].drive))
-        return self._on_time_base(drive)
+        return self._load_drive(self.entries[iteration].drive)
 
     def response(self, iteration: int) -> TimeHistory | None:
         """The response of one iteration, if recorded.
@@ -855,7 +865,8 @@ class Session:
         response_name = f"{IDENTIFY_FOLDER}/{RESPONSE_FILE}"
         self._store(stored, response_name)
         loop.record_identification(stored)
-        first, note = loop.first_drive()
+        given = self._manifest["identification"].get("first_drive")
+        first, note = loop.first_drive(None if given is None else self._load_drive(given))
         identification = dict(self._manifest["identification"], response=response_name,
                               checksum=checksum, source=source)
         self._manifest["identification"] = identification
@@ -1117,11 +1128,16 @@ class Session:
             iterations.append(stored_entry.as_dict())
         return name
 
-    def _write_identification(self, drive: TimeHistory, note: str) -> None:
+    def _write_identification(self, drive: TimeHistory, note: str,
+                              first_drive: TimeHistory | None = None) -> None:
         name = f"{IDENTIFY_FOLDER}/{DRIVE_FILE}"
         self._store(stored_values(drive), name)
         self._manifest["identification"] = {"drive": name, "response": None, "checksum": None,
                                             "note": note}
+        if first_drive is not None:
+            given = f"{IDENTIFY_FOLDER}/{GIVEN_FIRST_DRIVE_FILE}"
+            self._store(stored_values(first_drive), given)
+            self._manifest["identification"]["first_drive"] = given
 
     def _register(self, name: str) -> None:
         self._manifest["files"][name] = sha256(self.path / name)
@@ -1292,6 +1308,8 @@ def _check_identification(entry: Any, files: dict[str, Any], state: str,
         raise corrupt(f"'identification.response' does not fit the state {state!r}")
     if response is not None and response not in files:
         raise corrupt("'identification.response' names no registered file")
+    if "first_drive" in entry and entry["first_drive"] not in files:
+        raise corrupt("'identification.first_drive' names no registered file")
 
 
 def _check_iterations(iterations: Any, files: dict[str, Any],

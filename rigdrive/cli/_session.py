@@ -65,7 +65,8 @@ def _refuse_inputs_in_session(directory: Path, *inputs: str | Path | None) -> No
 @click.option("--first-drive", type=click.Path(path_type=Path, dir_okay=False), default=None,
               help="Start from this drive (e.g. from `rigdrive retarget`) instead of the "
                    "model's inverse: at the rig's rate, the target's length, inside the "
-                   "rig's limits; played as it is, and no identification run is made.")
+                   "rig's limits; played as it is, after the identification run where "
+                   "the method makes one.")
 @click.option("--json", "as_json", is_flag=True,
               help="Print one JSON object: the drive to play next (next_drive).")
 def start(directory: Path, model_file: str, target: Path,

@@ -298,8 +298,12 @@ class SessionWindow(QtWidgets.QMainWindow):
         self.best_iteration = best
         settings = self.settings
         assert settings is not None
-        verdict_text = verdict or "awaiting the response of iteration " \
-            f"{self.entries[-1].iteration}"
+        if verdict:
+            verdict_text = verdict
+        elif state == "awaiting_identification" or not self.entries:
+            verdict_text = "awaiting the identification run's response"
+        else:
+            verdict_text = f"awaiting the response of iteration {self.entries[-1].iteration}"
         self.info.setText(
             f"<b>{state.replace('_', ' ')}</b><br>{verdict_text}<br><br>"
             f"best iteration: {best if best is not None else '-'}<br>"

@@ -6,6 +6,7 @@ import dataclasses
 import json
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -250,7 +251,8 @@ def test_a_session_source_refuses_target_options(run_cli: RunCli,
 
 
 def test_a_session_starts_from_the_retargeted_drive(run_cli: RunCli, road_csv: Path,
-                                                    tmp_path: Path) -> None:
+                                                    tmp_path: Path,
+                                                    make_rig: Callable[..., object]) -> None:
     from rigdrive.preprocess import load_drive
     from rigdrive.session import Session
 
@@ -264,12 +266,41 @@ def test_a_session_starts_from_the_retargeted_drive(run_cli: RunCli, road_csv: P
              "--target", str(target_file)]
     code, out, err = run_cli([*start, "--first-drive", str(drive_file)])
     assert code == 0, err
-    assert f"first drive given: {drive_file}" in out
+    # The default method measures the rig first; the given drive is iteration 0 after that.
+    assert "the given first drive follows it" in out
+    session = Session.open(folder)
+    assert session.state == "awaiting_identification"
+    rig: Any = make_rig(session.model)
+    _, next_drive = session.step(rig.play(session.identification_drive()))
+    assert next_drive == "iter_000/drive.drv"
     session = Session.open(folder)
     given, _ = load_drive(drive_file)
     stored = session.drive(0)
     assert stored.names == given.names and stored.fs == session.target().fs
     np.testing.assert_array_equal(stored.values, given.values.astype(np.float32))
+    result, _ = session.step(rig.play(stored))  # the operator learnt enough to step from it
+    assert result.iteration == 0 and result.metrics
+
+
+def test_a_session_of_the_papers_method_plays_the_retargeted_drive_first(
+        run_cli: RunCli, road_csv: Path, tmp_path: Path) -> None:
+    from rigdrive.preprocess import load_drive
+    from rigdrive.session import Session
+
+    drive_file, target_file = tmp_path / "drive.drv", tmp_path / "acc.csv"
+    code, _, err = run_cli(["retarget", str(road_csv), "--model", "mid_size_tractor",
+                            "--speed", str(SPEED_KMH), "-o", str(drive_file), "--target-out",
+                            str(target_file)])
+    assert code == 0, err
+    folder = tmp_path / "session"
+    code, out, err = run_cli(["session", "start", str(folder), "--model", "mid_size_tractor",
+                              "--target", str(target_file), "--method", "model",
+                              "--first-drive", str(drive_file)])
+    assert code == 0, err
+    assert f"first drive given: {drive_file}" in out
+    given, _ = load_drive(drive_file)
+    np.testing.assert_array_equal(Session.open(folder).drive(0).values,
+                                  given.values.astype(np.float32))
 
 
 def test_session_start_refuses_a_first_drive_that_does_not_fit(

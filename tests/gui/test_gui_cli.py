@@ -29,6 +29,22 @@ def test_view_screenshot_writes_a_png_of_the_size(run_session: Path, tmp_path: P
     assert (image.width(), image.height()) == (1200, 800)
 
 
+def test_view_and_report_of_a_session_awaiting_its_identification_run(
+        nominal: RigModel, target: TimeHistory, tmp_path: Path) -> None:
+    from rigdrive.iteration import IterationSettings
+    from rigdrive.report import write_report
+
+    folder = tmp_path / "session"
+    session = Session.create(folder, nominal, target, IterationSettings())
+    assert session.state == "awaiting_identification"
+    png = tmp_path / "shot.png"
+    done = _run(["view", str(folder), "--screenshot", str(png), "--size", "800", "600"])
+    assert done.returncode == 0, done.stderr
+    assert QtGui.QImage(str(png)).width() == 800
+    document = write_report(session, tmp_path / "r.html").read_text()
+    assert "the identification run awaits its response" in document
+
+
 def test_view_of_a_damaged_session_exits_2_with_one_line(session_copy: Path) -> None:
     (session_copy / "iter_000" / "drive.drv").write_bytes(b"not a drive any more")
     done = _run(["view", str(session_copy)])
