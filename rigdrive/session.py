@@ -69,7 +69,7 @@ from rigdrive.errors import (
     SessionError,
     SessionLockedError,
 )
-from rigdrive.guards import check_target_span, refuse_session_output
+from rigdrive.guards import check_first_drive, check_target_span, refuse_session_output
 from rigdrive.inverse import check_limits, predicted_pan
 from rigdrive.iteration import (
     DriveIteration,
@@ -486,7 +486,7 @@ class Session:
                     "actuator; " + ("the given first drive follows it" if first_drive is not None
                                     else "its response gives the first drive"))
             if first_drive is not None:  # checked now, played after the identification run
-                given, _ = DriveIteration(model, stored_target, settings).first_drive(first_drive)
+                given = check_first_drive(first_drive, stored_target, model)
         else:
             drive, note = iteration.first_drive(first_drive)
         model_data = model_to_dict(model)

@@ -250,17 +250,25 @@ def test_a_session_source_refuses_target_options(run_cli: RunCli,
     assert not list(tmp_path.iterdir())
 
 
+def _retargeted(run_cli: RunCli, road_csv: Path, model: str,
+                folder: Path) -> tuple[Path, Path]:
+    """``rigdrive retarget`` of the road for ``model``: (drive file, target file) in ``folder``."""
+    drive_file, target_file = folder / "drive.drv", folder / "acc.csv"
+    code, _, err = run_cli(["retarget", str(road_csv), "--model", model, "--speed",
+                            str(SPEED_KMH), "-o", str(drive_file), "--target-out",
+                            str(target_file)])
+    assert code == 0, err
+    return drive_file, target_file
+
+
 def test_a_session_starts_from_the_retargeted_drive(run_cli: RunCli, road_csv: Path,
                                                     tmp_path: Path,
                                                     make_rig: Callable[..., object]) -> None:
     from rigdrive.preprocess import load_drive
     from rigdrive.session import Session
 
-    drive_file, target_file = tmp_path / "drive.drv", tmp_path / "acc.csv"
-    code, _, err = run_cli(["retarget", str(road_csv), "--model",
-                            "mid_size_tractor_front_ballast", "--speed", str(SPEED_KMH),
-                            "-o", str(drive_file), "--target-out", str(target_file)])
-    assert code == 0, err
+    drive_file, target_file = _retargeted(run_cli, road_csv, "mid_size_tractor_front_ballast",
+                                          tmp_path)
     folder = tmp_path / "session"
     start = ["session", "start", str(folder), "--model", "mid_size_tractor_front_ballast",
              "--target", str(target_file)]
@@ -287,11 +295,7 @@ def test_a_session_of_the_papers_method_plays_the_retargeted_drive_first(
     from rigdrive.preprocess import load_drive
     from rigdrive.session import Session
 
-    drive_file, target_file = tmp_path / "drive.drv", tmp_path / "acc.csv"
-    code, _, err = run_cli(["retarget", str(road_csv), "--model", "mid_size_tractor",
-                            "--speed", str(SPEED_KMH), "-o", str(drive_file), "--target-out",
-                            str(target_file)])
-    assert code == 0, err
+    drive_file, target_file = _retargeted(run_cli, road_csv, "mid_size_tractor", tmp_path)
     folder = tmp_path / "session"
     code, out, err = run_cli(["session", "start", str(folder), "--model", "mid_size_tractor",
                               "--target", str(target_file), "--method", "model",
@@ -305,11 +309,7 @@ def test_a_session_of_the_papers_method_plays_the_retargeted_drive_first(
 
 def test_session_start_refuses_a_first_drive_that_does_not_fit(
         run_cli: RunCli, road_csv: Path, tmp_path: Path) -> None:
-    drive_file, target_file = tmp_path / "drive.drv", tmp_path / "acc.csv"
-    code, _, err = run_cli(["retarget", str(road_csv), "--model", "mid_size_tractor",
-                            "--speed", str(SPEED_KMH), "-o", str(drive_file), "--target-out",
-                            str(target_file)])
-    assert code == 0, err
+    drive_file, target_file = _retargeted(run_cli, road_csv, "mid_size_tractor", tmp_path)
     target = drivefiles.read(target_file)
     shorter = drivefiles.write_csv(target.with_values(target.values[:, :-1024]),
                                    tmp_path / "shorter.csv")
