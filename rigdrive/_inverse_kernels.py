@@ -691,6 +691,107 @@ def over_margin(drive: FloatArray, section: Section, start: tuple[float, float],
 
 
 @_kernel
+def pan_excess(drive: FloatArray, section: Section, start: tuple[float, float], step: float,
+               velocity_limit: float, acceleration_limit: float, velocity_excess: FloatArray,
+               acceleration_excess: FloatArray, active: BoolArray
+               ) -> tuple[float, float]:  # pragma: no cover - compiled
+    """Pan velocity and acceleration of a drive ``(4, n)`` (as :func:`limit_peaks` has them)
+    beyond the limits, signed, ``sign(v) max(|v| - limit, 0)``, into the time-major
+    ``(n, 4)`` arrays; ``active`` ``(n,)``: some channel exceeds at that sample. Returns the
+    largest excess of each."""
+    n = drive.shape[1]
+    pans = predicted_pans(drive, section, start)
+    largest_v = largest_a = 0.0
+    before = (0.0, 0.0, 0.0, 0.0)
+    now = (_velocity_at(pans[0], 0, step), _velocity_at(pans[1], 0, step),
+           _velocity_at(pans[2], 0, step), _velocity_at(pans[3], 0, step))
+    for k in range(n):
+        after0, accel0 = _row_motion(pans[0], k, step, before[0], now[0])
+        after1, accel1 = _row_motion(pans[1], k, step, before[1], now[1])
+        after2, accel2 = _row_motion(pans[2], k, step, before[2], now[2])
+        after3, accel3 = _row_motion(pans[3], k, step, before[3], now[3])
+        accel = (accel0, accel1, accel2, accel3)
+        exceeds = False
+        for lane in range(4):
+            over_v = max(abs(now[lane]) - velocity_limit, 0.0)
+            over_a = max(abs(accel[lane]) - acceleration_limit, 0.0)
+            velocity_excess[k, lane] = over_v if now[lane] >= 0.0 else -over_v
+            acceleration_excess[k, lane] = over_a if accel[lane] >= 0.0 else -over_a
+            if over_v > 0.0 or over_a > 0.0:
+                exceeds = True
+                largest_v = max(largest_v, over_v)
+                largest_a = max(largest_a, over_a)
+        active[k] = exceeds
+        before, now = now, (after0, after1, after2, after3)
+    return largest_v, largest_a
+
+
+@_inline
+def _integrate_zero_phase(x: FloatArray, step: float, section: Section,
+                          steady: tuple[float, float]) -> None:  # pragma: no cover - compiled
+    """``x <- sosfiltfilt(section, cumsum(x) step, axis=0, padtype=None)`` in place, on
+    ``(n, 4)``: the running integral feeds the forward pass directly."""
+    n = x.shape[0]
+    total = _scale(step, _load(x, 0))
+    z0, z1 = _scale(steady[0], total), _scale(steady[1], total)
+    for k in range(n):
+        if k > 0:
+            total = _axpy(step, _load(x, k), total)
+        y, z0, z1 = _section(section, total, z0, z1)
+        _store(x, k, y)
+    last = _load(x, n - 1)
+    z0, z1 = _scale(steady[0], last), _scale(steady[1], last)
+    for k in range(n - 1, -1, -1):
+        y, z0, z1 = _section(section, _load(x, k), z0, z1)
+        _store(x, k, y)
+
+
+@_inline
+def _rate_at(x: FloatArray, k: int, step: float) -> Lanes:  # pragma: no cover - compiled
+    """``numpy.gradient(x, step, axis=0)[k]`` of ``(n, 4)`` (``n >= 2``)."""
+    n = x.shape[0]
+    if k == 0:
+        return _scale(1.0 / step, _sub(_load(x, 1), _load(x, 0)))
+    if k == n - 1:
+        return _scale(1.0 / step, _sub(_load(x, n - 1), _load(x, n - 2)))
+    return _scale(0.5 / step, _sub(_load(x, k + 1), _load(x, k - 1)))
+
+
+@_kernel
+def limit_correction(velocity_excess: FloatArray, acceleration_excess: FloatArray, step: float,
+                     velocity_pass: Section, velocity_steady: tuple[float, float],
+                     acceleration_pass: Section, acceleration_steady: tuple[float, float],
+                     command_weights: tuple[float, float],
+                     command: FloatArray) -> None:  # pragma: no cover - compiled
+    """The command ``(n, 4)`` that takes the excesses ``(n, 4)`` of :func:`pan_excess` out:
+    the pan change ``-(HP(I(HP(I(a)))) + HP(I(v)))`` (``I`` a running integral, ``HP`` a
+    zero-phase high-pass) through the inverse of the position loop,
+    ``pan + w0 pan' + w1 pan''`` (derivatives as ``numpy.gradient`` takes them). The
+    excesses are overwritten: work space the caller has is faster than fresh memory."""
+    n = velocity_excess.shape[0]
+    if n < 2:
+        command[:] = 0.0
+        return
+    _integrate_zero_phase(acceleration_excess, step, acceleration_pass, acceleration_steady)
+    _integrate_zero_phase(acceleration_excess, step, acceleration_pass, acceleration_steady)
+    _integrate_zero_phase(velocity_excess, step, velocity_pass, velocity_steady)
+    pan = velocity_excess
+    for k in range(n):
+        _store(pan, k, _scale(-1.0, _add(_load(pan, k), _load(acceleration_excess, k))))
+    w0, w1 = command_weights
+    for k in range(n):
+        rate = _rate_at(pan, k, step)
+        if k == 0:
+            rate_of_rate = _scale(1.0 / step, _sub(_rate_at(pan, 1, step), rate))
+        elif k == n - 1:
+            rate_of_rate = _scale(1.0 / step, _sub(rate, _rate_at(pan, n - 2, step)))
+        else:
+            rate_of_rate = _scale(0.5 / step, _sub(_rate_at(pan, k + 1, step),
+                                                   _rate_at(pan, k - 1, step)))
+        _store(command, k, _axpy(w1, rate_of_rate, _axpy(w0, rate, _load(pan, k))))
+
+
+@_kernel
 def cut_back(alpha: FloatArray, over: BoolArray, half: int,
              factor: float) -> None:  # pragma: no cover - compiled
     """``alpha *= 1 - factor * clip(convolve(over, hanning(2 half + 1), "same"), 0, 1)`` per

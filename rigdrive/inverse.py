@@ -322,6 +322,14 @@ PROJECTION_CORNERS = (6.0, 1.5)
 #: Each pass removes this multiple of the excess (a little more than all of it: the
 #: high-passes spread it, so one pass alone would leave a few per cent over).
 PROJECTION_OVERSHOOT = 1.3
+#: How far (s) a correction reaches either side of an excess. The slowest part of it, the
+#: 1.5 Hz high-pass run forward and back, decays as ``exp(-6.7 t)``: what lies beyond is
+#: below 1e-7 of the correction, so each pass filters only the windows around the excesses.
+PROJECTION_REACH = 3.0
+#: Excesses smaller than this share of the limit (beyond the margin) are left: they are
+#: inside the cut of :func:`step_within_limits` that follows, and each pass takes only about
+#: a third of what is left, so chasing them would cost passes over the whole drive.
+PROJECTION_TOLERANCE = 0.01
 
 
 def project_into_limits(drive: TimeHistory, model: RigModel, *, margin: float = 0.95,
@@ -335,7 +343,9 @@ def project_into_limits(drive: TimeHistory, model: RigModel, *, margin: float = 
     wheel landing, or noise), which this removes instead: the excess beyond the limit,
     integrated to a pan displacement, high-passed (:data:`PROJECTION_CORNERS`), through the
     inverse of the position loop, is subtracted from the drive. Stroke is left to
-    :func:`step_within_limits`, which the result still goes through.
+    :func:`step_within_limits`, which the result still goes through. The drive is changed
+    only within :data:`PROJECTION_REACH` of an excess, and not at all where every excess is
+    within :data:`PROJECTION_TOLERANCE` of the margin.
 
     Parameters
     ----------
@@ -353,39 +363,70 @@ def project_into_limits(drive: TimeHistory, model: RigModel, *, margin: float = 
     TimeHistory
         The drive, unchanged where it is inside the limits.
     """
+    from rigdrive import _inverse_kernels as kernels
+
     fs = drive.fs
     actuator = model.rig.actuator
-    rate_term = accel_term = 0.0
+    command_weights = (0.0, 0.0)
     if actuator is not None:
         wn = 2 * np.pi * actuator.natural_frequency
-        rate_term, accel_term = 2 * actuator.damping_ratio / wn, 1 / wn**2
+        command_weights = (2 * actuator.damping_ratio / wn, 1 / wn**2)
     acc_corner, vel_corner = PROJECTION_CORNERS
-    acc_pass = signal.butter(2, acc_corner, btype="highpass", fs=fs, output="sos")
-    vel_pass = signal.butter(2, vel_corner, btype="highpass", fs=fs, output="sos")
-    values = np.array(drive.values, dtype=np.float64)
+    acc_pass, acc_steady = _high_pass_section(acc_corner, fs)
+    vel_pass, vel_steady = _high_pass_section(vel_corner, fs)
+    section, start = _actuator_section(model, fs)
     rig = model.rig
+    values = np.array(drive.values, dtype=np.float64)
+    if values.shape[0] != len(DRIVE_CHANNELS):
+        raise InputError(f"a drive has {len(DRIVE_CHANNELS)} channels, this one "
+                         f"{values.shape[0]}")
+    # Time-major work arrays, made once: the kernels' lanes are the four channels.
+    excess_v, excess_a, command = (np.empty(values.shape[::-1]) for _ in range(3))
+    active = np.empty(values.shape[1], dtype=np.bool_)
+    reach = round(PROJECTION_REACH * fs)
+    tolerance = (PROJECTION_TOLERANCE * rig.max_velocity,
+                 PROJECTION_TOLERANCE * rig.max_acceleration)
     for _ in range(passes):
-        pan = predicted_pan(drive.with_values(values), model)
-        velocity = np.gradient(pan, 1.0 / fs, axis=-1)
-        acceleration = np.gradient(velocity, 1.0 / fs, axis=-1)
-        excess_a = np.sign(acceleration) * np.maximum(
-            np.abs(acceleration) - margin * rig.max_acceleration, 0.0)
-        excess_v = np.sign(velocity) * np.maximum(
-            np.abs(velocity) - margin * rig.max_velocity, 0.0)
-        if not excess_a.any() and not excess_v.any():
+        largest = kernels.pan_excess(values, section, start, 1.0 / fs,
+                                     margin * rig.max_velocity, margin * rig.max_acceleration,
+                                     excess_v, excess_a, active)
+        if largest[0] <= tolerance[0] and largest[1] <= tolerance[1]:
             break
-        correction = np.zeros_like(values)
-        if excess_a.any():
-            rate = signal.sosfiltfilt(acc_pass, np.cumsum(excess_a, axis=-1) / fs, axis=-1)
-            correction -= signal.sosfiltfilt(acc_pass, np.cumsum(rate, axis=-1) / fs, axis=-1)
-        if excess_v.any():
-            correction -= signal.sosfiltfilt(vel_pass, np.cumsum(excess_v, axis=-1) / fs,
-                                             axis=-1)
-        correction_rate = np.gradient(correction, 1.0 / fs, axis=-1)
-        values += PROJECTION_OVERSHOOT * (
-            correction + rate_term * correction_rate
-            + accel_term * np.gradient(correction_rate, 1.0 / fs, axis=-1))
+        windows = _windows_around(np.flatnonzero(active), reach, values.shape[1])
+
+        def correct(window: slice) -> None:
+            kernels.limit_correction(excess_v[window], excess_a[window], 1.0 / fs, vel_pass,
+                                     vel_steady, acc_pass, acc_steady, command_weights,
+                                     command[window])
+
+        if len(windows) > 1 and Inverter.workers > 1:  # disjoint: the kernel frees the GIL
+            with ThreadPoolExecutor(max_workers=Inverter.workers) as pool:
+                list(pool.map(correct, windows))
+        else:
+            for window in windows:
+                correct(window)
+        for window in windows:
+            values[:, window] += PROJECTION_OVERSHOOT * command[window].T
     return drive.with_values(values)
+
+
+def _high_pass_section(corner: float, fs: float) -> tuple[_Section, tuple[float, float]]:
+    """A second-order Butterworth high-pass at ``corner`` Hz as one section, and its unit
+    steady state."""
+    sos = signal.butter(2, corner, btype="highpass", fs=fs, output="sos")
+    return _floats(sos[0]), _floats(signal.sosfilt_zi(sos)[0])
+
+
+def _windows_around(samples: npt.NDArray[np.intp], reach: int, n_samples: int) -> list[slice]:
+    """Disjoint windows covering every one of ``samples`` (increasing) with ``reach`` samples
+    either side, clipped to ``0 .. n_samples``."""
+    if samples.size == 0:
+        return []
+    breaks = np.flatnonzero(np.diff(samples) > 2 * reach)
+    firsts = samples[np.concatenate(([0], breaks + 1))]
+    lasts = samples[np.concatenate((breaks, [samples.size - 1]))]
+    return [slice(max(int(first) - reach, 0), min(int(last) + reach + 1, n_samples))
+            for first, last in zip(firsts, lasts, strict=True)]
 
 
 def cosine_taper(n_samples: int, fs: float, duration: float) -> FloatArray:

@@ -534,3 +534,74 @@ def test_project_into_limits_takes_pink_noise_inside_the_margin_at_high_frequenc
 
     assert change(low).max() < 0.02  # measured 0.7 %: the body's frequencies untouched
     assert change(high).min() > 0.2  # the excess was taken out up there
+
+
+def _burst_drive(nominal: RigModel, seconds: float, at: float) -> TimeHistory:
+    """A quiet drive inside the limits with one 0.1 s burst of 40 Hz on FL at ``at`` s,
+    which takes FL's pan acceleration to 1.8 times the limit there and nowhere else."""
+    values = identification_noise(round(seconds * FS), nominal, DRIVE_BAND, seed=5) * 0.3
+    t = np.arange(values.shape[1]) / FS
+    burst = np.zeros_like(values)
+    burst[0] = np.exp(-0.5 * ((t - at) / 0.02) ** 2) * np.sin(2 * np.pi * 40.0 * t)
+    peak = limit_usage(_history(burst), nominal)["acceleration"].max()
+    return _history(values + 1.8 / peak * burst)
+
+
+def test_project_into_limits_changes_a_drive_only_around_its_excess(
+        nominal: RigModel) -> None:
+    from rigdrive.inverse import PROJECTION_REACH, PROJECTION_TOLERANCE
+
+    drive = _burst_drive(nominal, 30.0, at=15.0)
+    before = limit_usage(drive, nominal)["acceleration"]
+    assert before[0].max() > 1.5 and before[1:].max() < 0.9
+    out = project_into_limits(drive, nominal)
+    after = limit_usage(out, nominal)["acceleration"]
+    assert after.max() <= 0.95 + PROJECTION_TOLERANCE * 1.01
+    changed = np.flatnonzero(np.any(out.values != drive.values, axis=0)) / FS
+    first_over = np.flatnonzero(before.max(axis=0) > 0.95)[[0, -1]] / FS
+    assert changed[0] >= first_over[0] - PROJECTION_REACH - 1 / FS
+    assert changed[-1] <= first_over[1] + PROJECTION_REACH + 1 / FS
+    assert changed[-1] - changed[0] < 2 * PROJECTION_REACH + 0.2  # bit for bit elsewhere
+
+
+def test_project_into_limits_windows_match_the_whole_record_correction(
+        nominal: RigModel) -> None:
+    """The correction worked out around the excess only is the one over the whole record
+    (scipy's filters, as the projection was first written): what the window leaves out is
+    below 1e-7 of it."""
+    from rigdrive import _inverse_kernels as kernels
+    from rigdrive.inverse import PROJECTION_CORNERS, _actuator_section, _high_pass_section
+
+    drive = _burst_drive(nominal, 30.0, at=15.0)
+    section, start = _actuator_section(nominal, FS)
+    rig = nominal.rig
+    excess_v, excess_a = np.empty((2, drive.n_samples, 4))
+    active = np.empty(drive.n_samples, dtype=np.bool_)
+    kernels.pan_excess(np.ascontiguousarray(drive.values), section, start, 1 / FS,
+                       0.95 * rig.max_velocity, 0.95 * rig.max_acceleration, excess_v,
+                       excess_a, active)
+    assert active.any()
+    # The whole record, in scipy and numpy.
+    acc_sos = signal.butter(2, PROJECTION_CORNERS[0], btype="highpass", fs=FS, output="sos")
+    vel_sos = signal.butter(2, PROJECTION_CORNERS[1], btype="highpass", fs=FS, output="sos")
+    rate = signal.sosfiltfilt(acc_sos, np.cumsum(excess_a.T, axis=-1) / FS, axis=-1)
+    pan = -signal.sosfiltfilt(acc_sos, np.cumsum(rate, axis=-1) / FS, axis=-1)
+    pan -= signal.sosfiltfilt(vel_sos, np.cumsum(excess_v.T, axis=-1) / FS, axis=-1)
+    actuator = rig.actuator
+    assert actuator is not None
+    wn = 2 * np.pi * actuator.natural_frequency
+    weights = (2 * actuator.damping_ratio / wn, 1 / wn**2)
+    pan_rate = np.gradient(pan, 1 / FS, axis=-1)
+    whole = pan + weights[0] * pan_rate + weights[1] * np.gradient(pan_rate, 1 / FS, axis=-1)
+    # Three seconds either side of the excess, in the kernel.
+    over = np.flatnonzero(active)
+    window = slice(over[0] - round(3 * FS), over[-1] + round(3 * FS) + 1)
+    command = np.empty((window.stop - window.start, 4))
+    kernels.limit_correction(excess_v[window].copy(), excess_a[window].copy(), 1 / FS,
+                             *_high_pass_section(PROJECTION_CORNERS[1], FS),
+                             *_high_pass_section(PROJECTION_CORNERS[0], FS), weights, command)
+    scale = np.abs(whole).max()
+    assert np.abs(command.T - whole[:, window]).max() < 1e-7 * scale
+    outside = np.ones(drive.n_samples, dtype=bool)
+    outside[window] = False
+    assert np.abs(whole[:, outside]).max() < 1e-7 * scale
