@@ -33,7 +33,7 @@ from rigdrive.errors import DriveLimitError, InputError
 from rigdrive.guards import check_first_drive
 from rigdrive.inverse import InversionSettings, Inverter, project_into_limits, step_within_limits
 from rigdrive.learning import DEFAULT_GAIN, METHODS, LearningOperator, make_operator
-from rigdrive.metrics import ChannelMetrics, compare
+from rigdrive.metrics import BandLimitedTarget, ChannelMetrics
 from rigdrive.rigs import RigBackend
 
 __all__ = [
@@ -313,6 +313,7 @@ class DriveIteration:
         self.identification: IdentificationRun | None = None
         self.operator: LearningOperator = make_operator(settings.method, model,
                                                         settings.inversion)
+        self._judged_target: BandLimitedTarget | None = None
 
     @property
     def fs(self) -> float:
@@ -523,12 +524,14 @@ class DriveIteration:
         """
         span = slice(round(self.settings.taper * self.target.fs),
                      self.target.n_samples - round(self.settings.taper * self.target.fs))
-        channels = [n for n in self.target.names if n in response.names]
-        inner_target = self.target.with_values(self.target.values[:, span])
+        channels = tuple(n for n in self.target.names if n in response.names)
+        if self._judged_target is None or self._judged_target.names != channels:
+            self._judged_target = BandLimitedTarget(
+                self.target.with_values(self.target.values[:, span]), channels,
+                band=self.settings.band, slope=self.settings.basquin_slope)
         inner_response = response.select(channels)
-        inner_response = inner_response.with_values(inner_response.values[:, span])
-        return compare(inner_target, inner_response, channels, band=self.settings.band,
-                       slope=self.settings.basquin_slope)
+        return self._judged_target.compare(
+            inner_response.with_values(inner_response.values[:, span]))
 
     def _next(self) -> StepResult:
         records = self.records

@@ -9,8 +9,9 @@ to reproduce does not count as error.
   half cycles counted) with a Basquin slope ``k``: ``D = sum(count * range**k)``.
 * :func:`psd_ratio_db` -- ``10 log10(PSD_r / PSD_t)`` inside the band (Welch).
 
-:func:`compare` does the first two for the channels two histories share; it is what the
-iteration calls after every rig run.
+:func:`compare` does the first two for the channels two histories share;
+:class:`BandLimitedTarget` does them against one target filtered once, as the iteration does
+after every rig run.
 """
 
 from __future__ import annotations
@@ -26,7 +27,8 @@ from drivefiles import TimeHistory
 from rigdrive.errors import InputError, UnitError
 
 __all__ = [
-    "BAND_FILTER_ORDER", "DEFAULT_BAND", "ChannelMetrics", "band_limit", "compare",
+    "BAND_FILTER_ORDER", "DEFAULT_BAND", "BandLimitedTarget", "ChannelMetrics", "band_limit",
+    "compare",
     "damage_ratio", "psd", "psd_ratio_db", "pseudo_damage", "pseudo_damage_by_window",
     "relative_rms_error", "remove_linear_trend",
 ]
@@ -140,10 +142,14 @@ def band_limit(values: npt.ArrayLike, fs: float, band: tuple[float, float] = DEF
     # periods of the low edge changes it by 0.5-0.8 %. A mirror turns a ramp into a kink, so the
     # linear trend (below the band anyway) is removed first; both steps are linear in the signal.
     padlen = min(n_samples - 1, math.ceil(_PAD_PERIODS * fs / low))
-    detrended = remove_linear_trend(samples, axis)
-    return np.asarray(
-        signal.sosfiltfilt(sos, detrended, axis=axis, padtype="even", padlen=padlen)
-    )
+    # One signal at a time: the filter's padded and reversed copies of one row stay in cache,
+    # where those of a (16, 600k) array cost twice the time in fresh memory.
+    rows = np.moveaxis(samples, axis, -1)
+    limited = np.empty(rows.shape)
+    for index in np.ndindex(rows.shape[:-1]):
+        limited[index] = signal.sosfiltfilt(sos, remove_linear_trend(rows[index]),
+                                            padtype="even", padlen=padlen)
+    return np.moveaxis(limited, -1, axis)
 
 
 def remove_linear_trend(values: FloatArray, axis: int = -1) -> FloatArray:
@@ -169,7 +175,9 @@ def remove_linear_trend(values: FloatArray, axis: int = -1) -> FloatArray:
 
 
 def _rms(values: FloatArray, axis: int) -> FloatArray:
-    return np.asarray(np.sqrt(np.mean(np.square(values), axis=axis)))
+    """Root mean square along ``axis``, without a squared copy of ``values``."""
+    moved = np.moveaxis(values, axis, -1)
+    return np.asarray(np.sqrt(np.einsum("...i,...i->...", moved, moved) / moved.shape[-1]))
 
 
 def relative_rms_error(target: npt.ArrayLike, response: npt.ArrayLike,
@@ -434,12 +442,77 @@ def _paired_channels(target: TimeHistory, response: TimeHistory,
     return names, target.values[target_rows], response.values[response_rows]
 
 
+class BandLimitedTarget:
+    """A target band-limited once, to compare response after response against (the
+    iteration's every rig run): :meth:`compare` filters only the response.
+
+    Parameters
+    ----------
+    target
+        The target history.
+    channels
+        Channels to compare; by default every channel of the target.
+    band
+        ``(low, high)`` band in Hz.
+    slope
+        Basquin exponent ``k`` of the pseudo-damage.
+
+    Raises
+    ------
+    InputError
+        If a channel is missing (named), the band or slope is invalid, or a band-limited
+        target channel is zero.
+    """
+
+    def __init__(self, target: TimeHistory, channels: Sequence[str] | None = None, *,
+                 band: tuple[float, float] = DEFAULT_BAND, slope: float = 5.0) -> None:
+        self.names, values, _ = _paired_channels(target, target, channels)
+        self.slope = _checked_slope(slope)
+        self.band = band
+        self.target = target.select(self.names)
+        self.limited = band_limit(values, target.fs, band)
+        self.damage = pseudo_damage(self.limited, self.slope)
+        # Named here: relative_rms_error and damage_ratio only know row numbers. A constant
+        # target does not filter to exact zeros but to round-off, hence the threshold
+        # relative to the raw RMS.
+        limited_rms = _rms(self.limited, axis=-1)
+        raw_rms = _rms(values, axis=-1)
+        silent = [name for name, rms, raw, damage
+                  in zip(self.names, limited_rms, raw_rms, self.damage, strict=True)
+                  if rms <= _SILENT_FRACTION * raw or damage == 0.0]
+        if silent:
+            raise InputError(
+                f"target channel(s) {', '.join(silent)} have no content in the band {band} Hz: "
+                "relative error and damage ratio are undefined"
+            )
+
+    def compare(self, response: TimeHistory) -> dict[str, ChannelMetrics]:
+        """RMS error and pseudo-damage ratio of each of the target's channels in ``response``.
+
+        Raises
+        ------
+        InputError
+            If the sample rate or length differs or a channel is missing (named).
+        UnitError
+            If a channel has different (non-empty) units in target and response.
+        """
+        _, _, response_values = _paired_channels(self.target, response, self.names)
+        response_limited = band_limit(response_values, response.fs, self.band)
+        errors = relative_rms_error(self.limited, response_limited)
+        ratios = pseudo_damage(response_limited, self.slope) / self.damage
+        return {
+            name: ChannelMetrics(rms_error=float(error), damage_ratio=float(ratio))
+            for name, error, ratio in zip(self.names, errors, ratios, strict=True)
+        }
+
+
 def compare(target: TimeHistory, response: TimeHistory, channels: Sequence[str] | None = None,
             *, band: tuple[float, float] = DEFAULT_BAND,
             slope: float = 5.0) -> dict[str, ChannelMetrics]:
     """RMS error and pseudo-damage ratio of each response channel against its target.
 
-    Both histories are band-limited (:func:`band_limit`) first.
+    Both histories are band-limited (:func:`band_limit`) first. Against one target many
+    times, :class:`BandLimitedTarget` filters it once.
 
     Parameters
     ----------
@@ -466,30 +539,8 @@ def compare(target: TimeHistory, response: TimeHistory, channels: Sequence[str] 
     UnitError
         If a channel has different (non-empty) units in target and response.
     """
-    names, target_values, response_values = _paired_channels(target, response, channels)
-    slope = _checked_slope(slope)
-    # Filter both in one call: one filter design, one pass over a (2 n_channels, n) array.
-    limited = band_limit(np.concatenate((target_values, response_values)), target.fs, band)
-    target_limited, response_limited = limited[: len(names)], limited[len(names):]
-    target_damage = pseudo_damage(target_limited, slope)
-    # Named here: relative_rms_error and damage_ratio only know row numbers. A constant target
-    # does not filter to exact zeros but to round-off, hence the threshold relative to the raw RMS.
-    limited_rms = _rms(target_limited, axis=-1)
-    raw_rms = _rms(target_values, axis=-1)
-    silent = [name for name, rms, raw, damage
-              in zip(names, limited_rms, raw_rms, target_damage, strict=True)
-              if rms <= _SILENT_FRACTION * raw or damage == 0.0]
-    if silent:
-        raise InputError(
-            f"target channel(s) {', '.join(silent)} have no content in the band {band} Hz: "
-            "relative error and damage ratio are undefined"
-        )
-    errors = relative_rms_error(target_limited, response_limited)
-    ratios = pseudo_damage(response_limited, slope) / target_damage
-    return {
-        name: ChannelMetrics(rms_error=float(error), damage_ratio=float(ratio))
-        for name, error, ratio in zip(names, errors, ratios, strict=True)
-    }
+    names, _, _ = _paired_channels(target, response, channels)
+    return BandLimitedTarget(target, names, band=band, slope=slope).compare(response)
 
 
 def _welch(values: FloatArray, fs: float, nperseg: int | None) -> tuple[FloatArray, FloatArray]:

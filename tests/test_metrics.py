@@ -14,6 +14,7 @@ from rig_models import CONTROL_CHANNELS
 from rigdrive.errors import InputError, UnitError
 from rigdrive.metrics import (
     DEFAULT_BAND,
+    BandLimitedTarget,
     ChannelMetrics,
     band_limit,
     compare,
@@ -292,6 +293,24 @@ def test_compare_defaults_to_shared_channels_in_target_order() -> None:
     assert metrics["acc_z_RR"].rms_error > 0.5
     only = compare(target, response, ["acc_z_FL"])
     assert list(only) == ["acc_z_FL"]
+
+
+def test_band_limited_target_judges_every_response_as_compare_does() -> None:
+    values = in_band_noise(4, round(30 * FS), seed=21)
+    target = history(values)
+    judged = BandLimitedTarget(target, band=(1.0, 40.0), slope=3.0)
+    for seed, scale in ((22, 0.1), (23, 0.5)):
+        response = history(values + scale * in_band_noise(4, values.shape[1], seed=seed))
+        assert judged.compare(response) == compare(target, response, band=(1.0, 40.0),
+                                                   slope=3.0)
+    reordered = TimeHistory(values[::-1], FS, CHANNELS[::-1])
+    assert all(m.rms_error == 0.0 for m in judged.compare(reordered).values())
+    with pytest.raises(InputError, match="acc_z_RR"):
+        judged.compare(TimeHistory(values[:3], FS, CHANNELS[:3]))
+    with pytest.raises(InputError, match="samples"):
+        judged.compare(history(values[:, :-1]))
+    with pytest.raises(InputError, match="no content"):
+        BandLimitedTarget(history(np.ones_like(values)))
 
 
 def test_compare_changes_with_band_and_slope() -> None:
