@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
-from scipy import signal
+from scipy import fft, signal
 
 from rig_models import RigModel, drive_frequency_response
 from rigdrive.errors import InputError
@@ -319,8 +319,8 @@ class LocalFrf:
         index = centre[:, None] + np.arange(-reach, reach + 1)[None, :]
         x = (index * df - self.frequencies[:, None]) / self.half_width  # (n_f, 2r+1)
         basis = np.stack([x**p for p in range(LOCAL_ORDER + 1)])  # (P, n_f, 2r+1)
-        d = np.fft.rfft(drive, axis=-1)[:, index]  # (4, n_f, 2r+1)
-        r = np.fft.rfft(response, axis=-1)[:, index]
+        d = fft.rfft(drive, axis=-1, workers=-1)[:, index]  # (4, n_f, 2r+1)
+        r = fft.rfft(response, axis=-1, workers=-1)[:, index]
         phi = (d[:, None] * basis[None]).reshape(4 * basis.shape[0], *d.shape[1:])
         self.normal += np.einsum("akr,bkr->kab", phi.conj(), phi)
         self.right += np.einsum("akr,okr->kao", phi.conj(), r)
@@ -421,7 +421,7 @@ class FrequencyFilter:
         values = np.asarray(values, dtype=np.float64)
         n = values.shape[-1]
         n_fft = _next_fft_length(2 * n)
-        spectrum = np.fft.rfft(values, n_fft, axis=-1)
+        spectrum = fft.rfft(values, n_fft, axis=-1, workers=-1)
         f = np.asarray(np.fft.rfftfreq(n_fft, 1.0 / fs), dtype=np.float64)
         weight = band_weight(f, self.band, self.roll_off)
         weight[(f < self.frequencies[0]) | (f > self.frequencies[-1])] = 0.0
@@ -433,7 +433,7 @@ class FrequencyFilter:
                 gain = (np.interp(f[keep], self.frequencies, h.real)
                         + 1j * np.interp(f[keep], self.frequencies, h.imag))
                 out[i, keep] += gain * weight[keep] * spectrum[j, keep]
-        filtered: FloatArray = np.fft.irfft(out, n_fft, axis=-1)[:, :n]
+        filtered: FloatArray = fft.irfft(out, n_fft, axis=-1, workers=-1)[:, :n]
         return filtered
 
 

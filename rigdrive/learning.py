@@ -42,6 +42,7 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
+from scipy import fft
 
 from rig_models import RigModel
 from rigdrive.errors import InputError
@@ -362,7 +363,7 @@ class AdaptiveInverse(LearningOperator):
     def _band_powers(self, values: FloatArray
                      ) -> tuple[npt.NDArray[np.complex128], FloatArray, FloatArray]:
         """``(spectrum, frequencies, power per output and third-octave band)``."""
-        spectrum = np.fft.rfft(values, axis=-1)
+        spectrum = fft.rfft(values, axis=-1, workers=-1)
         f = np.asarray(np.fft.rfftfreq(values.shape[-1], 1.0 / self.fs), dtype=np.float64)
         edges = self._band_edges
         index = np.clip(np.searchsorted(edges, f) - 1, 0, edges.size - 2)
@@ -386,7 +387,8 @@ class AdaptiveInverse(LearningOperator):
         centres = np.sqrt(edges[:-1] * edges[1:])
         log_f = np.log(np.maximum(f, edges[0]))
         weights = np.stack([np.interp(log_f, np.log(centres), row) for row in gain])
-        scheduled: FloatArray = np.fft.irfft(spectrum * weights, error.shape[-1], axis=-1)
+        scheduled: FloatArray = fft.irfft(spectrum * weights, error.shape[-1], axis=-1,
+                                                 workers=-1)
         return scheduled
 
     @property
