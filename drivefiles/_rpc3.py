@@ -208,7 +208,8 @@ def read_rpc3(path: str | os.PathLike[str],
             zip(names, (float(s) * layout.int_full_scale for s in scales), strict=True)
         )
     try:
-        return TimeHistory(values, layout.fs, names, tuple(c.unit for c in chosen), meta)
+        return TimeHistory(values, layout.fs, names, tuple(c.unit for c in chosen), meta,
+                           copy=False)
     except DriveFileError as exc:
         raise type(exc)(f"{path}: {exc}") from exc
 

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import InitVar, dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -33,6 +33,9 @@ class TimeHistory:
         Unit of each channel (SI inside rigdrive). Defaults to empty strings.
     meta
         Free metadata: source file, header fields.
+    copy
+        False: ``values``, a float64 array that owns its data, is handed over as it is (no
+        copy) and made read-only. Otherwise (and for anything else) the history keeps a copy.
 
     Raises
     ------
@@ -45,10 +48,16 @@ class TimeHistory:
     names: tuple[str, ...]
     units: tuple[str, ...] = ()
     meta: dict[str, Any] = field(default_factory=dict)
+    copy: InitVar[bool] = True
 
-    def __post_init__(self) -> None:
-        with np.errstate(invalid="ignore"):  # a signalling NaN warns; refused below by name
-            values = np.array(self.values, dtype=np.float64, copy=True)
+    def __post_init__(self, copy: bool) -> None:
+        given = self.values
+        if (not copy and isinstance(given, np.ndarray) and given.dtype == np.float64
+                and given.base is None):
+            values = given
+        else:
+            with np.errstate(invalid="ignore"):  # a signalling NaN warns; refused by name below
+                values = np.array(given, dtype=np.float64, copy=True)
         if values.ndim == 1:
             values = values[np.newaxis, :]
         if values.ndim != 2:
@@ -70,8 +79,8 @@ class TimeHistory:
         fs = float(self.fs)
         if not np.isfinite(fs) or fs <= 0:
             raise DriveFileError(f"sample rate must be positive and finite, got {self.fs!r}")
-        bad = ~np.isfinite(values)
-        if bad.any():
+        if not np.isfinite(values).all():
+            bad = ~np.isfinite(values)
             channel, sample = (int(i[0]) for i in np.nonzero(bad))
             raise DriveFileError(
                 f"channel {names[channel]!r} has a non-finite value ({values[channel, sample]}) "
@@ -169,9 +178,8 @@ class TimeHistory:
                 f"missing channels {missing}; available: {', '.join(self.names)}"
             )
         rows = [self.names.index(n) for n in names]
-        return TimeHistory(
-            self.values[rows], self.fs, tuple(names), tuple(self.units[r] for r in rows), self.meta
-        )
+        return TimeHistory(self.values[rows], self.fs, tuple(names),
+                           tuple(self.units[r] for r in rows), self.meta, copy=False)
 
     def with_values(self, values: npt.ArrayLike, names: Sequence[str] | None = None,
                     units: Sequence[str] | None = None) -> TimeHistory:
@@ -192,6 +200,7 @@ class TimeHistory:
             tuple(names) if names is not None else self.names,
             tuple(units) if units is not None else (self.units if names is None else ()),
             self.meta,
+            copy=values is not self.values,  # its own values are read-only: shared
         )
 
     def renamed(self, mapping: Mapping[str, str]) -> TimeHistory:
@@ -202,10 +211,8 @@ class TimeHistory:
         mapping
             Old name -> new name.
         """
-        return TimeHistory(
-            self.values, self.fs, tuple(mapping.get(n, n) for n in self.names), self.units,
-            self.meta,
-        )
+        return TimeHistory(self.values, self.fs, tuple(mapping.get(n, n) for n in self.names),
+                           self.units, self.meta, copy=False)
 
     def to_dataframe(self) -> pd.DataFrame:
         """Return a DataFrame: index ``time`` in seconds, one column per channel."""

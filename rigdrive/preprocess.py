@@ -276,10 +276,10 @@ def to_si(history: TimeHistory, *,
         If a unit is unknown, a required channel has none, or a rigdrive channel's unit is
         not of its quantity; the message names the channel, the unit and how to declare one.
     """
-    values = np.array(history.values)
+    factors: list[float] = []
     units: list[str] = []
     notes: list[str] = []
-    for row, (name, unit) in enumerate(zip(history.names, history.units, strict=True)):
+    for name, unit in zip(history.names, history.units, strict=True):
         spelled = normalise_unit(unit)
         if not spelled:
             if name in required:
@@ -288,6 +288,7 @@ def to_si(history: TimeHistory, *,
                     f"[units] table in the map file): it is never assumed SI"
                 )
             units.append("")
+            factors.append(1.0)
             notes.append(f"{name} has no unit; kept as is (assumed SI)")
             continue
         if spelled not in _SI_FACTORS:
@@ -304,13 +305,14 @@ def to_si(history: TimeHistory, *,
                             f"channel {name!r} is in {unit!r}, not a {expected[0]} "
                             f"(expected {expected[1]} or a unit of it)")
         if factor != 1.0:
-            values[row] *= factor
             notes.append(f"converted {name} from {unit} to {si_unit} (x {factor:g})")
+        factors.append(factor)
         units.append(si_unit)
-    return (
-        TimeHistory(values, history.fs, history.names, tuple(units), history.meta),
-        notes,
-    )
+    if all(factor == 1.0 for factor in factors):  # SI already: the values as they are
+        return history.with_values(history.values, units=units), notes
+    values = history.values * np.array(factors)[:, np.newaxis]
+    return (TimeHistory(values, history.fs, history.names, tuple(units), history.meta,
+                        copy=False), notes)
 
 
 def si_factor(unit: str) -> float | None:

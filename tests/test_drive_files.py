@@ -272,3 +272,21 @@ def test_session_export_reads_and_writes_through_the_one_drive_reader_and_writer
     for name, values in zip(stored.names, stored.values, strict=True):
         np.testing.assert_array_equal(drivefiles.read(tmp_path / "dac" / f"{name}.dac")
                                       .values[0], values.astype(np.float32))
+
+
+def test_a_history_keeps_its_values_from_being_changed_whoever_holds_them() -> None:
+    values = np.arange(12.0).reshape(3, 4)
+    kept = TimeHistory(values, 10.0, ("a", "b", "c"))
+    values[0, 0] = 99.0  # the caller's array: the history holds a copy
+    assert kept.values[0, 0] == 0.0
+    handed = np.arange(12.0).reshape(3, 4).copy()
+    adopted = TimeHistory(handed, 10.0, ("a", "b", "c"), copy=False)
+    assert adopted.values is handed  # handed over, not copied ...
+    with pytest.raises(ValueError, match="read-only"):
+        handed[0, 0] = 99.0  # ... and nobody writes it any more
+    view = np.arange(12.0).reshape(3, 4)[:2]  # not its own data: copied all the same
+    assert TimeHistory(view, 10.0, ("a", "b"), copy=False).values is not view
+    picked = adopted.select(["c", "a"])
+    assert np.array_equal(picked.values, handed[[2, 0]]) and not picked.values.flags.writeable
+    assert adopted.with_values(adopted.values).values is adopted.values
+    assert adopted.renamed({"a": "x"}).values is adopted.values
