@@ -399,9 +399,8 @@ def damage_ratio(target: npt.ArrayLike, response: npt.ArrayLike,
 
 
 def _paired_channels(target: TimeHistory, response: TimeHistory,
-                     channels: Sequence[str] | None) -> tuple[tuple[str, ...], FloatArray,
-                                                             FloatArray]:
-    """Check that two histories can be compared; return the names and both value arrays."""
+                     channels: Sequence[str] | None) -> tuple[str, ...]:
+    """Check that two histories can be compared; return the names compared."""
     if target.fs != response.fs:
         raise InputError(
             f"target is sampled at {target.fs:.6g} Hz but the response at {response.fs:.6g} Hz; "
@@ -437,9 +436,14 @@ def _paired_channels(target: TimeHistory, response: TimeHistory,
                 f"channel {name!r} is in {target_unit!r} in the target but in {response_unit!r} "
                 "in the response"
             )
-    target_rows = [target.index(name) for name in names]
-    response_rows = [response.index(name) for name in names]
-    return names, target.values[target_rows], response.values[response_rows]
+    return names
+
+
+def _rows(history: TimeHistory, names: Sequence[str]) -> FloatArray:
+    """The values of ``names``, in that order (no copy when they are all, in order)."""
+    if tuple(names) == history.names:
+        return history.values
+    return history.values[[history.index(name) for name in names]]
 
 
 class BandLimitedTarget:
@@ -466,7 +470,8 @@ class BandLimitedTarget:
 
     def __init__(self, target: TimeHistory, channels: Sequence[str] | None = None, *,
                  band: tuple[float, float] = DEFAULT_BAND, slope: float = 5.0) -> None:
-        self.names, values, _ = _paired_channels(target, target, channels)
+        self.names = _paired_channels(target, target, channels)
+        values = _rows(target, self.names)
         self.slope = _checked_slope(slope)
         self.band = band
         self.target = target.select(self.names)
@@ -496,8 +501,8 @@ class BandLimitedTarget:
         UnitError
             If a channel has different (non-empty) units in target and response.
         """
-        _, _, response_values = _paired_channels(self.target, response, self.names)
-        response_limited = band_limit(response_values, response.fs, self.band)
+        _paired_channels(self.target, response, self.names)
+        response_limited = band_limit(_rows(response, self.names), response.fs, self.band)
         errors = relative_rms_error(self.limited, response_limited)
         ratios = pseudo_damage(response_limited, self.slope) / self.damage
         return {
@@ -539,7 +544,7 @@ def compare(target: TimeHistory, response: TimeHistory, channels: Sequence[str] 
     UnitError
         If a channel has different (non-empty) units in target and response.
     """
-    names, _, _ = _paired_channels(target, response, channels)
+    names = _paired_channels(target, response, channels)
     return BandLimitedTarget(target, names, band=band, slope=slope).compare(response)
 
 
@@ -634,9 +639,9 @@ def psd_ratio_db(target: TimeHistory, response: TimeHistory,
         As :func:`compare` and :func:`psd`, or if no Welch frequency falls inside the band.
     """
     low, high = _checked_band(band, target.fs)
-    _, target_values, response_values = _paired_channels(target, response, channels)
+    names = _paired_channels(target, response, channels)
     frequencies, density = _welch(
-        np.concatenate((target_values, response_values)), target.fs, nperseg
+        np.concatenate((_rows(target, names), _rows(response, names))), target.fs, nperseg
     )
     inside = (frequencies >= low) & (frequencies <= high)
     if not inside.any():
@@ -644,7 +649,7 @@ def psd_ratio_db(target: TimeHistory, response: TimeHistory,
             f"no PSD frequency inside the band {band} Hz at a resolution of "
             f"{frequencies[1]:.6g} Hz; use a longer nperseg"
         )
-    n_channels = target_values.shape[0]
+    n_channels = len(names)
     target_density = density[:n_channels, inside]
     response_density = density[n_channels:, inside]
     with np.errstate(divide="ignore", invalid="ignore"):
