@@ -41,3 +41,32 @@ def _runs(action: Callable[[], T], repeats: int) -> tuple[float, float, T]:
         times.append(time.perf_counter() - start)
         cpu_times.append(time.process_time() - start_cpu)
     return statistics.median(times), statistics.median(cpu_times), result
+
+
+#: What every compute verb of the CLI loads before it does any work: scipy.signal (its
+#: import alone is 0.6-0.8 s with scipy 1.14-1.17), numba and the compiled kernels, pylife
+#: (which brings pandas), rigdrive's own modules.
+LIBRARIES = ("rigdrive.cli", "rigdrive.session", "rigdrive.inverse", "rigdrive.metrics",
+             "rigdrive._inverse_kernels", "pylife.stress.rainflow")
+
+
+def process_seconds(command: list[str], repeats: int = REPEATS) -> float:
+    """The median wall time (s) of ``repeats`` runs of ``command`` as a new process (its
+    output captured; a failure raises)."""
+    import subprocess
+
+    return median_seconds(
+        lambda: subprocess.run(command, check=True, capture_output=True), repeats)
+
+
+def start_up_seconds(repeats: int = REPEATS) -> tuple[float, float]:
+    """The median wall time (s) of ``rigdrive --version`` (the interpreter, click, rigdrive's
+    CLI) and of a process that only imports :data:`LIBRARIES`: the two baselines a CLI
+    figure is reported against."""
+    import sys
+    from pathlib import Path
+
+    rigdrive = str(Path(sys.executable).with_name("rigdrive"))
+    imports = "; ".join(f"import {name}" for name in LIBRARIES)
+    return (process_seconds([rigdrive, "--version"], repeats),
+            process_seconds([sys.executable, "-c", imports], repeats))

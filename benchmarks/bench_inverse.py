@@ -8,7 +8,9 @@ compiled kernels), the CPU time of the same runs (the machine may be shared: CPU
 the work costs), their ratios, and the peak traced memory of one run of each. Then the limit
 checks on ten minutes of drive, against the same computation in numpy (the usage arrays,
 then argmax and count), and the cut-back step against the same passes with
-np.convolve for the smoothing.
+np.convolve for the smoothing. Last, ``rigdrive invert`` of an hour of 8 channels as an RPC III
+file, the whole process, against the process start-up (``rigdrive --version``) and a process
+that only imports the libraries it loads.
 
 Run: ``.venv/bin/python benchmarks/bench_inverse.py [hours]``
 """
@@ -20,7 +22,7 @@ import tracemalloc
 from collections.abc import Callable
 
 import numpy as np
-from _timing import REPEATS, median_wall_and_cpu
+from _timing import REPEATS, median_wall_and_cpu, process_seconds, start_up_seconds
 from scipy import signal
 
 from drivefiles import TimeHistory
@@ -164,6 +166,35 @@ def main() -> None:
           f"{numpy_check[0]:7.3f} s   ({numpy_check[0] / ours_check[0]:.1f}x)")
     print(f"  step_within_limits (all passes)  : {ours_step[0]:7.3f} s   in numpy "
           f"{numpy_step[0]:7.3f} s   ({numpy_step[0] / ours_step[0]:.1f}x)")
+
+    cli_invert(hours)
+
+
+def cli_invert(hours: float) -> None:
+    """``rigdrive invert`` of the demo's target as an RPC III file of 8 channels, the whole
+    process, against the process start-up and the imports of the libraries it loads."""
+    import tempfile
+    from pathlib import Path
+
+    import drivefiles
+    from rigdrive.demo import make_target
+
+    target, _ = make_target(load_model("mid_size_tractor"), 3600.0 * hours)
+    rigdrive = str(Path(sys.executable).with_name("rigdrive"))
+    with tempfile.TemporaryDirectory() as folder:
+        source = Path(folder) / "hour.rsp"
+        drivefiles.write(target, source)
+        size = source.stat().st_size / 2**20
+        whole = process_seconds([rigdrive, "invert", str(source), "--model",
+                                 "mid_size_tractor", "-o", str(Path(folder) / "drive.drv")])
+    startup, libraries = start_up_seconds()
+    print(f"`rigdrive invert` of {hours:g} h x {target.n_channels} channels (RPC III, "
+          f"{size:.0f} MiB), median of "
+          f"{REPEATS}: {whole:.2f} s")
+    print(f"  baselines: `rigdrive --version` {startup:.2f} s; importing the libraries it loads "
+          f"{libraries:.2f} s; so {whole - startup:.2f} s after start-up, "
+          f"{whole - libraries:.2f} s after the imports")
+
 
 if __name__ == "__main__":
     main()

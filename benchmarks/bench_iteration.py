@@ -8,8 +8,9 @@ paper's fixed model inverse ("model"), which learns nothing.
 
 Then the same step through the command line, as a lab runs it with an external rig:
 ``rigdrive session step DIR --response FILE`` on a session of the default method, once for the
-identification run's response and once for the first drive's; the in-run baseline is the
-process start-up (``rigdrive --version``).
+identification run's response and once for the first drive's; the in-run baselines are the
+process start-up (``rigdrive --version``) and a process that only imports the libraries a
+step loads (scipy.signal, numba, pylife).
 
 Run: ``.venv/bin/python benchmarks/bench_iteration.py [minutes]``
 """
@@ -23,6 +24,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+from _timing import REPEATS, start_up_seconds
 
 import drivefiles
 from drivefiles import TimeHistory
@@ -63,16 +66,16 @@ def per_iteration(method: str, minutes: float) -> tuple[float, float, float]:
     return total, rig_time, total - rig_time
 
 
-def cli_step(minutes: float) -> tuple[float, float, float]:
-    """Median wall time of ``rigdrive --version``, of the step that takes the identification
-    run's response and of the step that takes the first drive's, through the CLI."""
+def cli_step(minutes: float) -> tuple[float, float]:
+    """Median wall time of the step that takes the identification run's response and of the
+    step that takes the first drive's, through the CLI."""
     model = load_model("mid_size_tractor")
     target, _ = make_target(model, 60.0 * minutes)
     rig = SimulatedRig(demo_rig_model(model), seed=3)
     rigdrive = str(Path(sys.executable).with_name("rigdrive"))
-    startup, identification, first = [], [], []
+    identification, first = [], []
     with tempfile.TemporaryDirectory() as folder:
-        for attempt in range(3):
+        for attempt in range(REPEATS):
             session = Session.create(Path(folder) / f"s{attempt}", model, target,
                                      IterationSettings())
             for times in (identification, first):
@@ -84,11 +87,7 @@ def cli_step(minutes: float) -> tuple[float, float, float]:
                                 str(response)], check=True, capture_output=True)
                 times.append(time.perf_counter() - start)
                 session = Session.open(session.path)
-            start = time.perf_counter()
-            subprocess.run([rigdrive, "--version"], check=True, capture_output=True)
-            startup.append(time.perf_counter() - start)
-    return (statistics.median(startup), statistics.median(identification),
-            statistics.median(first))
+    return statistics.median(identification), statistics.median(first)
 
 
 def main() -> None:
@@ -99,10 +98,13 @@ def main() -> None:
         total, rig_time, ours = per_iteration(method, minutes)
         print(f"  {label:22s}: {total:6.2f} s per iteration  (rig run {rig_time:5.2f} s, "
               f"rigdrive {ours:5.2f} s = {ours / (60 * minutes):.4f} s per s of target)")
-    startup, identification, first = cli_step(minutes)
-    print(f"`rigdrive session step` (adaptive), median of 3 sessions: identification response "
-          f"{identification:.2f} s, first drive's response {first:.2f} s; process start-up "
-          f"(`rigdrive --version`) {startup:.2f} s, so {first - startup:.2f} s of step work")
+    identification, first = cli_step(minutes)
+    startup, libraries = start_up_seconds()
+    print(f"`rigdrive session step` (adaptive), median of {REPEATS} sessions: identification "
+          f"response {identification:.2f} s, first drive's response {first:.2f} s")
+    print(f"  baselines: `rigdrive --version` {startup:.2f} s; importing the libraries a step "
+          f"loads {libraries:.2f} s; so {first - startup:.2f} s after start-up, "
+          f"{first - libraries:.2f} s after the imports")
 
 
 if __name__ == "__main__":

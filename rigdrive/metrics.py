@@ -494,6 +494,11 @@ class BandLimitedTarget:
     def compare(self, response: TimeHistory) -> dict[str, ChannelMetrics]:
         """RMS error and pseudo-damage ratio of each of the target's channels in ``response``.
 
+        Parameters
+        ----------
+        response
+            A history with the target's sample rate and length, holding its channels.
+
         Raises
         ------
         InputError

@@ -809,7 +809,8 @@ def write_drive(drive: TimeHistory, path: str | os.PathLike[str], *,
     if full_scale is None and model is not None:
         full_scale = model.rig.stroke
     factor = DRIVE_UNITS[unit]
-    written = drive.with_values(drive.values * factor, units=(unit,) * drive.n_channels)
+    written = drive.with_values(drive.values if factor == 1.0 else drive.values * factor,
+                                units=(unit,) * drive.n_channels)
     with contextlib.ExitStack() as renames:
         # Each file goes to a temporary name first and is renamed only when all are checked.
         temporaries = [renames.enter_context(drivefiles.atomic_path(p)) for p in paths]
@@ -823,8 +824,9 @@ def write_drive(drive: TimeHistory, path: str | os.PathLike[str], *,
         else:
             drivefiles.WRITERS[suffix](written, temporaries[0])
         read_back = np.vstack([drivefiles.READERS[suffix](t).values for t in temporaries])
-        played = TimeHistory(read_back / factor, drive.fs, drive.names,
-                             (LENGTH_UNIT,) * drive.n_channels, dict(drive.meta))
+        played = TimeHistory(read_back if factor == 1.0 else read_back / factor, drive.fs,
+                             drive.names, (LENGTH_UNIT,) * drive.n_channels, dict(drive.meta),
+                             copy=False)
         if model is not None:
             violations = check_limits(played, model)
             if violations:
