@@ -135,7 +135,8 @@ def stored_values(history: TimeHistory) -> TimeHistory:
     history
         A target, drive or response.
     """
-    return history.with_values(history.values.astype(np.float32).astype(np.float64))
+    return TimeHistory(history.values.astype(np.float32).astype(np.float64), history.fs,
+                       history.names, history.units, history.meta, copy=False)
 
 
 def control_checksum(history: TimeHistory) -> str:
