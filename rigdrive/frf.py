@@ -420,7 +420,7 @@ class FrequencyFilter:
         """
         values = np.asarray(values, dtype=np.float64)
         n = values.shape[-1]
-        n_fft = _next_fft_length(2 * n)
+        n_fft = fft.next_fast_len(2 * n, real=True)
         spectrum = fft.rfft(values, n_fft, axis=-1, workers=-1)
         f = np.asarray(np.fft.rfftfreq(n_fft, 1.0 / fs), dtype=np.float64)
         weight = band_weight(f, self.band, self.roll_off)
