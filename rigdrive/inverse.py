@@ -924,7 +924,7 @@ class Inverter:
         """
         drive = self.inverse(self.control_values(target, control_channels))
         history = TimeHistory(drive, self.fs, DRIVE_CHANNELS, (LENGTH_UNIT,) * len(DRIVE_CHANNELS),
-                              {"model": self.model.name, "kind": "drive"})
+                              {"model": self.model.name, "kind": "drive"}, copy=False)
         return InversionResult(history, check_limits(history, self.model))
 
     def control_values(self, history: TimeHistory,
