@@ -618,8 +618,10 @@ def predicted_pans(drive: FloatArray, section: Section, start: tuple[float, floa
 
 @_inline
 def _velocity_at(pan: FloatArray, k: int, step: float) -> float:  # pragma: no cover
-    """``numpy.gradient(pan, step)[k]``."""
+    """``numpy.gradient(pan, step)[k]``; 0 for a single sample (no motion)."""
     n = pan.shape[0]
+    if n < 2:
+        return 0.0
     if k == 0:
         return float((pan[1] - pan[0]) / step)
     if k == n - 1:

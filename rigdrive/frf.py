@@ -22,6 +22,7 @@ frequency response to whole signals in one FFT (no frames, no per-sample loop).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -388,6 +389,14 @@ def tikhonov_inverse(response: ComplexArray, relative: float = TIKHONOV) -> Comp
     return inverse
 
 
+#: :meth:`FrequencyFilter.apply` pads by at least this many periods ``1 / df`` of the
+#: response's frequency step: the response interpolated linearly between its frequencies
+#: reaches that far in time, its tails falling as ``1 / t^2`` beyond. Measured with a 0.1 Hz
+#: step and the adaptive operator's band roll-off, against a 32-fold padding: within 7e-4 on
+#: 5-120 s of signal (padding by the length alone: 6e-2 on 5 s, 2e-3 on 20 s).
+WRAP_PERIODS = 3.0
+
+
 class FrequencyFilter:
     """A MIMO frequency response applied to whole signals in one FFT.
 
@@ -409,7 +418,9 @@ class FrequencyFilter:
         self.band, self.roll_off = band, roll_off
 
     def apply(self, values: FloatArray, fs: float) -> FloatArray:
-        """Filter signals (zero-padded to twice their length, so that nothing wraps around).
+        """Filter signals, zero-padded so that next to nothing wraps around: by their own
+        length or by :data:`WRAP_PERIODS` periods of the response's finest frequency step
+        (how far in time the interpolated response reaches), whichever is longer.
 
         Parameters
         ----------
@@ -420,7 +431,9 @@ class FrequencyFilter:
         """
         values = np.asarray(values, dtype=np.float64)
         n = values.shape[-1]
-        n_fft = fft.next_fast_len(2 * n, real=True)
+        step = np.diff(self.frequencies)
+        reach = math.ceil(WRAP_PERIODS * fs / step.min()) if step.size else 0
+        n_fft = fft.next_fast_len(n + max(n, reach), real=True)
         spectrum = fft.rfft(values, n_fft, axis=-1, workers=-1)
         f = np.asarray(np.fft.rfftfreq(n_fft, 1.0 / fs), dtype=np.float64)
         weight = band_weight(f, self.band, self.roll_off)

@@ -345,7 +345,8 @@ def project_into_limits(drive: TimeHistory, model: RigModel, *, margin: float = 
     inverse of the position loop, is subtracted from the drive. Stroke is left to
     :func:`step_within_limits`, which the result still goes through. The drive is changed
     only within :data:`PROJECTION_REACH` of an excess, and not at all where every excess is
-    within :data:`PROJECTION_TOLERANCE` of the margin.
+    within :data:`PROJECTION_TOLERANCE` of the margin. At the drive's ends the high-passes
+    start from the steady state of the end value (a drive fades to rest there).
 
     Parameters
     ----------
@@ -354,7 +355,7 @@ def project_into_limits(drive: TimeHistory, model: RigModel, *, margin: float = 
     model
         The rig: limits and the position loop that turns drives into pan motion.
     margin
-        Share of the limits to stay within.
+        Share of the limits to stay within (to :data:`PROJECTION_TOLERANCE` of the limit).
     passes
         At most this many corrections.
 
@@ -362,6 +363,11 @@ def project_into_limits(drive: TimeHistory, model: RigModel, *, margin: float = 
     -------
     TimeHistory
         The drive, unchanged where it is inside the limits.
+
+    Raises
+    ------
+    InputError
+        If the drive does not have the four drive channels' rows.
     """
     from rigdrive import _inverse_kernels as kernels
 

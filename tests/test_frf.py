@@ -566,9 +566,9 @@ def test_project_into_limits_changes_a_drive_only_around_its_excess(
 
 def test_project_into_limits_windows_match_the_whole_record_correction(
         nominal: RigModel) -> None:
-    """The correction worked out around the excess only is the one over the whole record
-    (scipy's filters, as the projection was first written): what the window leaves out is
-    below 1e-7 of it."""
+    """The correction worked out around an excess inside the drive is the one over the whole
+    record (scipy's filters, as the projection was first written): what the window leaves out
+    is below 1e-7 of it."""
     from rigdrive import _inverse_kernels as kernels
     from rigdrive.inverse import PROJECTION_CORNERS, _actuator_section, _high_pass_section
 
@@ -605,3 +605,31 @@ def test_project_into_limits_windows_match_the_whole_record_correction(
     outside = np.ones(drive.n_samples, dtype=bool)
     outside[window] = False
     assert np.abs(whole[:, outside]).max() < 1e-7 * scale
+
+
+def test_a_single_sample_drive_has_no_motion_to_limit(nominal: RigModel) -> None:
+    from rigdrive.inverse import check_limits
+
+    still = _history(np.full((4, 1), 0.5 * nominal.rig.stroke))
+    assert not check_limits(still, nominal)
+    assert np.array_equal(project_into_limits(still, nominal).values, still.values)
+
+
+def test_frequency_filter_pads_a_short_record_by_the_reach_of_its_response(
+        nominal: RigModel, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A record shorter than the response's reach in time (1 / 0.1 Hz here) filtered as if
+    padded 32-fold: nothing of the response wraps around onto the record."""
+    from scipy import fft
+
+    from rigdrive.inverse import cosine_taper
+    from rigdrive.learning import BAND_ROLL_OFF
+
+    f = np.linspace(0.0, 60.0, 601)
+    inverse = tikhonov_inverse(drive_frequency_response(nominal, f))
+    bank = FrequencyFilter(f, inverse, DRIVE_BAND, BAND_ROLL_OFF)
+    n = round(5 * FS)
+    values = np.random.default_rng(3).standard_normal((4, n)) * cosine_taper(n, FS, 1.0)
+    filtered = bank.apply(values, FS)
+    monkeypatch.setattr(fft, "next_fast_len", lambda _n, real=True: 32 * n)
+    reference = bank.apply(values, FS)
+    assert np.linalg.norm(filtered - reference) < 1e-3 * np.linalg.norm(reference)
