@@ -34,8 +34,9 @@ class TimeHistory:
     meta
         Free metadata: source file, header fields.
     copy
-        False: ``values``, a float64 array that owns its data, is handed over as it is (no
-        copy) and made read-only. Otherwise (and for anything else) the history keeps a copy.
+        False: ``values``, a 2-D float64 ``numpy.ndarray`` that owns its data, is handed over
+        as it is (no copy) and made read-only; the caller must hold no view of it that it
+        still writes. For anything else, and by default, the history keeps a copy.
 
     Raises
     ------
@@ -52,8 +53,8 @@ class TimeHistory:
 
     def __post_init__(self, copy: bool) -> None:
         given = self.values
-        if (not copy and isinstance(given, np.ndarray) and given.dtype == np.float64
-                and given.base is None):
+        if (not copy and type(given) is np.ndarray and given.dtype == np.float64
+                and given.ndim == 2 and given.base is None):
             values = given
         else:
             with np.errstate(invalid="ignore"):  # a signalling NaN warns; refused by name below

@@ -422,6 +422,9 @@ def _paired_channels(target: TimeHistory, response: TimeHistory,
         names = tuple(channels)
         if not names:
             raise InputError("no channels asked for")
+        twice = sorted({name for name in names if names.count(name) > 1})
+        if twice:
+            raise InputError(f"channel(s) {', '.join(twice)} asked for more than once")
         for history, role in ((target, "target"), (response, "response")):
             missing = [name for name in names if name not in history.names]
             if missing:
@@ -464,8 +467,8 @@ class BandLimitedTarget:
     Raises
     ------
     InputError
-        If a channel is missing (named), the band or slope is invalid, or a band-limited
-        target channel is zero.
+        If a channel is missing or asked for twice (named), the band or slope is invalid, or
+        a band-limited target channel is zero.
     """
 
     def __init__(self, target: TimeHistory, channels: Sequence[str] | None = None, *,
@@ -544,8 +547,9 @@ def compare(target: TimeHistory, response: TimeHistory, channels: Sequence[str] 
     Raises
     ------
     InputError
-        If sample rates or lengths differ, a requested channel is missing (named), no channel is
-        shared, the band or slope is invalid, or a band-limited target channel is zero.
+        If sample rates or lengths differ, a requested channel is missing or asked for twice
+        (named), no channel is shared, the band or slope is invalid, or a band-limited target
+        channel is zero.
     UnitError
         If a channel has different (non-empty) units in target and response.
     """

@@ -286,6 +286,10 @@ def test_a_history_keeps_its_values_from_being_changed_whoever_holds_them() -> N
         handed[0, 0] = 99.0  # ... and nobody writes it any more
     view = np.arange(12.0).reshape(3, 4)[:2]  # not its own data: copied all the same
     assert TimeHistory(view, 10.0, ("a", "b"), copy=False).values is not view
+    row = np.zeros(5)  # one channel, made 2-D: copied, and the caller's array stays apart
+    single = TimeHistory(row, 10.0, ("a",), copy=False)
+    row[0] = 42.0
+    assert single.values[0, 0] == 0.0
     picked = adopted.select(["c", "a"])
     assert np.array_equal(picked.values, handed[[2, 0]]) and not picked.values.flags.writeable
     assert adopted.with_values(adopted.values).values is adopted.values

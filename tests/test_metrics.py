@@ -311,6 +311,8 @@ def test_band_limited_target_judges_every_response_as_compare_does() -> None:
         judged.compare(history(values[:, :-1]))
     with pytest.raises(InputError, match="no content"):
         BandLimitedTarget(history(np.ones_like(values)))
+    with pytest.raises(InputError, match="acc_z_FL asked for more than once"):
+        compare(target, target, ["acc_z_FL", "acc_z_FR", "acc_z_FL"])
 
 
 def test_compare_changes_with_band_and_slope() -> None:
