@@ -1,4 +1,5 @@
-"""Compiled kernels of :mod:`rigdrive.inverse` (numba; imported at the first inversion).
+"""Compiled kernels of :mod:`rigdrive.inverse`, its limit guard and the band limit of
+:mod:`rigdrive.metrics` (numba; imported at the first use).
 
 Blocks are time-major, ``(n, 4)``: the four lanes of one sample (the vertical coordinates
 Z, phi, theta, alpha, or the four wheels) lie side by side, and each recursion runs over
@@ -150,7 +151,7 @@ def _steady(steady: tuple[tuple[float, float], ...], first: int, x: Lanes
 
 
 @_inline
-def _lowpass_pass(x: FloatArray, sections: tuple[Pair, Pair],
+def _four_sections_pass(x: FloatArray, sections: tuple[Pair, Pair],
                   steady: tuple[tuple[float, float], ...], forward: bool
                   ) -> None:  # pragma: no cover - compiled
     """Four sections over ``(n, 4)`` in place, forward or backward in time, from the steady
@@ -167,12 +168,39 @@ def _lowpass_pass(x: FloatArray, sections: tuple[Pair, Pair],
 
 
 @_kernel
-def zero_phase_lowpass(x: FloatArray, sections: tuple[Pair, Pair],
-                       steady: tuple[tuple[float, float], ...]) -> None:  # pragma: no cover
-    """``scipy.signal.sosfiltfilt(sections, x, axis=0, padtype=None)`` in place."""
+def zero_phase_four_sections(x: FloatArray, sections: tuple[Pair, Pair],
+                             steady: tuple[tuple[float, float], ...]
+                             ) -> None:  # pragma: no cover - compiled
+    """``scipy.signal.sosfiltfilt(sections, x, axis=0, padtype=None)`` in place, for four
+    sections (the inversion's low-pass, the metrics' band-pass) on four lanes."""
     if x.shape[0] > 0:
-        _lowpass_pass(x, sections, steady, True)
-        _lowpass_pass(x, sections, steady, False)
+        _four_sections_pass(x, sections, steady, True)
+        _four_sections_pass(x, sections, steady, False)
+
+
+@_kernel
+def mirrored_lanes(rows: FloatArray, pad: int, lanes: FloatArray) -> None:  # pragma: no cover
+    """Up to four signals ``(m, n)`` into the lanes of ``(n + 2 pad, 4)``, each without its
+    least-squares line and mirrored over ``pad`` samples at either end (scipy's even
+    extension: ``x[pad], ..., x[1]`` before, ``x[n - 2], ..., x[n - 1 - pad]`` after); lanes
+    beyond ``m`` are zero. What :func:`zero_phase_four_sections` band-limits."""
+    m, n = rows.shape
+    lanes[:] = 0.0
+    centre = (n - 1) / 2.0
+    spread = n * (n * n - 1.0) / 12.0  # sum of (k - centre)^2
+    for lane in range(m):
+        total = 0.0
+        moment = 0.0
+        for k in range(n):
+            total += rows[lane, k]
+            moment += (k - centre) * rows[lane, k]
+        mean = total / n
+        slope = moment / spread if spread > 0.0 else 0.0
+        for k in range(n):
+            lanes[pad + k, lane] = rows[lane, k] - mean - slope * (k - centre)
+        for i in range(pad):
+            lanes[i, lane] = lanes[2 * pad - i, lane]
+            lanes[pad + n + i, lane] = lanes[pad + n - 2 - i, lane]
 
 
 # -- the block's input --------------------------------------------------------------------------
@@ -524,10 +552,10 @@ def lowpass_advance_and_fade(x: FloatArray, sections: tuple[Pair, Pair],
                              steady: tuple[tuple[float, float], ...], first: int, taps: Lanes,
                              window: FloatArray, out: FloatArray, out_first: int,
                              count: int) -> FloatArray:  # pragma: no cover - compiled
-    """:func:`zero_phase_lowpass` of ``x`` (in place forward) whose backward pass writes what
+    """:func:`zero_phase_four_sections` of ``x`` (in place forward) whose backward pass writes what
     :func:`advance_and_fade` would make of it straight into ``out``; the same sums."""
     n = x.shape[0]
-    _lowpass_pass(x, sections, steady, True)
+    _four_sections_pass(x, sections, steady, True)
     centre = (out.shape[1] - 1) / 2.0
     zero = (0.0, 0.0, 0.0, 0.0)
     total, moment = zero, zero

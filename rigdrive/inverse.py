@@ -807,7 +807,7 @@ class Inverter:
             return kernels.lowpass_advance_and_fade(
                 command, self._lowpass, self._lowpass_steady, first, self._advance_taps,
                 prepared.window, out, start, stop - start)
-        kernels.zero_phase_lowpass(command, self._lowpass, self._lowpass_steady)
+        kernels.zero_phase_four_sections(command, self._lowpass, self._lowpass_steady)
         command = np.ascontiguousarray(signal.resample_poly(command, r, 1, axis=0))
         return kernels.advance_and_fade(command, first, self._advance_taps, prepared.window,
                                         out, start, stop - start)

@@ -19,6 +19,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -38,7 +39,8 @@ FloatArray = npt.NDArray[np.float64]
 #: The control band in Hz: what the rig is asked to reproduce.
 DEFAULT_BAND: tuple[float, float] = (0.5, 50.0)
 
-#: Butterworth order of the band-pass (per edge; the band-pass has twice as many poles).
+#: Butterworth order of the band-pass (per edge; the band-pass has twice as many poles, in
+#: the four second-order sections its compiled filter takes).
 BAND_FILTER_ORDER = 4
 
 #: The upper band edge is clipped to this fraction of the Nyquist frequency.
@@ -142,14 +144,25 @@ def band_limit(values: npt.ArrayLike, fs: float, band: tuple[float, float] = DEF
     # periods of the low edge changes it by 0.5-0.8 %. A mirror turns a ramp into a kink, so the
     # linear trend (below the band anyway) is removed first; both steps are linear in the signal.
     padlen = min(n_samples - 1, math.ceil(_PAD_PERIODS * fs / low))
-    # One signal at a time: the filter's padded and reversed copies of one row stay in cache,
-    # where those of a (16, 600k) array cost twice the time in fresh memory.
+    # The filter is scipy's sosfiltfilt(sos, x, padtype="even", padlen=padlen) run by the
+    # inversion's compiled kernel, four signals side by side in one pass each way: scipy's
+    # makes a pass through memory per section and signal, 5-7 times the time on (8, 600k).
+    from rigdrive import _inverse_kernels as kernels
+
+    # The kernels take their constants as tuples of floats: two pairs of sections.
+    sections: Any = tuple((tuple(map(float, sos[i])), tuple(map(float, sos[i + 1])))
+                          for i in (0, 2))
+    steady: Any = tuple(tuple(map(float, row)) for row in signal.sosfilt_zi(sos))
     rows = np.moveaxis(samples, axis, -1)
-    limited = np.empty(rows.shape)
-    for index in np.ndindex(rows.shape[:-1]):
-        limited[index] = signal.sosfiltfilt(sos, remove_linear_trend(rows[index]),
-                                            padtype="even", padlen=padlen)
-    return np.moveaxis(limited, -1, axis)
+    flat = rows.reshape(-1, n_samples)
+    limited = np.empty(flat.shape)
+    lanes = np.empty((n_samples + 2 * padlen, 4))
+    for first in range(0, flat.shape[0], 4):
+        block = np.ascontiguousarray(flat[first:first + 4])
+        kernels.mirrored_lanes(block, padlen, lanes)  # remove_linear_trend, then the mirror
+        kernels.zero_phase_four_sections(lanes, sections, steady)
+        limited[first:first + len(block)] = lanes[padlen:padlen + n_samples, :len(block)].T
+    return np.moveaxis(limited.reshape(rows.shape), -1, axis)
 
 
 def remove_linear_trend(values: FloatArray, axis: int = -1) -> FloatArray:

@@ -218,6 +218,28 @@ def test_band_limit_filters_rows_and_clips_the_upper_edge_below_nyquist() -> Non
     np.testing.assert_allclose(band_limit(values.T, fs, axis=0), limited.T, atol=1e-12)
 
 
+@pytest.mark.parametrize(("shape", "axis"), [((9, 20000), -1), ((3000, 2), 0), ((2, 2, 700), 2)])
+def test_band_limit_is_scipys_zero_phase_filter_of_the_detrended_mirrored_signal(
+        shape: tuple[int, ...], axis: int) -> None:
+    """The compiled filter is scipy's: ``sosfiltfilt`` of the detrended signal with an even
+    extension of three periods of the low edge (rows in blocks of four lanes, and a rest)."""
+    from scipy import signal
+
+    from rigdrive.metrics import remove_linear_trend
+
+    rng = np.random.default_rng(31)
+    ramp = np.arange(shape[axis], dtype=float).reshape(
+        [-1 if i == axis % len(shape) else 1 for i in range(len(shape))])
+    values = rng.standard_normal(shape) + 1e-3 * ramp + 2.0
+    band = (1.0, 40.0)
+    sos = signal.butter(4, band, btype="bandpass", fs=FS, output="sos")
+    rows = remove_linear_trend(np.moveaxis(values, axis, -1))
+    padlen = min(shape[axis] - 1, round(3 * FS / band[0]))
+    expected = np.moveaxis(signal.sosfiltfilt(sos, rows, padtype="even", padlen=padlen), -1, axis)
+    limited = band_limit(values, FS, band, axis=axis)
+    assert np.abs(limited - expected).max() < 1e-10 * np.abs(expected).max()
+
+
 @pytest.mark.parametrize("band", [(5.0, 2.0), (0.0, 50.0), (-1.0, 50.0), (float("nan"), 50.0),
                                   (40.0, 60.0), (1.0,), "low-high"])
 def test_band_limit_rejects_bad_band(band: tuple[float, float]) -> None:
