@@ -178,31 +178,6 @@ def zero_phase_four_sections(x: FloatArray, sections: tuple[Pair, Pair],
         _four_sections_pass(x, sections, steady, False)
 
 
-@_kernel
-def mirrored_lanes(rows: FloatArray, pad: int, lanes: FloatArray) -> None:  # pragma: no cover
-    """Up to four signals ``(m, n)`` into the lanes of ``(n + 2 pad, 4)``, each without its
-    least-squares line and mirrored over ``pad`` samples at either end (scipy's even
-    extension: ``x[pad], ..., x[1]`` before, ``x[n - 2], ..., x[n - 1 - pad]`` after); lanes
-    beyond ``m`` are zero. What :func:`zero_phase_four_sections` band-limits."""
-    m, n = rows.shape
-    lanes[:] = 0.0
-    centre = (n - 1) / 2.0
-    spread = n * (n * n - 1.0) / 12.0  # sum of (k - centre)^2
-    for lane in range(m):
-        total = 0.0
-        moment = 0.0
-        for k in range(n):
-            total += rows[lane, k]
-            moment += (k - centre) * rows[lane, k]
-        mean = total / n
-        slope = moment / spread if spread > 0.0 else 0.0
-        for k in range(n):
-            lanes[pad + k, lane] = rows[lane, k] - mean - slope * (k - centre)
-        for i in range(pad):
-            lanes[i, lane] = lanes[2 * pad - i, lane]
-            lanes[pad + n + i, lane] = lanes[pad + n - 2 - i, lane]
-
-
 # -- the block's input --------------------------------------------------------------------------
 
 @_kernel
@@ -227,6 +202,23 @@ def linear_trend(values: FloatArray) -> tuple[FloatArray, FloatArray]:  # pragma
         mean[r] = total[r] / n
         slope[r] = moment[r] / spread if spread > 0.0 else 0.0
     return mean, slope
+
+
+@_kernel
+def mirrored_lanes(rows: FloatArray, pad: int, lanes: FloatArray) -> None:  # pragma: no cover
+    """Four signals ``(4, n)`` into the lanes of ``(n + 2 pad, 4)``, each without its
+    least-squares line (:func:`linear_trend`) and mirrored over ``pad`` samples at either end
+    (scipy's even extension: ``x[pad], ..., x[1]`` before, ``x[n - 2], ..., x[n - 1 - pad]``
+    after). What :func:`zero_phase_four_sections` band-limits."""
+    n = rows.shape[1]
+    mean, slope = linear_trend(rows)
+    centre = (n - 1) / 2.0
+    for lane in range(4):
+        for k in range(n):
+            lanes[pad + k, lane] = rows[lane, k] - mean[lane] - slope[lane] * (k - centre)
+        for i in range(pad):
+            lanes[i, lane] = lanes[2 * pad - i, lane]
+            lanes[pad + n + i, lane] = lanes[pad + n - 2 - i, lane]
 
 
 @_inline

@@ -86,6 +86,7 @@ _TRANSIENT_E_FOLDINGS = 16.0
 #: forever.
 _LONGEST_MARGIN = 60.0
 _Result = TypeVar("_Result")
+_Item = TypeVar("_Item")
 
 
 @dataclass(frozen=True)
@@ -183,8 +184,7 @@ def _actuator_section(model: RigModel, fs: float) -> tuple[_Section, tuple[float
         return (1.0, 0.0, 0.0, 1.0, 0.0, 0.0), (0.0, 0.0)
     wn = 2 * np.pi * actuator.natural_frequency
     poles = [complex(p) for p in np.roots([1.0, 2 * actuator.damping_ratio * wn, wn**2])]
-    sos = _bilinear_sos([], poles, wn**2, fs)
-    return _floats(sos[0]), _floats(signal.sosfilt_zi(sos)[0])
+    return _section_constants(_bilinear_sos([], poles, wn**2, fs))
 
 
 def _limits(model: RigModel) -> tuple[float, float, float]:
@@ -405,12 +405,7 @@ def project_into_limits(drive: TimeHistory, model: RigModel, *, margin: float = 
                                      vel_steady, acc_pass, acc_steady, command_weights,
                                      command[window])
 
-        if len(windows) > 1 and Inverter.workers > 1:  # disjoint: the kernel frees the GIL
-            with ThreadPoolExecutor(max_workers=Inverter.workers) as pool:
-                list(pool.map(correct, windows))
-        else:
-            for window in windows:
-                correct(window)
+        _on_workers(correct, windows)  # disjoint windows
         for window in windows:
             values[:, window] += PROJECTION_OVERSHOOT * command[window].T
     return drive.with_values(values)
@@ -419,8 +414,7 @@ def project_into_limits(drive: TimeHistory, model: RigModel, *, margin: float = 
 def _high_pass_section(corner: float, fs: float) -> tuple[_Section, tuple[float, float]]:
     """A second-order Butterworth high-pass at ``corner`` Hz as one section, and its unit
     steady state."""
-    sos = signal.butter(2, corner, btype="highpass", fs=fs, output="sos")
-    return _floats(sos[0]), _floats(signal.sosfilt_zi(sos)[0])
+    return _section_constants(signal.butter(2, corner, btype="highpass", fs=fs, output="sos"))
 
 
 def _windows_around(samples: npt.NDArray[np.intp], reach: int, n_samples: int) -> list[slice]:
@@ -556,6 +550,27 @@ def _pairs(sos: FloatArray) -> Any:
     return tuple((rows[i], rows[i + 1]) for i in range(0, len(rows), 2))
 
 
+def _section_constants(sos: FloatArray) -> tuple[_Section, tuple[float, float]]:
+    """One section (the first of ``sos``) and its unit steady state, as the kernels take
+    them."""
+    return _floats(sos[0]), _floats(signal.sosfilt_zi(sos)[0])
+
+
+def _cascade_constants(sos: FloatArray) -> tuple[Any, Any]:
+    """A cascade of sections as pairs and the unit steady state of each section, as the
+    kernels take them (:func:`~rigdrive._inverse_kernels.zero_phase_four_sections`)."""
+    return _pairs(sos), tuple(_floats(row) for row in signal.sosfilt_zi(sos))
+
+
+def _on_workers(task: Callable[[_Item], _Result], items: Sequence[_Item]) -> list[_Result]:
+    """``task`` of every item, on up to :attr:`Inverter.workers` threads (the kernels free
+    the GIL; the items must not share what they write)."""
+    if len(items) <= 1 or Inverter.workers == 1:
+        return [task(item) for item in items]
+    with ThreadPoolExecutor(max_workers=Inverter.workers) as pool:
+        return list(pool.map(task, items))
+
+
 class _Scratch(threading.local):
     """One thread's block buffers, handed from block to block within one call.
 
@@ -645,8 +660,7 @@ class Inverter:
         integrating = _integrator_stage(upper[1], step)
         (self._highpass,) = _pairs(_bilinear_sos([0.0] * 4, poles, 1.0, fs_core))
         lowpass = signal.butter(8, self.settings.lowpass_corner, fs=fs_core, output="sos")
-        self._lowpass = _pairs(lowpass)
-        self._lowpass_steady = tuple(_floats(row) for row in signal.sosfilt_zi(lowpass))
+        self._lowpass, self._lowpass_steady = _cascade_constants(lowpass)
         # The lateral and yaw motion the bars allow, driven through the coupling terms:
         # M_ll q_l'' + D_ll q_l' + K_ll q_l = f_l = -(M_lv q_v'' + D_lv q_v' + K_lv q_v).
         ll, lv = np.ix_(_LATERAL, _LATERAL), np.ix_(_LATERAL, _VERTICAL)
@@ -742,10 +756,7 @@ class Inverter:
     def _map_blocks(self, task: Callable[[int, int], _Result], n: int) -> list[_Result]:
         """``task(start, stop)`` for every block, on up to :attr:`workers` threads."""
         _pad, blocks = self._blocks(n)
-        if len(blocks) == 1 or self.workers == 1:
-            return [task(start, stop) for start, stop in blocks]
-        with ThreadPoolExecutor(max_workers=self.workers) as pool:
-            return list(pool.map(lambda block: task(*block), blocks))
+        return _on_workers(lambda block: task(*block), blocks)
 
     def _core(self, prepared: _Prepared, start: int, stop: int,
               scratch: _Scratch) -> tuple[int, FloatArray]:

@@ -19,7 +19,6 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -148,20 +147,21 @@ def band_limit(values: npt.ArrayLike, fs: float, band: tuple[float, float] = DEF
     # inversion's compiled kernel, four signals side by side in one pass each way: scipy's
     # makes a pass through memory per section and signal, 5-7 times the time on (8, 600k).
     from rigdrive import _inverse_kernels as kernels
+    from rigdrive.inverse import _cascade_constants
 
-    # The kernels take their constants as tuples of floats: two pairs of sections.
-    sections: Any = tuple((tuple(map(float, sos[i])), tuple(map(float, sos[i + 1])))
-                          for i in (0, 2))
-    steady: Any = tuple(tuple(map(float, row)) for row in signal.sosfilt_zi(sos))
+    sections, steady = _cascade_constants(sos)
     rows = np.moveaxis(samples, axis, -1)
     flat = rows.reshape(-1, n_samples)
     limited = np.empty(flat.shape)
+    block = np.zeros((4, n_samples))  # a rest of fewer than four signals: zero lanes
     lanes = np.empty((n_samples + 2 * padlen, 4))
     for first in range(0, flat.shape[0], 4):
-        block = np.ascontiguousarray(flat[first:first + 4])
+        count = min(4, flat.shape[0] - first)
+        block[:count] = flat[first:first + count]
+        block[count:] = 0.0
         kernels.mirrored_lanes(block, padlen, lanes)  # remove_linear_trend, then the mirror
         kernels.zero_phase_four_sections(lanes, sections, steady)
-        limited[first:first + len(block)] = lanes[padlen:padlen + n_samples, :len(block)].T
+        limited[first:first + count] = lanes[padlen:padlen + n_samples, :count].T
     return np.moveaxis(limited.reshape(rows.shape), -1, axis)
 
 
