@@ -145,7 +145,8 @@ def band_limit(values: npt.ArrayLike, fs: float, band: tuple[float, float] = DEF
     padlen = min(n_samples - 1, math.ceil(_PAD_PERIODS * fs / low))
     # The filter is scipy's sosfiltfilt(sos, x, padtype="even", padlen=padlen) run by the
     # inversion's compiled kernel, four signals side by side in one pass each way: scipy's
-    # makes a pass through memory per section and signal, 5-7 times the time on (8, 600k).
+    # makes a pass through memory per section and signal. On (8, 600k): 0.07-0.09 s, against
+    # 0.12-0.15 s for scipy's row by row and 0.32-0.46 s for one call on the whole array.
     from rigdrive import _inverse_kernels as kernels
     from rigdrive.inverse import _cascade_constants
 
