@@ -44,13 +44,14 @@ import logging
 import math
 import os
 import re
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path, PurePosixPath
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 import drivefiles
 from drivefiles import DriveFileError, TimeHistory, atomic_path
@@ -858,7 +859,7 @@ class Session:
                 "response must cover its drive sample by sample")
         loop.control_values(response)  # channels and units, as of any response
         stored = stored_values(response)
-        _check_follows(stored, [drive], self.model, self.path, "the identification run")
+        _check_follows(stored, drive, self.model, self.path, "the identification run")
         checksum = control_checksum(stored)
         if checksum == self._manifest["target"].get("checksum"):
             raise SessionError(f"{self.path}: the response's control channels are the "
@@ -894,8 +895,15 @@ class Session:
     def _check_echo(self, response: TimeHistory, loop: DriveIteration) -> None:
         """A response that carries the drive it was made with (pan or drive channels) must
         carry the current drive, not an earlier one."""
-        _check_follows(response, [r.drive for r in loop.records], self.model, self.path,
-                       f"iteration {len(loop.records) - 1}")
+        *runs, current = loop.records
+        earlier = [(f"iteration {r.iteration}", r.drive, r.response) for r in runs
+                   if r.response is not None]
+        identification = loop.identification
+        if identification is not None and identification.response is not None:
+            earlier.insert(0, ("the identification run", identification.drive,
+                               identification.response))
+        _check_follows(response, current.drive, self.model, self.path,
+                       f"iteration {current.iteration}", earlier)
 
     def _check_new(self, response: TimeHistory, loop: DriveIteration) -> str:
         """Refuse a response that says nothing new: one the session holds already (by the
@@ -1165,34 +1173,76 @@ def _keep_stored_drive(loop: DriveIteration) -> None:
     loop.records[-1] = dataclasses.replace(record, drive=stored_values(record.drive))
 
 
-def _check_follows(response: TimeHistory, drives: list[TimeHistory], model: RigModel,
-                   where: Path, what: str) -> None:
+#: A response's echo (pan or drive channels) may differ from the echo the model predicts of
+#: its drive by at most this share of its rms.
+ECHO_MISMATCH = 0.5
+#: Against an earlier run, the response must show more than this share of the change the
+#: model predicts from that run's drive to its own (least squares): 1 for a response to its
+#: own drive, 0 for a new measurement of the earlier one.
+ECHO_CHANGE = 0.5
+#: Drives whose predicted echoes differ by less than this share of the echo's rms are the
+#: same drive as far as the check can tell: it does not judge between them.
+ECHO_SAME = 1e-3
+
+
+def _check_follows(response: TimeHistory, drive: TimeHistory, model: RigModel, where: Path,
+                   what: str, earlier: Sequence[tuple[str, TimeHistory, TimeHistory]] = ()
+                   ) -> None:
     """A response that carries the drive it was made with (pan or drive channels) must carry
-    the last of ``drives`` (``what``): within half its rms, and closer than to any other.
+    ``drive`` (of ``what``), not the drive of one of the ``earlier`` runs.
+
+    Two tests. The echo must be within :data:`ECHO_MISMATCH` of the echo the model predicts
+    of ``drive`` (the pans of the position loop, or the drive itself). And for each earlier
+    run ``(name, drive, response)``, of the change the model predicts from that run's echo
+    to this one's, the change measured from the echo the rig recorded then must show more
+    than :data:`ECHO_CHANGE`. Measured against measured, the model's own error cancels but
+    for its share of the change: on a rig unlike its model the pans differ from the model's
+    by a few per cent, more than the drives of a converging loop differ from each other, so
+    the nearest of the model's predictions is often an earlier drive's; the change is not.
 
     Raises
     ------
     SessionError
-        Naming the drive that fits best.
+        Naming the run whose drive the echo follows.
     """
     if all(n in response.names for n in PAN_CHANNELS):
-        measured = response.select(PAN_CHANNELS).values
-        expected = [predicted_pan(d, model) for d in drives]
+        channels, kind = PAN_CHANNELS, "pan positions"
+
+        def echo(history: TimeHistory) -> npt.NDArray[np.float64]:
+            return predicted_pan(history, model)
     elif all(n in response.names for n in DRIVE_CHANNELS):
-        measured = response.select(DRIVE_CHANNELS).values
-        expected = [d.values for d in drives]
+        channels, kind = DRIVE_CHANNELS, "drive channels"
+
+        def echo(history: TimeHistory) -> npt.NDArray[np.float64]:
+            return history.values
     else:
         return
-    mismatch = [float(np.sqrt(np.mean((measured - e) ** 2)))
-                / (float(np.sqrt(np.mean(e**2))) or 1.0) for e in expected]
-    current = len(expected) - 1
-    closest = int(np.argmin(mismatch))
-    if mismatch[current] > 0.5 or closest != current:
+    measured = response.select(channels).values
+    expected = echo(drive)
+    size = float(np.sqrt(np.mean(expected**2))) or 1.0
+    mismatch = float(np.sqrt(np.mean((measured - expected) ** 2))) / size
+    if mismatch > ECHO_MISMATCH:
         raise SessionError(
-            f"{where}: the response's pan positions do not follow the drive of {what} "
-            f"(mismatch {mismatch[current]:.0%} of its rms; iteration {closest}'s drive fits "
-            "best): it is the response to another drive"
-        )
+            f"{where}: the response's {kind} do not follow the drive of {what} (mismatch "
+            f"{mismatch:.0%} of its rms, more than {ECHO_MISMATCH:.0%}): it is the response "
+            "to another drive")
+    for name, earlier_drive, earlier_response in earlier:
+        predicted_then = echo(earlier_drive)
+        if predicted_then.shape != expected.shape:  # an identification run of its own length
+            continue
+        change = expected - predicted_then
+        squared = float(np.sum(change**2))
+        if squared <= (ECHO_SAME * size) ** 2 * change.size:
+            continue
+        then = (earlier_response.select(channels).values
+                if all(n in earlier_response.names for n in channels) else predicted_then)
+        shown = float(np.sum((measured - then) * change)) / squared
+        if shown <= ECHO_CHANGE:
+            raise SessionError(
+                f"{where}: the response's {kind} follow the drive of {name}, not of {what}: "
+                f"they show {shown:.0%} of the change the model predicts from {name}'s "
+                "drive to this one (a response to its own drive shows about 100 %): it is "
+                "the response to another drive")
 
 
 def _json_default(value: Any) -> Any:

@@ -28,7 +28,7 @@ from rig_models import (
     RigModel,
 )
 from rigdrive.errors import DriveLimitError, InputError, SessionError, SessionLockedError
-from rigdrive.inverse import check_limits
+from rigdrive.inverse import check_limits, predicted_pan
 from rigdrive.iteration import DriveIteration, IterationSettings
 from rigdrive.rigs import RigBackend, SimulatedRig
 from rigdrive.session import MANIFEST, Session, control_checksum, model_digest, stored_values
@@ -323,26 +323,60 @@ def test_a_response_to_the_previous_drive_close_to_this_one_is_refused(
         nominal: RigModel, truth: RigModel, make_rig: MakeRig, target: TimeHistory,
         tmp_path: Path) -> None:
     """Two iterations on, the drives differ by less than the echo check's 50 %: a fresh
-    measurement of the previous drive is caught because it fits that drive best."""
+    measurement of the previous drive shows none of the change to this one."""
     session = Session.create(tmp_path / "session", nominal, target,
                              IterationSettings(method="model", max_iterations=4))
     for k in (0, 1):
         session.step(hand_response(session, make_rig(truth), tmp_path), iteration=k)
     again = _replayed(SimulatedRig(truth, seed=99), session.drive(1))
-    with pytest.raises(SessionError, match="iteration 1's drive fits best") as refused:
+    with pytest.raises(SessionError, match="follow the drive of iteration 1, not of "
+                       "iteration 2") as refused:
         session.step(again, iteration=2)
-    mismatch = re.search(r"mismatch (\d+)%", str(refused.value))
-    assert mismatch is not None and int(mismatch.group(1)) < 50  # closer than the 50 % rule
+    shown = re.search(r"show (-?\d+)% of the change", str(refused.value))
+    assert shown is not None and abs(int(shown.group(1))) < 10
+
+
+LATE = 3  # the iteration at which the earlier drive's pans fit the response better
+
+
+def test_a_converging_loop_on_a_rig_unlike_its_model_passes_the_echo_check(
+        nominal: RigModel, truth: RigModel, make_rig: MakeRig, target: TimeHistory,
+        tmp_path: Path) -> None:
+    """Once the drives differ by less than the rig's pans differ from the model's, an earlier
+    drive's predicted pans can fit the response better than its own drive's: the check
+    judges the change from each earlier run, measured against measured, and passes the
+    response to its own drive however late; a new measurement of the drive before is still
+    refused."""
+    session = Session.create(tmp_path / "session", nominal, target,
+                             IterationSettings(rms_tolerance=1e-4, max_iterations=10))
+    rig = make_rig(truth)
+    session.step(rig.play(session.identification_drive()))
+    for k in range(LATE):
+        session.step(rig.play(session.drive(k)), iteration=k)
+    assert session.state == "awaiting_response" and session.current.iteration == LATE
+    drive, before = session.drive(LATE), session.drive(LATE - 1)
+    measured = rig.play(drive)
+    # The case the check is for: the drive before predicts the pans measured of this one
+    # better than this drive does.
+    misfit = [np.mean((measured.select(PAN_CHANNELS).values - predicted_pan(d, nominal)) ** 2)
+              for d in (drive, before)]
+    assert misfit[1] < misfit[0]
+    replay = SimulatedRig(truth, seed=99).play(before)
+    with pytest.raises(SessionError, match="another drive") as refused:
+        session.step(replay, iteration=LATE)
+    assert f"iteration {LATE - 1}" in str(refused.value)
+    result, _ = session.step(measured, iteration=LATE)
+    assert result.iteration == LATE
 
 
 def test_a_response_whose_pans_follow_no_drive_is_refused(
         fresh: Path, response_zero: TimeHistory) -> None:
-    """The first iteration has one drive, which fits best whatever the pans: the 50 % rule
-    alone refuses pans that did not move."""
+    """Pans that did not move are refused by the 50 % rule (with one drive there is
+    nothing to compare against)."""
     still = np.array(response_zero.values)
     still[[response_zero.index(n) for n in PAN_CHANNELS]] = 0.0
     _refused(fresh, response_zero.with_values(still), SessionError,
-             r"mismatch 100% .* iteration 0's drive fits best")
+             r"mismatch 100% of its rms, more than 50%")
 
 
 def test_a_response_carrying_another_drive_in_its_drive_channels_is_refused(
@@ -352,7 +386,8 @@ def test_a_response_carrying_another_drive_in_its_drive_channels_is_refused(
     previous = _replayed(SimulatedRig(truth, seed=99), Session.open(folder).drive(0),
                          pans=False)
     assert "pan_FL" not in previous.names and "drive_FL" in previous.names
-    _refused(folder, previous, SessionError, "iteration 0's drive fits best")
+    _refused(folder, previous, SessionError,
+             "drive channels follow the drive of iteration 0, not of iteration 1")
 
 
 def test_stepping_a_stopped_session_is_refused(uninterrupted: Session, truth: RigModel,
