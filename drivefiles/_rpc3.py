@@ -30,6 +30,8 @@ from drivefiles._errors import DriveFileError, FileFormatError, UnsupportedForma
 from drivefiles._inventory import ChannelInfo, FileInventory, Raster
 from drivefiles._timehistory import COMMON_RATES, TimeHistory
 
+FloatArray = npt.NDArray[np.float64]
+
 RECORD_BYTES = 128
 KEY_BYTES = 32
 VALUE_BYTES = RECORD_BYTES - KEY_BYTES
@@ -191,13 +193,9 @@ def read_rpc3(path: str | os.PathLike[str],
         path, dtype=layout.dtype, count=layout.data_bytes // layout.dtype.itemsize,
         offset=layout.data_offset,
     )
-    stored = raw.reshape(layout.groups, layout.channels, layout.pts_per_group)[:, rows]
-    values = stored.transpose(1, 0, 2).reshape(len(rows), -1)[:, : layout.points]
-    with np.errstate(invalid="ignore"):  # a signalling NaN warns; TimeHistory names it
-        values = values.astype(np.float64)
     scales = layout.scales[rows] if layout.scales is not None else None
-    if scales is not None:
-        values *= scales[:, np.newaxis]
+    values = _channel_rows(raw.reshape(layout.groups, layout.channels, layout.pts_per_group),
+                           rows, layout.points, scales)
     names = inventory.history_names(chosen, channels)
     meta: dict[str, Any] = {
         "source": str(path), "format": "RPC III", "header": dict(header),
@@ -212,6 +210,25 @@ def read_rpc3(path: str | os.PathLike[str],
                            copy=False)
     except DriveFileError as exc:
         raise type(exc)(f"{path}: {exc}") from exc
+
+
+def _channel_rows(groups: npt.NDArray[Any], rows: Sequence[int], points: int,
+                  scales: FloatArray | None) -> FloatArray:
+    """The channels ``rows`` of data stored as ``(groups, channels, points per group)``, as
+    ``(rows, points)`` float64, each times its scale (float data: none): one pass into the
+    array returned, without copies of the stored data in between."""
+    per_group = groups.shape[2]
+    whole, rest = divmod(points, per_group)
+    values = np.empty((len(rows), points))
+    with np.errstate(invalid="ignore"):  # a signalling NaN warns; TimeHistory names it
+        for i, row in enumerate(rows):
+            scale = 1.0 if scales is None else float(scales[i])
+            out = values[i]
+            np.multiply(groups[:whole, row], scale,
+                        out=out[: whole * per_group].reshape(whole, per_group))
+            if rest:
+                np.multiply(groups[whole, row, :rest], scale, out=out[whole * per_group:])
+    return values
 
 
 def inventory_rpc3(path: str | os.PathLike[str]) -> FileInventory:

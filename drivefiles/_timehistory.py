@@ -80,7 +80,11 @@ class TimeHistory:
         fs = float(self.fs)
         if not np.isfinite(fs) or fs <= 0:
             raise DriveFileError(f"sample rate must be positive and finite, got {self.fs!r}")
-        if not np.isfinite(values).all():
+        # A sum is finite when every value is (one pass, no mask); it may also overflow,
+        # so only a sum that is not finite asks for the sample by sample check.
+        with np.errstate(over="ignore", invalid="ignore"):
+            total = values.sum()
+        if not np.isfinite(total) and not np.isfinite(values).all():
             bad = ~np.isfinite(values)
             channel, sample = (int(i[0]) for i in np.nonzero(bad))
             raise DriveFileError(

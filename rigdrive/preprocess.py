@@ -823,7 +823,8 @@ def write_drive(drive: TimeHistory, path: str | os.PathLike[str], *,
                 drivefiles.write_dac(written.select([name]), temporary)
         else:
             drivefiles.WRITERS[suffix](written, temporaries[0])
-        read_back = np.vstack([drivefiles.READERS[suffix](t).values for t in temporaries])
+        read = [drivefiles.READERS[suffix](t).values for t in temporaries]
+        read_back = read[0] if len(read) == 1 else np.vstack(read)  # no copy of one file
         played = TimeHistory(read_back if factor == 1.0 else read_back / factor, drive.fs,
                              drive.names, (LENGTH_UNIT,) * drive.n_channels, dict(drive.meta),
                              copy=False)

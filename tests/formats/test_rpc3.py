@@ -283,6 +283,33 @@ def test_missing_required_key_and_wrong_first_records(five: Path, tmp_path: Path
         read_rpc3(path)
 
 
+def test_finite_values_whose_sum_overflows_are_a_valid_history() -> None:
+    """Non-finite values are looked for only where the sum is not finite; a sum that
+    overflows alone is no reason to refuse."""
+    huge = TimeHistory(np.full((2, 4), 1e308), 1.0, ("a", "b"))
+    with np.errstate(over="ignore"):
+        assert np.isinf(huge.values.sum())
+    assert np.isfinite(huge.values).all()
+    with pytest.raises(drivefiles.DriveFileError, match=r"\(inf\) at sample 0 .* 2 such"):
+        TimeHistory(np.array([[np.inf, -np.inf, 1.0]]), 1.0, ("a",))
+
+
+def test_channels_read_in_any_order_and_length_match_what_was_written(tmp_path: Path) -> None:
+    """Groups are 2048 points: a length that is not a whole number of groups, channels
+    asked for out of order, integer and float data."""
+    rng = np.random.default_rng(5)
+    values = rng.uniform(-0.9, 0.9, size=(3, 2 * 2048 + 77))
+    history = TimeHistory(values, 1024.0, ("a", "b", "c"))
+    for floating in (False, True):
+        path = write_rpc3(history, tmp_path / f"f{floating}.rsp", full_scale=1.0,
+                          floating_point=floating)
+        whole = read_rpc3(path)
+        picked = read_rpc3(path, ["c", "a"])
+        np.testing.assert_array_equal(picked.values, whole.values[[2, 0]])
+        tolerance = 1e-7 if floating else 0.5 / 32752
+        np.testing.assert_allclose(whole.values, values, rtol=0, atol=tolerance)
+
+
 def test_non_finite_float_samples_are_reported_with_channel_and_time(tmp_path: Path) -> None:
     history = TimeHistory(np.zeros((2, 3000)), 1024.0, ("a", "b"))
     path = write_rpc3(history, tmp_path / "f.rsp", floating_point=True, full_scale=1.0)
