@@ -597,15 +597,19 @@ def _pan_row(drive: FloatArray, row: int, section: Section, start: tuple[float, 
              pan: FloatArray) -> None:  # pragma: no cover - compiled
     """The position loop's pan for one drive row (one section from the steady state of the
     row's first sample, as ``sosfilt`` with ``zi = sosfilt_zi * x[0]``)."""
-    b0, b1, b2, _a0, a1, a2 = section
     x0 = drive[row, 0]
     z0, z1 = start[0] * x0, start[1] * x0
     for k in range(drive.shape[1]):
-        x = drive[row, k]
-        y = b0 * x + z0
-        z0 = b1 * x - a1 * y + z1
-        z1 = b2 * x - a2 * y
-        pan[k] = y
+        pan[k], z0, z1 = _row_section(section, drive[row, k], z0, z1)
+
+
+@_inline
+def _row_section(section: Section, x: float, z0: float, z1: float
+                 ) -> tuple[float, float, float]:  # pragma: no cover - compiled
+    """:func:`_section` of one lane, in the same order of operations: a row alone gives bit
+    for bit what it gives among four."""
+    y = section[0] * x + z0
+    return y, -section[4] * y + (section[1] * x + z1), -section[5] * y + section[2] * x
 
 
 @_inline
@@ -663,37 +667,62 @@ def _row_motion(pan: FloatArray, k: int, step: float, before: float, now: float
     return after, (after - before) / (2.0 * step)
 
 
+@_inline
+def _ring_velocity(ring: FloatArray, k: int, n: int, step: float
+                   ) -> float:  # pragma: no cover - compiled
+    """:func:`_velocity_at` of the pans kept in ``ring`` (sample ``j`` at ``j % 8``)."""
+    if n < 2:
+        return 0.0
+    if k == 0:
+        return float((ring[1] - ring[0]) / step)
+    if k == n - 1:
+        return float((ring[(n - 1) % 8] - ring[(n - 2) % 8]) / step)
+    return float((ring[(k + 1) % 8] - ring[(k - 1) % 8]) / (2.0 * step))
+
+
 @_kernel
-def limit_peaks(drive: FloatArray, section: Section, start: tuple[float, float], step: float,
-                limits: tuple[float, float, float]) -> FloatArray:  # pragma: no cover
-    """Per quantity (stroke, velocity, acceleration as ``rigdrive.inverse.limit_usage`` has
-    them) and row:
-    ``(3, rows, 3)`` holding the largest magnitude, its first sample and how many samples
-    exceed the limit; in one pass per row, without the usage arrays."""
-    rows, n = drive.shape
-    out = np.zeros((3, rows, 3))
-    pans = predicted_pans(drive, section, start)
-    for row in range(rows):
-        pan = pans[row]
-        before, now = 0.0, _velocity_at(pan, 0, step)
-        for k in range(n):
-            after, acceleration = _row_motion(pan, k, step, before, now)
-            sizes = (abs(drive[row, k]), abs(now), abs(acceleration))
-            for q in range(3):
-                if sizes[q] > out[q, row, 0]:
-                    out[q, row, 0] = sizes[q]
-                    out[q, row, 1] = k
-                if sizes[q] > limits[q]:
-                    out[q, row, 2] += 1
-            before, now = now, after
-    return out
+def row_limit_peaks(drive: FloatArray, row: int, section: Section, start: tuple[float, float],
+                    step: float, limits: tuple[float, float, float],
+                    out: FloatArray) -> None:  # pragma: no cover - compiled
+    """For one row of a drive, per quantity (stroke, velocity, acceleration as
+    ``rigdrive.inverse.limit_usage`` has them): into ``out`` ``(3, 3)`` the largest
+    magnitude, its first sample and how many samples exceed the limit. One pass, the pan
+    made as it is needed (eight samples kept), so no array of the row's length is made."""
+    n = drive.shape[1]
+    out[:] = 0.0
+    ring = np.empty(8)
+    x0 = drive[row, 0]
+    z0, z1 = start[0] * x0, start[1] * x0
+    made = 0
+    before = now = 0.0
+    for k in range(n):
+        while made <= min(k + 2, n - 1):
+            ring[made % 8], z0, z1 = _row_section(section, drive[row, made], z0, z1)
+            made += 1
+        if k == 0:
+            now = _ring_velocity(ring, 0, n, step)
+        after = _ring_velocity(ring, k + 1, n, step) if k + 1 < n else now
+        if k == 0:
+            acceleration = (after - now) / step
+        elif k == n - 1:
+            acceleration = (now - before) / step
+        else:
+            acceleration = (after - before) / (2.0 * step)
+        sizes = (abs(drive[row, k]), abs(now), abs(acceleration))
+        for q in range(3):
+            if sizes[q] > out[q, 0]:
+                out[q, 0] = sizes[q]
+                out[q, 1] = k
+            if sizes[q] > limits[q]:
+                out[q, 2] += 1
+        before, now = now, after
 
 
 @_kernel
 def over_margin(drive: FloatArray, section: Section, start: tuple[float, float], step: float,
                 limits: tuple[float, float, float], margin: float,
                 over: BoolArray) -> bool:  # pragma: no cover - compiled
-    """``over`` ``(rows, n)``: some magnitude of :func:`limit_peaks` exceeds ``margin`` of
+    """``over`` ``(rows, n)``: some magnitude of :func:`row_limit_peaks` exceeds ``margin`` of
     its limit; whether any does."""
     rows, n = drive.shape
     pans = predicted_pans(drive, section, start)
@@ -717,7 +746,7 @@ def pan_excess(drive: FloatArray, section: Section, start: tuple[float, float], 
                velocity_limit: float, acceleration_limit: float, velocity_excess: FloatArray,
                acceleration_excess: FloatArray, active: BoolArray
                ) -> tuple[float, float]:  # pragma: no cover - compiled
-    """Pan velocity and acceleration of a drive ``(4, n)`` (as :func:`limit_peaks` has them)
+    """Pan velocity and acceleration of a drive ``(4, n)`` (as :func:`row_limit_peaks` has them)
     beyond the limits, signed, ``sign(v) max(|v| - limit, 0)``, into the time-major
     ``(n, 4)`` arrays; ``active`` ``(n,)``: some channel exceeds at that sample. Returns the
     largest excess of each."""

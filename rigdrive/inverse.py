@@ -251,10 +251,15 @@ def check_limits(drive: TimeHistory, model: RigModel) -> tuple[LimitViolation, .
     from rigdrive import _inverse_kernels as kernels
 
     limits = _limits(model)
-    peaks = kernels.limit_peaks(np.ascontiguousarray(drive.values),
-                                *_actuator_section(model, drive.fs), 1.0 / drive.fs, limits)
+    values = np.ascontiguousarray(drive.values)
+    section, start = _actuator_section(model, drive.fs)
+    by_row = np.empty((values.shape[0], 3, 3))
+    _on_workers(lambda row: kernels.row_limit_peaks(values, row, section, start, 1.0 / drive.fs,
+                                                    limits, by_row[row]),
+                range(values.shape[0]))
     violations = []
-    for quantity, limit, rows in zip(_QUANTITIES, limits, peaks, strict=True):
+    for quantity, limit, rows in zip(_QUANTITIES, limits, by_row.transpose(1, 0, 2),
+                                     strict=True):
         for row, (worst, at, samples) in enumerate(rows):
             if samples > 0:
                 violations.append(LimitViolation(drive.names[row], quantity, int(at) / drive.fs,

@@ -341,6 +341,27 @@ def test_limit_usage_is_the_pan_motion_over_the_limits(over_limit_target: TimeHi
                                                     rel=1e-9)
 
 
+@pytest.mark.parametrize("n", [3, 4, 5, 6, 9, 4099])
+def test_check_limits_of_short_drives_matches_numpy_at_the_edges(n: int) -> None:
+    """The check makes each row's pan as it goes, eight samples at a time: at the ends of
+    drives of any length it counts and places every excess as numpy.gradient has it."""
+    model = MODELS["mid_size_tractor"]
+    rng = np.random.default_rng(n)
+    drive = TimeHistory(np.cumsum(rng.normal(size=(4, n)), axis=1) * 3e-2, model.rig.sample_rate,
+                        DRIVE_CHANNELS, ("m",) * 4)
+    usage = limit_usage(drive, model)
+    found = {(v.channel, v.quantity): v for v in check_limits(drive, model)}
+    assert found, "the random walk is meant to exceed some limit"
+    for quantity, values in usage.items():
+        for row, channel in enumerate(DRIVE_CHANNELS):
+            over = int((values[row] > 1.0).sum())
+            assert (over > 0) == ((channel, quantity) in found)
+            if over:
+                violation = found[(channel, quantity)]
+                assert violation.samples == over
+                assert violation.time == np.argmax(values[row]) / drive.fs
+
+
 def test_require_within_limits_raises_listing_every_violation(
         over_limit_target: TimeHistory) -> None:
     result = invert(over_limit_target, MODELS["mid_size_tractor"])
