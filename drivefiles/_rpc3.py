@@ -306,8 +306,9 @@ def write_rpc3(history: TimeHistory, path: str | os.PathLike[str], *,
     if time_type not in _TIME_TYPES:
         raise FileFormatError(f"{path}: TIME_TYPE must be one of {', '.join(_TIME_TYPES)}, "
                               f"got {time_type!r}")
-    scales = _full_scales(history, full_scale, path)
-    peaks = np.max(np.abs(history.values), axis=1)
+    # Each channel's largest magnitude, without an array of magnitudes.
+    peaks = np.maximum(history.values.max(axis=1), -history.values.min(axis=1))
+    scales = _full_scales(history, full_scale, peaks, path)
     for row in np.flatnonzero(peaks > scales):
         sample = int(np.argmax(np.abs(history.values[row]) > scales[row]))
         raise FullScaleError(
@@ -570,9 +571,10 @@ def _parse_float(path: Path, key: str, text: str) -> float:
 
 
 def _full_scales(history: TimeHistory, full_scale: float | Sequence[float] | None,
-                 path: Path) -> npt.NDArray[np.float64]:
+                 peaks: FloatArray, path: Path) -> FloatArray:
+    """The full scale of each channel: ``full_scale`` checked, or each channel's peak
+    (``peaks``) rounded up to a nice number."""
     if full_scale is None:
-        peaks = np.max(np.abs(history.values), axis=1)
         return np.array([nice_full_scale(float(p)) for p in peaks])
     scales = np.broadcast_to(np.asarray(full_scale, dtype=np.float64), (history.n_channels,)) \
         if np.ndim(full_scale) == 0 else np.asarray(full_scale, dtype=np.float64)
