@@ -75,7 +75,10 @@ def one_step(folder: Path) -> None:
     session = Session.create(folder / "session", model, target,
                              IterationSettings(max_iterations=3))
     created = time.perf_counter() - start
-    response = SimulatedRig(model, seed=3).play(session.drive(0))
+    rig = SimulatedRig(model, seed=3)
+    if session.state == "awaiting_identification":  # the default method measures the rig first
+        session.step(rig.play(session.identification_drive()))
+    response = rig.play(session.drive(0))
     copy = folder / "copy"
     shutil.copytree(folder / "session", copy)
     store = median_seconds(lambda: write_rpc3(response, copy / "probe.rsp",
