@@ -660,11 +660,19 @@ def _row_motion(pan: FloatArray, k: int, step: float, before: float, now: float
     given the velocity at ``k - 1`` (``before``, unused at ``k = 0``) and at ``k``."""
     n = pan.shape[0]
     after = _velocity_at(pan, k + 1, step) if k + 1 < n else now
+    return after, _gradient_at(k, n, step, before, now, after)
+
+
+@_inline
+def _gradient_at(k: int, n: int, step: float, before: float, now: float,
+                 after: float) -> float:  # pragma: no cover - compiled
+    """``numpy.gradient`` at ``k`` of ``n`` samples, given the samples at ``k - 1``, ``k``
+    and ``k + 1`` (those beyond the ends unused)."""
     if k == 0:
-        return after, (after - now) / step
+        return (after - now) / step
     if k == n - 1:
-        return after, (now - before) / step
-    return after, (after - before) / (2.0 * step)
+        return (now - before) / step
+    return (after - before) / (2.0 * step)
 
 
 @_inline
@@ -702,13 +710,8 @@ def row_limit_peaks(drive: FloatArray, row: int, section: Section, start: tuple[
         if k == 0:
             now = _ring_velocity(ring, 0, n, step)
         after = _ring_velocity(ring, k + 1, n, step) if k + 1 < n else now
-        if k == 0:
-            acceleration = (after - now) / step
-        elif k == n - 1:
-            acceleration = (now - before) / step
-        else:
-            acceleration = (after - before) / (2.0 * step)
-        sizes = (abs(drive[row, k]), abs(now), abs(acceleration))
+        sizes = (abs(drive[row, k]), abs(now),
+                 abs(_gradient_at(k, n, step, before, now, after)))
         for q in range(3):
             if sizes[q] > out[q, 0]:
                 out[q, 0] = sizes[q]
