@@ -19,6 +19,7 @@ target.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -135,16 +136,45 @@ class IterationSettings:
 
 # -- records --------------------------------------------------------------------------------
 
+#: A response as a run holds it: the history, or a function that reads it where it is stored
+#: (read at the first use, once), or None while the run awaits it.
+Measurement = TimeHistory | Callable[[], TimeHistory] | None
+
+
+def _read_once(run: IterationRecord | IdentificationRun) -> TimeHistory | None:
+    """``run``'s response, read now (and kept) if it was given as a function."""
+    measurement = run.measurement
+    if measurement is None or isinstance(measurement, TimeHistory):
+        return measurement
+    response = measurement()
+    object.__setattr__(run, "measurement", response)
+    return response
+
+
 @dataclass(frozen=True)
 class IterationRecord:
-    """One rig run: the drive played, the response measured, and what was computed of it."""
+    """One rig run: the drive played, the response measured, and what was computed of it.
+
+    A stored session gives ``measurement`` as a function that reads the response file:
+    a step reads only the responses it uses.
+    """
 
     iteration: int
     drive: TimeHistory
     gain_scale: float  # scale on the gain that produced this drive (1 for iteration 0)
     base: int | None  # iteration whose drive this one stepped from (None for iteration 0)
-    response: TimeHistory | None = None
+    measurement: Measurement = None
     metrics: dict[str, ChannelMetrics] = field(default_factory=dict)
+
+    @property
+    def measured(self) -> bool:
+        """The run has its response (read or not yet)."""
+        return self.measurement is not None
+
+    @property
+    def response(self) -> TimeHistory | None:
+        """The rig's response, None while the run awaits it."""
+        return _read_once(self)
 
     @property
     def max_rms_error(self) -> float:
@@ -154,10 +184,21 @@ class IterationRecord:
 
 @dataclass(frozen=True)
 class IdentificationRun:
-    """The identification run a method asked for: its drive, and its response once played."""
+    """The identification run a method asked for: its drive, and its response once played
+    (``measurement`` as :class:`IterationRecord` has it)."""
 
     drive: TimeHistory
-    response: TimeHistory | None = None
+    measurement: Measurement = None
+
+    @property
+    def measured(self) -> bool:
+        """The run has its response (read or not yet)."""
+        return self.measurement is not None
+
+    @property
+    def response(self) -> TimeHistory | None:
+        """The rig's response, None while the run awaits it."""
+        return _read_once(self)
 
 
 @dataclass(frozen=True)
@@ -323,8 +364,8 @@ class DriveIteration:
     @property
     def rig_runs(self) -> int:
         """Rig runs measured so far, an identification run included."""
-        identified = self.identification is not None and self.identification.response is not None
-        return int(identified) + sum(r.response is not None for r in self.records)
+        identified = self.identification is not None and self.identification.measured
+        return int(identified) + sum(r.measured for r in self.records)
 
     # -- identification -------------------------------------------------------------------
 
@@ -332,7 +373,7 @@ class DriveIteration:
     def needs_identification(self) -> bool:
         """The method wants an identification run that has not been measured yet."""
         return (self.operator.identification_seconds > 0
-                and (self.identification is None or self.identification.response is None))
+                and (self.identification is None or not self.identification.measured))
 
     def identification_drive(self) -> TimeHistory:
         """The identification run's drive (made once), inside the rig's limits.
@@ -364,7 +405,7 @@ class DriveIteration:
             If no identification run is awaiting its response, or the response does not
             cover its drive.
         """
-        if self.identification is None or self.identification.response is not None:
+        if self.identification is None or self.identification.measured:
             raise InputError("no identification run is awaiting its response")
         drive = self.identification.drive
         if response.n_samples != drive.n_samples:
@@ -494,7 +535,7 @@ class DriveIteration:
             If the response does not fit (see :meth:`validate_response`) or there is no
             drive awaiting a response.
         """
-        if not self.records or self.records[-1].response is not None:
+        if not self.records or self.records[-1].measured:
             raise InputError("no drive is awaiting a response")
         self.validate_response(response)
         current = self.records[-1]
@@ -505,7 +546,7 @@ class DriveIteration:
 
     def _learn_pending(self) -> None:
         """Let the operator learn every measured pair it has not seen (in order)."""
-        measured = [r for r in self.records if r.response is not None]
+        measured = [r for r in self.records if r.measured]
         for record in measured[self.operator.pairs_learned:]:
             assert record.response is not None
             self.operator.learn(record.drive.values,
@@ -579,7 +620,8 @@ class DriveIteration:
         Parameters
         ----------
         records
-            The stored runs, first to last.
+            The stored runs, first to last; a response given as a function is read, and
+            checked, at its first use.
         identification
             The identification run, where the method has one.
         operator_state
@@ -593,22 +635,37 @@ class DriveIteration:
         """
         if self.records:
             raise InputError("runs exist already: restore only into a fresh iteration")
-        for record in records:
-            if record.response is not None:
-                self.validate_response(record.response)
+        checked = [self._checked_when_read(record) for record in records]
         self.identification = identification
         if operator_state:
             self.operator.load_state(operator_state)
         elif identification is not None and identification.response is not None:
             self.operator.identify(identification.drive.values,
                                    self._inverter.control_values(identification.response))
-        self.records = list(records)
+        self.records = checked
         self._learn_pending()
+
+    def _checked_when_read(self, record: IterationRecord) -> IterationRecord:
+        """``record`` with its response checked (:meth:`validate_response`): now if it is
+        read, else when it is."""
+        measurement = record.measurement
+        if measurement is None or isinstance(measurement, TimeHistory):
+            if measurement is not None:
+                self.validate_response(measurement)
+            return record
+        read = measurement
+
+        def read_and_check() -> TimeHistory:
+            response = read()
+            self.validate_response(response)
+            return response
+
+        return dataclasses.replace(record, measurement=read_and_check)
 
     @property
     def best(self) -> IterationRecord:
         """The run with the smallest max RMS error (the last drive if nothing was run)."""
-        run = [r for r in self.records if r.response is not None]
+        run = [r for r in self.records if r.measured]
         return min(run, key=lambda r: r.max_rms_error) if run else self.records[-1]
 
 

@@ -639,6 +639,30 @@ class Session:
         """A stored target or response."""
         return self._on_time_base(drivefiles.read(self._file(name)))
 
+    def _reading(self, name: str | None) -> Callable[[], TimeHistory] | None:
+        """A response the loop reads at its first use (None where the run has none yet)."""
+        if not name:
+            return None
+        return lambda: self._read(name)
+
+    def _stored_channels(self, run: IterationRecord | IdentificationRun, name: str | None
+                         ) -> Callable[[Sequence[str]], npt.NDArray[np.float64] | None]:
+        """The values of some channels of ``run``'s response (stored at ``name``), None if
+        it lacks one: from memory where the loop has read it, else only those channels
+        from the file."""
+        def channels(names: Sequence[str]) -> npt.NDArray[np.float64] | None:
+            if name is None or isinstance(run.measurement, TimeHistory):
+                response = run.response
+                if response is None or not all(n in response.names for n in names):
+                    return None
+                return response.select(names).values
+            try:
+                return drivefiles.read(self._file(name), channels=names).values
+            except drivefiles.ChannelNotFoundError:
+                return None
+
+        return channels
+
     def _on_time_base(self, history: TimeHistory) -> TimeHistory:
         """``history`` on the target's exact time base (RPC III keeps ``1 / fs``)."""
         fs = float(self._manifest["target"]["fs"])
@@ -744,17 +768,15 @@ class Session:
         iteration = DriveIteration(self.model, self.target(), self.settings)
         records = []
         for entry in self.entries:
-            response = self.response(entry.iteration)
             metrics = {n: ChannelMetrics(**m) for n, m in (entry.metrics or {}).items()}
             records.append(IterationRecord(entry.iteration, self.drive(entry.iteration),
-                                           entry.gain_scale, entry.base, response, metrics))
+                                           entry.gain_scale, entry.base,
+                                           self._reading(entry.response), metrics))
         identification = None
         stored = self.identification
         if stored is not None:
-            response_name = stored.get("response")
-            identification = IdentificationRun(
-                self.identification_drive(),
-                self._read(response_name) if response_name else None)
+            identification = IdentificationRun(self.identification_drive(),
+                                               self._reading(stored.get("response")))
         state = None
         if LEARNED_FILE in self._manifest["files"]:
             with np.load(self._file(LEARNED_FILE)) as archive:
@@ -896,12 +918,14 @@ class Session:
         """A response that carries the drive it was made with (pan or drive channels) must
         carry the current drive, not an earlier one."""
         *runs, current = loop.records
-        earlier = [(f"iteration {r.iteration}", r.drive, r.response) for r in runs
-                   if r.response is not None]
+        earlier = [(f"iteration {r.iteration}", r.drive,
+                    self._stored_channels(r, self.entries[r.iteration].response))
+                   for r in runs if r.measured]
         identification = loop.identification
-        if identification is not None and identification.response is not None:
+        if identification is not None and identification.measured:
+            stored = self.identification or {}
             earlier.insert(0, ("the identification run", identification.drive,
-                               identification.response))
+                               self._stored_channels(identification, stored.get("response"))))
         _check_follows(response, current.drive, self.model, self.path,
                        f"iteration {current.iteration}", earlier)
 
@@ -920,9 +944,13 @@ class Session:
                 f"{self.path}: the response's control channels are the target's: hand in "
                 "what the rig measured (no rig reproduces the target exactly)")
         for entry, record in zip(self.entries, loop.records, strict=True):
-            if record.response is None:
+            if not record.measured:
                 continue
-            known = entry.response_checksum or control_checksum(record.response)
+            if entry.response_checksum:
+                known = entry.response_checksum
+            else:  # written before checksums were kept
+                assert record.response is not None
+                known = control_checksum(record.response)
             if known == checksum:
                 raise SessionError(
                     f"{self.path}: the response is the one of iteration {entry.iteration} "
@@ -1185,17 +1213,22 @@ ECHO_CHANGE = 0.5
 ECHO_SAME = 1e-3
 
 
+#: An earlier run as the echo check sees it: its name, its drive, and a function that gives
+#: the values of some channels of its response (None if it lacks one).
+_EarlierRun = tuple[str, TimeHistory,
+                    Callable[[Sequence[str]], "npt.NDArray[np.float64] | None"]]
+
+
 def _check_follows(response: TimeHistory, drive: TimeHistory, model: RigModel, where: Path,
-                   what: str, earlier: Sequence[tuple[str, TimeHistory, TimeHistory]] = ()
-                   ) -> None:
+                   what: str, earlier: Sequence[_EarlierRun] = ()) -> None:
     """A response that carries the drive it was made with (pan or drive channels) must carry
     ``drive`` (of ``what``), not the drive of one of the ``earlier`` runs.
 
     Two tests. The echo must be within :data:`ECHO_MISMATCH` of the echo the model predicts
     of ``drive`` (the pans of the position loop, or the drive itself). And for each earlier
-    run ``(name, drive, response)``, of the change the model predicts from that run's echo
-    to this one's, the change measured from the echo the rig recorded then must show more
-    than :data:`ECHO_CHANGE`. Measured against measured, the model's own error cancels but
+    run (:data:`_EarlierRun`), of the change the model predicts from that run's echo to this
+    one's, the change measured from the echo the rig recorded then must show more than
+    :data:`ECHO_CHANGE`. Measured against measured, the model's own error cancels but
     for its share of the change: on a rig unlike its model the pans differ from the model's
     by a few per cent, more than the drives of a converging loop differ from each other, so
     the nearest of the model's predictions is often an earlier drive's; the change is not.
@@ -1226,7 +1259,7 @@ def _check_follows(response: TimeHistory, drive: TimeHistory, model: RigModel, w
             f"{where}: the response's {kind} do not follow the drive of {what} (mismatch "
             f"{mismatch:.0%} of its rms, more than {ECHO_MISMATCH:.0%}): it is the response "
             "to another drive")
-    for name, earlier_drive, earlier_response in earlier:
+    for name, earlier_drive, measured_then in earlier:
         predicted_then = echo(earlier_drive)
         if predicted_then.shape != expected.shape:  # an identification run of its own length
             continue
@@ -1234,8 +1267,8 @@ def _check_follows(response: TimeHistory, drive: TimeHistory, model: RigModel, w
         squared = float(np.sum(change**2))
         if squared <= (ECHO_SAME * size) ** 2 * change.size:
             continue
-        then = (earlier_response.select(channels).values
-                if all(n in earlier_response.names for n in channels) else predicted_then)
+        recorded = measured_then(channels)
+        then = predicted_then if recorded is None else recorded
         shown = float(np.sum((measured - then) * change)) / squared
         if shown <= ECHO_CHANGE:
             raise SessionError(

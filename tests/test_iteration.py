@@ -373,7 +373,7 @@ def test_a_loop_restored_from_its_runs_decides_the_same_next_drive(
     expected = uninterrupted.record_response(last_response).next_drive
     assert expected is not None
     stored = [uninterrupted.records[0],
-              dataclasses.replace(uninterrupted.records[1], response=None, metrics={})]
+              dataclasses.replace(uninterrupted.records[1], measurement=None, metrics={})]
     resumed = DriveIteration(nominal, target, settings)
     resumed.restore(stored, uninterrupted.identification, states[0] if with_state else None)
     again = resumed.record_response(last_response)

@@ -369,6 +369,40 @@ def test_a_converging_loop_on_a_rig_unlike_its_model_passes_the_echo_check(
     assert result.iteration == LATE
 
 
+def test_a_step_reads_whole_only_the_responses_it_steps_from(
+        nominal: RigModel, truth: RigModel, make_rig: MakeRig, target: TimeHistory,
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """What the operator learnt is stored, so a step at iteration k reads whole only the
+    responses its step is made of (here the run before, whose error the last step
+    corrected); of the other runs it reads the pan channels the echo check compares."""
+    session = Session.create(tmp_path / "session", nominal, target,
+                             IterationSettings(rms_tolerance=1e-4, max_iterations=10))
+    rig = make_rig(truth)
+    session.step(rig.play(session.identification_drive()))
+    for k in range(LATE):
+        session.step(rig.play(session.drive(k)), iteration=k)
+    response = rig.play(session.drive(LATE))
+    reads: list[tuple[str, tuple[str, ...] | None]] = []
+    read = drivefiles.read
+
+    def counted(path: Path, channels: tuple[str, ...] | None = None,
+                **options: object) -> TimeHistory:
+        reads.append((Path(path).relative_to(session.path).as_posix(),
+                      None if channels is None else tuple(channels)))
+        return read(path, channels, **options)
+
+    monkeypatch.setattr(drivefiles, "read", counted)
+    result, _ = Session.open(session.path).step(response, iteration=LATE)
+    assert result.next_base == LATE  # the step is from this run: its response is in memory
+    whole = sorted(name for name, channels in reads
+                   if channels is None and name.endswith("response.rsp"))
+    assert whole == [f"iter_{LATE - 1:03d}/response.rsp"]  # the error the last step corrected
+    partial = sorted((name, channels) for name, channels in reads
+                     if channels is not None and name.endswith("response.rsp"))
+    # (The identification run has a length of its own here: the echo check passes it by.)
+    assert partial == [(f"iter_{k:03d}/response.rsp", PAN_CHANNELS) for k in range(LATE)]
+
+
 def test_a_response_whose_pans_follow_no_drive_is_refused(
         fresh: Path, response_zero: TimeHistory) -> None:
     """Pans that did not move are refused by the 50 % rule (with one drive there is
