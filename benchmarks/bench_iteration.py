@@ -8,7 +8,9 @@ paper's fixed model inverse ("model"), which learns nothing.
 
 Then the same step through the command line, as a lab runs it with an external rig:
 ``rigdrive session step DIR --response FILE`` on a session of the default method, once for the
-identification run's response and once for the first drive's; the in-run baselines are the
+identification run's response, once for the first drive's, and once at iteration 5 (the runs
+between stepped in process), which holds five runs more a step could read; the in-run
+baselines are the
 process start-up (``rigdrive --version``) and a process that only imports the libraries a
 step loads (scipy.signal, numba, pylife).
 
@@ -66,28 +68,41 @@ def per_iteration(method: str, minutes: float) -> tuple[float, float, float]:
     return total, rig_time, total - rig_time
 
 
-def cli_step(minutes: float) -> tuple[float, float]:
-    """Median wall time of the step that takes the identification run's response and of the
-    step that takes the first drive's, through the CLI."""
+#: The later step timed through the CLI: the runs before it are stepped in process.
+LATER_STEP = 5
+
+
+def cli_step(minutes: float) -> tuple[float, float, float]:
+    """Median wall time, through the CLI, of the step that takes the identification run's
+    response, of the one that takes the first drive's, and of the one at iteration
+    :data:`LATER_STEP` (whose session holds that many runs more)."""
     model = load_model("mid_size_tractor")
     target, _ = make_target(model, 60.0 * minutes)
     rig = SimulatedRig(demo_rig_model(model), seed=3)
     rigdrive = str(Path(sys.executable).with_name("rigdrive"))
-    identification, first = [], []
+    times: list[list[float]] = [[], [], []]
+
+    def timed_step(session: Session, attempt: int) -> float:
+        drive, _ = load_drive(session.path / str(session.next_drive_name))
+        response = Path(folder) / f"response{attempt}.rsp"
+        drivefiles.write(rig.play(drive), response)
+        start = time.perf_counter()
+        subprocess.run([rigdrive, "session", "step", str(session.path), "--response",
+                        str(response)], check=True, capture_output=True)
+        return time.perf_counter() - start
+
     with tempfile.TemporaryDirectory() as folder:
         for attempt in range(REPEATS):
             session = Session.create(Path(folder) / f"s{attempt}", model, target,
-                                     IterationSettings())
-            for times in (identification, first):
-                drive, _ = load_drive(session.path / str(session.next_drive_name))
-                response = Path(folder) / f"response{attempt}_{len(times)}.rsp"
-                drivefiles.write(rig.play(drive), response)
-                start = time.perf_counter()
-                subprocess.run([rigdrive, "session", "step", str(session.path), "--response",
-                                str(response)], check=True, capture_output=True)
-                times.append(time.perf_counter() - start)
-                session = Session.open(session.path)
-    return statistics.median(identification), statistics.median(first)
+                                     IterationSettings(rms_tolerance=1e-4))
+            times[0].append(timed_step(session, attempt))
+            times[1].append(timed_step(Session.open(session.path), attempt))
+            session = Session.open(session.path)
+            while session.current.iteration < LATER_STEP:
+                session.step(rig.play(session.drive(session.current.iteration)))
+            times[2].append(timed_step(session, attempt))
+    identification, first, later = (statistics.median(t) for t in times)
+    return identification, first, later
 
 
 def main() -> None:
@@ -98,10 +113,11 @@ def main() -> None:
         total, rig_time, ours = per_iteration(method, minutes)
         print(f"  {label:22s}: {total:6.2f} s per iteration  (rig run {rig_time:5.2f} s, "
               f"rigdrive {ours:5.2f} s = {ours / (60 * minutes):.4f} s per s of target)")
-    identification, first = cli_step(minutes)
+    identification, first, later = cli_step(minutes)
     startup, libraries = start_up_seconds()
     print(f"`rigdrive session step` (adaptive), median of {REPEATS} sessions: identification "
-          f"response {identification:.2f} s, first drive's response {first:.2f} s")
+          f"response {identification:.2f} s, first drive's response {first:.2f} s, "
+          f"iteration {LATER_STEP}'s {later:.2f} s")
     print(f"  baselines: `rigdrive --version` {startup:.2f} s; importing the libraries a step "
           f"loads {libraries:.2f} s; so {first - startup:.2f} s after start-up, "
           f"{first - libraries:.2f} s after the imports")
