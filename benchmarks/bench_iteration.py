@@ -55,7 +55,8 @@ class TimedRig(SimulatedRig):
 
 def per_iteration(method: str, minutes: float) -> tuple[float, float, float]:
     """Median total, rig and rigdrive seconds per iteration for ``method`` (the first
-    iteration, which holds the first drive's inversion, left out)."""
+    iteration, which holds the first drive's inversion, left out); rigdrive's is the median
+    of each iteration's total less its own rig run."""
     model = load_model("mid_size_tractor")
     target, _ = make_target(model, 60.0 * minutes)
     rig = TimedRig(demo_rig_model(model), seed=3)
@@ -63,9 +64,9 @@ def per_iteration(method: str, minutes: float) -> tuple[float, float, float]:
     settings = IterationSettings(method=method, max_iterations=4, rms_tolerance=1e-4)
     run_iteration(model, target, rig, settings, lambda *_: stamps.append(time.perf_counter()))
     totals = [b - a for a, b in itertools.pairwise(stamps)]
-    total = statistics.median(totals)
-    rig_time = statistics.median(rig.run_times[-len(totals):])
-    return total, rig_time, total - rig_time
+    rig_times = rig.run_times[-len(totals):]  # the run each interval holds
+    ours = [total - run for total, run in zip(totals, rig_times, strict=True)]
+    return statistics.median(totals), statistics.median(rig_times), statistics.median(ours)
 
 
 #: The later step timed through the CLI: the runs before it are stepped in process.
