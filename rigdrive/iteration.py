@@ -141,18 +141,30 @@ class IterationSettings:
 Measurement = TimeHistory | Callable[[], TimeHistory] | None
 
 
-def _read_once(run: IterationRecord | IdentificationRun) -> TimeHistory | None:
-    """``run``'s response, read now (and kept) if it was given as a function."""
-    measurement = run.measurement
-    if measurement is None or isinstance(measurement, TimeHistory):
-        return measurement
-    response = measurement()
-    object.__setattr__(run, "measurement", response)
-    return response
+class _Measured:
+    """What a run's ``measurement`` (:data:`Measurement`) gives."""
+
+    measurement: Measurement
+
+    @property
+    def measured(self) -> bool:
+        """The run has its response (read or not yet)."""
+        return self.measurement is not None
+
+    @property
+    def response(self) -> TimeHistory | None:
+        """The rig's response, None while the run awaits it (read now, and kept, where it
+        was given as a function)."""
+        measurement = self.measurement
+        if measurement is None or isinstance(measurement, TimeHistory):
+            return measurement
+        response = measurement()
+        object.__setattr__(self, "measurement", response)  # frozen dataclasses
+        return response
 
 
 @dataclass(frozen=True)
-class IterationRecord:
+class IterationRecord(_Measured):
     """One rig run: the drive played, the response measured, and what was computed of it.
 
     A stored session gives ``measurement`` as a function that reads the response file:
@@ -167,38 +179,18 @@ class IterationRecord:
     metrics: dict[str, ChannelMetrics] = field(default_factory=dict)
 
     @property
-    def measured(self) -> bool:
-        """The run has its response (read or not yet)."""
-        return self.measurement is not None
-
-    @property
-    def response(self) -> TimeHistory | None:
-        """The rig's response, None while the run awaits it."""
-        return _read_once(self)
-
-    @property
     def max_rms_error(self) -> float:
         """Largest relative RMS error of the control channels."""
         return max(self.metrics[c].rms_error for c in CONTROL_CHANNELS)
 
 
 @dataclass(frozen=True)
-class IdentificationRun:
+class IdentificationRun(_Measured):
     """The identification run a method asked for: its drive, and its response once played
     (``measurement`` as :class:`IterationRecord` has it)."""
 
     drive: TimeHistory
     measurement: Measurement = None
-
-    @property
-    def measured(self) -> bool:
-        """The run has its response (read or not yet)."""
-        return self.measurement is not None
-
-    @property
-    def response(self) -> TimeHistory | None:
-        """The rig's response, None while the run awaits it."""
-        return _read_once(self)
 
 
 @dataclass(frozen=True)

@@ -339,6 +339,19 @@ def test_a_response_to_the_previous_drive_close_to_this_one_is_refused(
 LATE = 3  # the iteration at which the earlier drive's pans fit the response better
 
 
+def _stepped_to_late(nominal: RigModel, truth: RigModel, make_rig: MakeRig,
+                     target: TimeHistory, folder: Path) -> tuple[Session, RigBackend]:
+    """A session on the truth rig stepped until it awaits the response to iteration
+    :data:`LATE`, and its rig."""
+    session = Session.create(folder / "session", nominal, target,
+                             IterationSettings(rms_tolerance=1e-4, max_iterations=10))
+    rig = make_rig(truth)
+    session.step(rig.play(session.identification_drive()))
+    for k in range(LATE):
+        session.step(rig.play(session.drive(k)), iteration=k)
+    return session, rig
+
+
 def test_a_converging_loop_on_a_rig_unlike_its_model_passes_the_echo_check(
         nominal: RigModel, truth: RigModel, make_rig: MakeRig, target: TimeHistory,
         tmp_path: Path) -> None:
@@ -347,12 +360,7 @@ def test_a_converging_loop_on_a_rig_unlike_its_model_passes_the_echo_check(
     judges the change from each earlier run, measured against measured, and passes the
     response to its own drive however late; a new measurement of the drive before is still
     refused."""
-    session = Session.create(tmp_path / "session", nominal, target,
-                             IterationSettings(rms_tolerance=1e-4, max_iterations=10))
-    rig = make_rig(truth)
-    session.step(rig.play(session.identification_drive()))
-    for k in range(LATE):
-        session.step(rig.play(session.drive(k)), iteration=k)
+    session, rig = _stepped_to_late(nominal, truth, make_rig, target, tmp_path)
     assert session.state == "awaiting_response" and session.current.iteration == LATE
     drive, before = session.drive(LATE), session.drive(LATE - 1)
     measured = rig.play(drive)
@@ -375,12 +383,7 @@ def test_a_step_reads_whole_only_the_responses_it_steps_from(
     """What the operator learnt is stored, so a step at iteration k reads whole only the
     responses its step is made of (here the run before, whose error the last step
     corrected); of the other runs it reads the pan channels the echo check compares."""
-    session = Session.create(tmp_path / "session", nominal, target,
-                             IterationSettings(rms_tolerance=1e-4, max_iterations=10))
-    rig = make_rig(truth)
-    session.step(rig.play(session.identification_drive()))
-    for k in range(LATE):
-        session.step(rig.play(session.drive(k)), iteration=k)
+    session, rig = _stepped_to_late(nominal, truth, make_rig, target, tmp_path)
     response = rig.play(session.drive(LATE))
     reads: list[tuple[str, tuple[str, ...] | None]] = []
     read = drivefiles.read
