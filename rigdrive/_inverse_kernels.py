@@ -646,11 +646,7 @@ def _velocity_at(pan: FloatArray, k: int, step: float) -> float:  # pragma: no c
     n = pan.shape[0]
     if n < 2:
         return 0.0
-    if k == 0:
-        return float((pan[1] - pan[0]) / step)
-    if k == n - 1:
-        return float((pan[n - 1] - pan[n - 2]) / step)
-    return float((pan[k + 1] - pan[k - 1]) / (2.0 * step))
+    return _gradient_at(k, n, step, pan[max(k - 1, 0)], pan[k], pan[min(k + 1, n - 1)])
 
 
 @_inline
@@ -669,10 +665,10 @@ def _gradient_at(k: int, n: int, step: float, before: float, now: float,
     """``numpy.gradient`` at ``k`` of ``n`` samples, given the samples at ``k - 1``, ``k``
     and ``k + 1`` (those beyond the ends unused)."""
     if k == 0:
-        return (after - now) / step
+        return float((after - now) / step)
     if k == n - 1:
-        return (now - before) / step
-    return (after - before) / (2.0 * step)
+        return float((now - before) / step)
+    return float((after - before) / (2.0 * step))
 
 
 @_inline
@@ -681,11 +677,7 @@ def _ring_velocity(ring: FloatArray, k: int, n: int, step: float
     """:func:`_velocity_at` of the pans kept in ``ring`` (sample ``j`` at ``j % 8``)."""
     if n < 2:
         return 0.0
-    if k == 0:
-        return float((ring[1] - ring[0]) / step)
-    if k == n - 1:
-        return float((ring[(n - 1) % 8] - ring[(n - 2) % 8]) / step)
-    return float((ring[(k + 1) % 8] - ring[(k - 1) % 8]) / (2.0 * step))
+    return _gradient_at(k, n, step, ring[(k + 7) % 8], ring[k % 8], ring[(k + 1) % 8])
 
 
 @_kernel
@@ -801,14 +793,22 @@ def _integrate_zero_phase(x: FloatArray, step: float, section: Section,
 
 
 @_inline
+def _lanes_gradient_at(k: int, n: int, step: float, before: Lanes, now: Lanes,
+                       after: Lanes) -> Lanes:  # pragma: no cover - compiled
+    """:func:`_gradient_at` of four lanes."""
+    if k == 0:
+        return _scale(1.0 / step, _sub(after, now))
+    if k == n - 1:
+        return _scale(1.0 / step, _sub(now, before))
+    return _scale(0.5 / step, _sub(after, before))
+
+
+@_inline
 def _rate_at(x: FloatArray, k: int, step: float) -> Lanes:  # pragma: no cover - compiled
     """``numpy.gradient(x, step, axis=0)[k]`` of ``(n, 4)`` (``n >= 2``)."""
     n = x.shape[0]
-    if k == 0:
-        return _scale(1.0 / step, _sub(_load(x, 1), _load(x, 0)))
-    if k == n - 1:
-        return _scale(1.0 / step, _sub(_load(x, n - 1), _load(x, n - 2)))
-    return _scale(0.5 / step, _sub(_load(x, k + 1), _load(x, k - 1)))
+    return _lanes_gradient_at(k, n, step, _load(x, max(k - 1, 0)), _load(x, k),
+                              _load(x, min(k + 1, n - 1)))
 
 
 @_kernel
@@ -835,13 +835,8 @@ def limit_correction(velocity_excess: FloatArray, acceleration_excess: FloatArra
     w0, w1 = command_weights
     for k in range(n):
         rate = _rate_at(pan, k, step)
-        if k == 0:
-            rate_of_rate = _scale(1.0 / step, _sub(_rate_at(pan, 1, step), rate))
-        elif k == n - 1:
-            rate_of_rate = _scale(1.0 / step, _sub(rate, _rate_at(pan, n - 2, step)))
-        else:
-            rate_of_rate = _scale(0.5 / step, _sub(_rate_at(pan, k + 1, step),
-                                                   _rate_at(pan, k - 1, step)))
+        rate_of_rate = _lanes_gradient_at(k, n, step, _rate_at(pan, max(k - 1, 0), step), rate,
+                                          _rate_at(pan, min(k + 1, n - 1), step))
         _store(command, k, _axpy(w1, rate_of_rate, _axpy(w0, rate, _load(pan, k))))
 
 
