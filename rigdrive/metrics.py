@@ -491,7 +491,7 @@ class BandLimitedTarget:
         values = _rows(target, self.names)
         self.slope = _checked_slope(slope)
         self.band = band
-        self.target = target.select(self.names)
+        self.target = target  # what a response is checked against (rate, length, units)
         self.limited = band_limit(values, target.fs, band)
         self.damage = pseudo_damage(self.limited, self.slope)
         # Named here: relative_rms_error and damage_ratio only know row numbers. A constant
