@@ -43,11 +43,14 @@ def _runs(action: Callable[[], T], repeats: int) -> tuple[float, float, T]:
     return statistics.median(times), statistics.median(cpu_times), result
 
 
-#: What every compute verb of the CLI loads before it does any work: scipy.signal (its
-#: import alone is 0.6-0.8 s with scipy 1.14-1.17), numba and the compiled kernels, pylife
-#: (which brings pandas), rigdrive's own modules.
-LIBRARIES = ("rigdrive.cli", "rigdrive.session", "rigdrive.inverse", "rigdrive.metrics",
-             "rigdrive._inverse_kernels", "pylife.stress.rainflow")
+#: What ``rigdrive invert`` loads before it does any work (``python -X importtime``):
+#: scipy.signal (its import alone is 0.6-0.8 s with scipy 1.14-1.17), numba and the compiled
+#: kernels, rigdrive's own modules.
+INVERT_LIBRARIES = ("rigdrive.cli", "rigdrive.session", "rigdrive.inverse", "rigdrive.metrics",
+                    "rigdrive._inverse_kernels")
+#: What ``rigdrive session step`` loads: the same, and pylife (which brings pandas) for the
+#: cycle counts of the metrics.
+STEP_LIBRARIES = (*INVERT_LIBRARIES, "pylife.stress.rainflow")
 
 
 def process_seconds(command: list[str], repeats: int = REPEATS) -> float:
@@ -59,14 +62,15 @@ def process_seconds(command: list[str], repeats: int = REPEATS) -> float:
         lambda: subprocess.run(command, check=True, capture_output=True), repeats)
 
 
-def start_up_seconds(repeats: int = REPEATS) -> tuple[float, float]:
+def start_up_seconds(libraries: tuple[str, ...],
+                     repeats: int = REPEATS) -> tuple[float, float]:
     """The median wall time (s) of ``rigdrive --version`` (the interpreter, click, rigdrive's
-    CLI) and of a process that only imports :data:`LIBRARIES`: the two baselines a CLI
-    figure is reported against."""
+    CLI) and of a process that only imports ``libraries`` (what the command timed loads):
+    the two baselines a CLI figure is reported against."""
     import sys
     from pathlib import Path
 
     rigdrive = str(Path(sys.executable).with_name("rigdrive"))
-    imports = "; ".join(f"import {name}" for name in LIBRARIES)
+    imports = "; ".join(f"import {name}" for name in libraries)
     return (process_seconds([rigdrive, "--version"], repeats),
             process_seconds([sys.executable, "-c", imports], repeats))

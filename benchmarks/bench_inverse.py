@@ -22,7 +22,13 @@ import tracemalloc
 from collections.abc import Callable
 
 import numpy as np
-from _timing import REPEATS, median_wall_and_cpu, process_seconds, start_up_seconds
+from _timing import (
+    INVERT_LIBRARIES,
+    REPEATS,
+    median_wall_and_cpu,
+    process_seconds,
+    start_up_seconds,
+)
 from scipy import signal
 
 from drivefiles import TimeHistory
@@ -187,7 +193,7 @@ def cli_invert(hours: float) -> None:
         size = source.stat().st_size / 2**20
         whole = process_seconds([rigdrive, "invert", str(source), "--model",
                                  "mid_size_tractor", "-o", str(Path(folder) / "drive.drv")])
-    startup, libraries = start_up_seconds()
+    startup, libraries = start_up_seconds(INVERT_LIBRARIES)
     print(f"`rigdrive invert` of {hours:g} h x {target.n_channels} channels (RPC III, "
           f"{size:.0f} MiB), median of "
           f"{REPEATS}: {whole:.2f} s")

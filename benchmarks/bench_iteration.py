@@ -10,9 +10,8 @@ Then the same step through the command line, as a lab runs it with an external r
 ``rigdrive session step DIR --response FILE`` on a session of the default method, once for the
 identification run's response, once for the first drive's, and once at iteration 5 (the runs
 between stepped in process), which holds five runs more a step could read; the in-run
-baselines are the
-process start-up (``rigdrive --version``) and a process that only imports the libraries a
-step loads (scipy.signal, numba, pylife).
+baselines are the process start-up (``rigdrive --version``) and a process that only imports
+the libraries a step loads (scipy.signal, numba, pylife).
 
 Run: ``.venv/bin/python benchmarks/bench_iteration.py [minutes]``
 """
@@ -27,7 +26,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from _timing import REPEATS, start_up_seconds
+from _timing import REPEATS, STEP_LIBRARIES, start_up_seconds
 
 import drivefiles
 from drivefiles import TimeHistory
@@ -84,8 +83,9 @@ def cli_step(minutes: float) -> tuple[float, float, float]:
     times: list[list[float]] = [[], [], []]
 
     def timed_step(session: Session, attempt: int) -> float:
+        """Play the drive the session awaits; the wall time of the CLI step of its response."""
         drive, _ = load_drive(session.path / str(session.next_drive_name))
-        response = Path(folder) / f"response{attempt}.rsp"
+        response = session.path.parent / f"response{attempt}.rsp"
         drivefiles.write(rig.play(drive), response)
         start = time.perf_counter()
         subprocess.run([rigdrive, "session", "step", str(session.path), "--response",
@@ -115,7 +115,7 @@ def main() -> None:
         print(f"  {label:22s}: {total:6.2f} s per iteration  (rig run {rig_time:5.2f} s, "
               f"rigdrive {ours:5.2f} s = {ours / (60 * minutes):.4f} s per s of target)")
     identification, first, later = cli_step(minutes)
-    startup, libraries = start_up_seconds()
+    startup, libraries = start_up_seconds(STEP_LIBRARIES)
     print(f"`rigdrive session step` (adaptive), median of {REPEATS} sessions: identification "
           f"response {identification:.2f} s, first drive's response {first:.2f} s, "
           f"iteration {LATER_STEP}'s {later:.2f} s")
