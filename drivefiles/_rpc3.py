@@ -422,7 +422,8 @@ class _Layout:
         file_type = header.get("FILE_TYPE", "TIME_HISTORY").upper()
         if file_type != "TIME_HISTORY":
             raise UnsupportedFormatError(
-                f"{path}: FILE_TYPE {file_type} is not supported (only TIME_HISTORY)"
+                f"{path}: FILE_TYPE {header['FILE_TYPE']!r} is not supported (only "
+                "TIME_HISTORY)"
             )
         data_type = header.get("DATA_TYPE", "SHORT_INTEGER").upper()
         if data_type not in _DATA_TYPES:

@@ -469,7 +469,7 @@ HEADER_VALUES = st.one_of(
                      "mm", "g", "N", "acc_z_FL", "DRIVE"]),
     st.text(alphabet=st.characters(min_codepoint=1, max_codepoint=255), max_size=96),
 ).filter(  # isdecimal, not isdigit: "²" is a digit that int() does not read
-    lambda text: not (text.strip().isdecimal() and int(text) > 1_000_000))
+    lambda text: not (text.strip().isdecimal() and int(text.strip()) > 1_000_000))
 
 
 @pytest.fixture(scope="module")
