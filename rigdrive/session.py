@@ -135,9 +135,25 @@ def stored_values(history: TimeHistory) -> TimeHistory:
     ----------
     history
         A target, drive or response.
+
+    Raises
+    ------
+    InputError
+        If a value lies beyond float32's range (naming the channel): stored, it would be
+        infinite.
     """
-    return TimeHistory(history.values.astype(np.float32).astype(np.float64), history.fs,
-                       history.names, history.units, history.meta, copy=False)
+    try:
+        with np.errstate(over="raise"):
+            single = history.values.astype(np.float32)
+    except FloatingPointError:
+        largest = float(np.finfo(np.float32).max)
+        row = int(np.argmax(np.abs(history.values).max(axis=1) > largest))
+        raise InputError(
+            f"channel {history.names[row]!r} holds values beyond +-{largest:.4g} "
+            f"{history.units[row]}: a session stores float32, and no measurement is that large"
+        ) from None
+    return TimeHistory(single.astype(np.float64), history.fs, history.names, history.units,
+                       history.meta, copy=False)
 
 
 def control_checksum(history: TimeHistory) -> str:

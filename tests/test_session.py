@@ -164,6 +164,17 @@ def test_create_refuses_an_existing_session(fresh: Path, nominal: RigModel,
     assert manifest_bytes(fresh) == before
 
 
+def test_create_refuses_a_target_beyond_what_float32_stores(
+        tmp_path: Path, nominal: RigModel, target: TimeHistory) -> None:
+    """A session stores float32: a value beyond its range would be stored as infinite, so
+    the channel is named and nothing is written."""
+    values = np.array(target.values)
+    values[target.index("acc_y_RL"), 100] = 1e300
+    with pytest.raises(InputError, match="'acc_y_RL' holds values beyond .*float32"):
+        Session.create(tmp_path / "session", nominal, target.with_values(values), SETTINGS)
+    assert not (tmp_path / "session").exists()
+
+
 # -- run = hand-stepped = resumed -----------------------------------------------------------
 
 def test_run_and_hand_stepping_give_identical_drives_and_metrics(

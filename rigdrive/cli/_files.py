@@ -86,9 +86,11 @@ def _channel_table(inventory: Any, histories: dict[str, Any]) -> None:
         raster = channel.raster
         if history is not None and channel.key in history.names:
             values = history.channel(channel.key)
-            std = values.std(ddof=1) if values.size > 1 else 0.0
-            cells = " ".join(f"{x:>12.6g}" for x in (values.min(), values.max(), values.mean(),
-                                                      std, np.sqrt(np.mean(values**2))))
+            with np.errstate(over="ignore"):  # values near the float range: inf is the truth
+                std = values.std(ddof=1) if values.size > 1 else 0.0
+                statistics = (values.min(), values.max(), values.mean(), std,
+                              np.sqrt(np.mean(values**2)))
+            cells = " ".join(f"{x:>12.6g}" for x in statistics)
         elif not channel.numeric:
             cells = "text"
         else:
