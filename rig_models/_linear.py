@@ -285,7 +285,8 @@ def drive_frequency_response(model: RigModel, frequencies: npt.ArrayLike,
     q = np.linalg.solve(dynamic, tyre_input)
     kinematics = rig.hub_z if outputs == "z" else np.vstack([rig.hub_z, rig.hub_y])
     accel = s**2 * (kinematics @ q)
-    return accel * actuator_response(model, f)[:, None, None]
+    response: ComplexArray = accel * actuator_response(model, f)[:, None, None]
+    return response
 
 
 @dataclass(frozen=True)

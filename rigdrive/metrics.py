@@ -185,7 +185,8 @@ def remove_linear_trend(values: FloatArray, axis: int = -1) -> FloatArray:
     mean = moved.mean(axis=-1, keepdims=True)
     spread = float(centred_time @ centred_time) or 1.0   # 0 for one sample: no slope to fit
     slope = (moved @ centred_time)[..., np.newaxis] / spread
-    return np.moveaxis(moved - mean - slope * centred_time, -1, axis)
+    detrended: FloatArray = np.moveaxis(moved - mean - slope * centred_time, -1, axis)
+    return detrended
 
 
 def _rms(values: FloatArray, axis: int) -> FloatArray:

@@ -170,7 +170,7 @@ def test_create_refuses_a_target_beyond_what_float32_stores(
     the channel is named and nothing is written."""
     values = np.array(target.values)
     values[target.index("acc_y_RL"), 100] = 1e300
-    with pytest.raises(InputError, match="'acc_y_RL' holds values beyond .*float32"):
+    with pytest.raises(InputError, match=r"'acc_y_RL' holds values beyond .*float32"):
         Session.create(tmp_path / "session", nominal, target.with_values(values), SETTINGS)
     assert not (tmp_path / "session").exists()
 

@@ -540,4 +540,5 @@ def cosine_ramp(start: npt.ArrayLike, end: npt.ArrayLike, fs: float, *, duration
                  math.sqrt(math.pi**2 * distance / (2 * margin * max_acceleration)))
     n = max(1, math.ceil(needed * fs))
     shape = (1 - np.cos(np.pi * np.arange(1, n + 1) / n)) / 2
-    return start_[:, None] + (end_ - start_)[:, None] * shape[None, :]
+    ramp: npt.NDArray[np.float64] = start_[:, None] + (end_ - start_)[:, None] * shape[None, :]
+    return ramp

@@ -227,8 +227,8 @@ def _make_rig(opened: Any, rig_kind: str, sim_model: str | None, seed: int | Non
         return rig
     if interface is not None or channel is not None or bitrate is not None:
         raise InputError("--interface, --channel and --bitrate apply to --rig can only")
-    rig = rig_class(model, seed=seed)
-    return rig
+    simulated: RigBackend = rig_class(model, seed=seed)
+    return simulated
 
 
 @session.command()

@@ -65,7 +65,7 @@ class _Unwrapper:
             return raw
         start = int(raw[0]) if self.last is None else self.last
         steps = np.diff(raw, prepend=start % self.modulus) % self.modulus
-        unwrapped = start + np.cumsum(steps)
+        unwrapped: npt.NDArray[np.int64] = start + np.cumsum(steps)
         self.last = int(unwrapped[-1])
         return unwrapped
 
