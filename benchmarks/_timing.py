@@ -65,12 +65,14 @@ def process_seconds(command: list[str], repeats: int = REPEATS) -> float:
 def start_up_seconds(libraries: tuple[str, ...],
                      repeats: int = REPEATS) -> tuple[float, float]:
     """The median wall time (s) of ``rigdrive --version`` (the interpreter, click, rigdrive's
-    CLI) and of a process that only imports ``libraries`` (what the command timed loads):
+    CLI) and of a process that only imports ``libraries`` (what the command timed loads) and
+    exits as rigdrive does:
     the two baselines a CLI figure is reported against."""
     import sys
     from pathlib import Path
 
     rigdrive = str(Path(sys.executable).with_name("rigdrive"))
-    imports = "; ".join(f"import {name}" for name in libraries)
+    # Ended as rigdrive ends (rigdrive.cli.run): without the interpreter's teardown.
+    imports = "; ".join(f"import {name}" for name in (*libraries, "os")) + "; os._exit(0)"
     return (process_seconds([rigdrive, "--version"], repeats),
             process_seconds([sys.executable, "-c", imports], repeats))

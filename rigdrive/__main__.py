@@ -1,5 +1,5 @@
 """``python -m rigdrive``."""
 
-from rigdrive.cli import main
+from rigdrive.cli import run
 
-main()
+run()

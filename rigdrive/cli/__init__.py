@@ -6,9 +6,12 @@ Subcommands live in their own modules and are imported only when run, so that
 
 from __future__ import annotations
 
+import atexit
 import importlib
 import logging
+import os
 import sys
+import threading
 from typing import Any
 
 import click
@@ -91,3 +94,34 @@ def main(argv: list[str] | None = None) -> Any:
         # Input that asks for more memory than there is (validation should have refused it).
         click.echo(f"rigdrive: error: not enough memory ({exc})", err=True)
         sys.exit(2)
+
+
+def run() -> None:
+    """The ``rigdrive`` program: :func:`main`, then an exit that skips the interpreter's
+    teardown.
+
+    Tearing down the interpreter (freeing some 1200 modules, scipy's and numba's compiled
+    code among them) took 0.3-0.45 s after ``rigdrive invert``, and nothing in it is needed
+    once a command has ended: files are closed and renamed by then. The exit handlers still
+    run and the output is flushed; where a thread that is not a daemon still runs, or the
+    command ends in an unexpected error (a traceback), the exit is the interpreter's own.
+    """
+    try:
+        code: str | int | None = main()  # what a console script hands to sys.exit
+    except SystemExit as exc:
+        code = exc.code
+    if any(not thread.daemon for thread in threading.enumerate()
+           if thread is not threading.main_thread()):
+        sys.exit(code)
+    if code is None:
+        code = 0
+    elif not isinstance(code, int):  # as sys.exit does with a message
+        print(code, file=sys.stderr)
+        code = 1
+    atexit._run_exitfuncs()
+    try:
+        sys.stdout.flush()
+        sys.stderr.flush()
+    except (OSError, ValueError):  # a closed pipe: the interpreter's own exit code for it
+        code = 120
+    os._exit(code)
