@@ -49,6 +49,13 @@ def _inline(function: _Function) -> _Function:
                                       fastmath={"contract"})(function))
 
 
+@_kernel
+def ready() -> bool:  # pragma: no cover - compiled
+    """True. Its first call makes numba's one-time set-up, as any kernel's would
+    (:func:`rigdrive.inverse.prepare_kernels`)."""
+    return True
+
+
 # -- four lanes as 4-tuples ---------------------------------------------------------------------
 
 @_inline

@@ -195,6 +195,22 @@ def _limits(model: RigModel) -> tuple[float, float, float]:
 _QUANTITIES = ("stroke", "velocity", "acceleration")
 
 
+def prepare_kernels() -> threading.Thread:
+    """Start numba's one-time set-up on a daemon thread, and return the thread.
+
+    A process pays 0.25-0.35 s for it at its first compiled call (numba loads its typing
+    and lowering registries), even with every kernel cached on disk. Started before a
+    command reads its files, it runs while the reading waits on the disk, the checksums and
+    numpy, which free the GIL. A kernel called meanwhile waits for it (numba's compiler
+    lock), so the results do not depend on when it ends.
+    """
+    from rigdrive import _inverse_kernels as kernels
+
+    thread = threading.Thread(target=kernels.ready, name="rigdrive-kernels", daemon=True)
+    thread.start()
+    return thread
+
+
 def predicted_pan(drive: TimeHistory, model: RigModel) -> FloatArray:
     """Pan motion (4, n) the model's position loop makes of a drive (delay left out: it only
     shifts the motion in time). The pans start at rest where the drive starts (a drive need

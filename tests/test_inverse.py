@@ -150,6 +150,21 @@ def test_importing_the_inverse_does_not_load_numba() -> None:
     subprocess.run([sys.executable, "-c", code], check=True)
 
 
+def test_a_fresh_process_inverts_alike_while_the_kernels_are_being_prepared() -> None:
+    """``prepare_kernels`` on its thread and the inversion at once, in a new process (where
+    numba's set-up is still to be made): the drive is the one the process makes after the
+    thread has ended, bit for bit, and the thread is a daemon that ends."""
+    code = (
+        "import numpy as np; from rig_models import load_model; "
+        "from rigdrive.inverse import Inverter, prepare_kernels; "
+        "x = np.random.default_rng(5).standard_normal((4, 20000)); "
+        "inverter = Inverter(load_model('mid_size_tractor')); "
+        "thread = prepare_kernels(); racing = inverter.inverse(x); "
+        "assert thread.daemon; thread.join(timeout=60); assert not thread.is_alive(); "
+        "assert np.array_equal(racing, inverter.inverse(x)), 'results differ'")
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=300)
+
+
 def test_the_inverse_is_linear(random_drive: Drive, play_linear: Play) -> None:
     model = MODELS["mid_size_tractor"]
     fs = model.rig.sample_rate

@@ -40,9 +40,10 @@ def invert(target: Path, model_file: str, output: Path, band: tuple[float, float
     from rig_models import load_model
     from rigdrive.cli._common import csv_read_options, load_target
     from rigdrive.guards import check_target_span
-    from rigdrive.inverse import InversionSettings, Inverter
+    from rigdrive.inverse import InversionSettings, Inverter, prepare_kernels
     from rigdrive.preprocess import check_output_files, write_drive
 
+    prepare_kernels()
     settings = InversionSettings((band[0], band[1]), taper)
     inputs: list[str | Path | None] = [target, model_file, channel_map, units]
     check_output_files(output, inputs=inputs)
