@@ -9,6 +9,7 @@ from __future__ import annotations
 import tracemalloc
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -308,6 +309,46 @@ def test_channels_read_in_any_order_and_length_match_what_was_written(tmp_path: 
         np.testing.assert_array_equal(picked.values, whole.values[[2, 0]])
         tolerance = 1e-7 if floating else 0.5 / 32752
         np.testing.assert_allclose(whole.values, values, rtol=0, atol=tolerance)
+
+
+@pytest.mark.parametrize("block_groups", [1, 2, 3])
+def test_a_file_read_in_blocks_of_groups_reads_as_in_one(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, block_groups: int) -> None:
+    """Blocks of one to three groups of 2048 points (the last block short, the last group
+    part-filled): every channel and a pick of them read as from one block."""
+    from drivefiles import _rpc3
+
+    rng = np.random.default_rng(6)
+    history = TimeHistory(rng.uniform(-0.9, 0.9, size=(3, 4 * 2048 + 5)), 1024.0,
+                          ("a", "b", "c"))
+    for floating in (False, True):
+        path = write_rpc3(history, tmp_path / f"f{floating}.rsp", full_scale=1.0,
+                          floating_point=floating)
+        whole, picked = read_rpc3(path), read_rpc3(path, ["c", "a"])
+        itemsize = 4 if floating else 2
+        monkeypatch.setattr(_rpc3, "READ_BLOCK_BYTES", block_groups * 3 * 2048 * itemsize)
+        np.testing.assert_array_equal(read_rpc3(path).values, whole.values)
+        np.testing.assert_array_equal(read_rpc3(path, ["c", "a"]).values, picked.values)
+        monkeypatch.undo()
+
+
+def test_a_file_that_shrinks_after_its_size_was_checked_is_named_truncated(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from drivefiles import _rpc3
+
+    history = TimeHistory(np.zeros((2, 3 * 2048)), 1024.0, ("a", "b"))
+    path = write_rpc3(history, tmp_path / "f.rsp", full_scale=1.0)
+    layout = _rpc3._Layout.from_header
+
+    def then_shrunk(where: Path, header: Any) -> Any:
+        checked = layout(where, header)
+        with open(where, "r+b") as handle:
+            handle.truncate(where.stat().st_size - 100)
+        return checked
+
+    monkeypatch.setattr(_rpc3._Layout, "from_header", then_shrunk)
+    with pytest.raises(TruncatedFileError, match="ended before its data"):
+        read_rpc3(path)
 
 
 def test_non_finite_float_samples_are_reported_with_channel_and_time(tmp_path: Path) -> None:
