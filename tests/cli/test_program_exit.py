@@ -23,7 +23,17 @@ class FastExit(Exception):
 
 
 @pytest.fixture
-def ended(monkeypatch: pytest.MonkeyPatch) -> Callable[[Callable[[], object]], int]:
+def handlers_run(monkeypatch: pytest.MonkeyPatch) -> list[str]:
+    """What ``run`` does in place of running the exit handlers (which, run for real, would
+    end those of the test process itself)."""
+    calls: list[str] = []
+    monkeypatch.setattr(cli.atexit, "_run_exitfuncs", lambda: calls.append("handlers"))
+    return calls
+
+
+@pytest.fixture
+def ended(monkeypatch: pytest.MonkeyPatch, handlers_run: list[str]
+          ) -> Callable[[Callable[[], object]], int]:
     """``ended(main) -> code``: run ``cli.run`` with ``main`` in place of the CLI's, and the
     code it hands to ``os._exit`` (a normal exit, ``sys.exit``, gives -1)."""
 
@@ -67,11 +77,9 @@ def test_run_prints_a_message_exit_and_exits_1(
 
 
 def test_run_calls_the_exit_handlers_before_it_exits(
-        ended: Callable[[Callable[[], object]], int], monkeypatch: pytest.MonkeyPatch) -> None:
-    calls: list[str] = []
-    monkeypatch.setattr(cli.atexit, "_run_exitfuncs", lambda: calls.append("handlers"))
+        ended: Callable[[Callable[[], object]], int], handlers_run: list[str]) -> None:
     assert ended(lambda: None) == 0
-    assert calls == ["handlers"]
+    assert handlers_run == ["handlers"]
 
 
 def test_run_leaves_the_exit_to_the_interpreter_while_a_thread_runs(
