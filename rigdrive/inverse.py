@@ -55,7 +55,7 @@ __all__ = [
     "CONTROL_CHANNELS", "DRIVE_CHANNELS",
     "InversionResult", "InversionSettings", "Inverter", "LimitViolation", "LimitedStep",
     "check_limits", "cosine_taper", "invert", "limit_usage", "predicted_pan",
-    "project_into_limits", "step_within_limits",
+    "prepare_kernels", "project_into_limits", "step_within_limits",
 ]
 
 FloatArray = npt.NDArray[np.float64]
