@@ -19,6 +19,8 @@ from typing import TYPE_CHECKING, Any, TypeVar, cast
 
 import numba
 import numpy as np
+from numba.core import config as numba_config
+from numba.core.compiler_lock import global_compiler_lock
 import numpy.typing as npt
 
 if TYPE_CHECKING:
@@ -40,8 +42,24 @@ from the tyre forces, or take them as given."""
 
 def _kernel(function: _Function) -> _Function:
     # FMA contraction only; no reassociation, so that results do not depend on vector width.
-    return cast(_Function, numba.njit(cache=True, nogil=True, error_model="numpy",
-                                      fastmath={"contract"})(function))
+    dispatcher = numba.njit(cache=True, nogil=True, error_model="numpy",
+                            fastmath={"contract"})(function)
+    compile_scalar = dispatcher.compile
+
+    def compile_packed(signature: Any) -> Any:
+        # numba leaves LLVM's SLP vectoriser off by default since it miscompiled some code
+        # (numba PR 8852, 2023); it reads the switch whenever it optimises a module, so it is
+        # on while a kernel compiles, under the compiler lock every compilation holds.
+        with global_compiler_lock:
+            default = numba_config.SLP_VECTORIZE
+            numba_config.SLP_VECTORIZE = 1
+            try:
+                return compile_scalar(signature)
+            finally:
+                numba_config.SLP_VECTORIZE = default
+
+    dispatcher.compile = compile_packed
+    return cast(_Function, dispatcher)
 
 
 def _inline(function: _Function) -> _Function:
