@@ -19,9 +19,9 @@ from typing import TYPE_CHECKING, Any, TypeVar, cast
 
 import numba
 import numpy as np
+import numpy.typing as npt
 from numba.core import config as numba_config
 from numba.core.compiler_lock import global_compiler_lock
-import numpy.typing as npt
 
 if TYPE_CHECKING:
     from rigdrive.inverse import _ChainCoefficients as ChainCoefficients

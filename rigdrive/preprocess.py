@@ -563,7 +563,7 @@ def prepare_field_data(history: TimeHistory, *, fs: float,
 
 def load_field_data(path: str | os.PathLike[str], *, fs: float,
                     channel_map: MapSource | None = None, units: MapSource | None = None,
-                    required: Sequence[str] = (),
+                    required: Sequence[str] = (), only: Sequence[str] | None = None,
                     **read_options: str | None) -> tuple[TimeHistory, DataReport]:
     """Read the mapped channels of a field file (any format ``drivefiles.read`` knows) and
     prepare them (:func:`prepare_field_data`).
@@ -577,6 +577,8 @@ def load_field_data(path: str | os.PathLike[str], *, fs: float,
         The file.
     fs, channel_map, units, required
         As :func:`prepare_field_data`.
+    only
+        Read only these channels of the selection (:func:`read_mapped`); None: all of it.
     **read_options
         CSV only: ``delimiter``, ``decimal``, ``encoding`` (None: sniffed).
 
@@ -591,7 +593,7 @@ def load_field_data(path: str | os.PathLike[str], *, fs: float,
     FileNotFoundError
         If the file (or the map file) does not exist.
     """
-    history, mapping, report = read_mapped(path, channel_map, read_options)
+    history, mapping, report = read_mapped(path, channel_map, read_options, only)
     declared = {**map_file_units(channel_map), **(parse_units(units) if units else {})}
     prepared, prepared_report = prepare_field_data(
         history, fs=fs, channel_map=mapping or None, units=declared or None, required=required
@@ -839,8 +841,8 @@ def write_drive(drive: TimeHistory, path: str | os.PathLike[str], *,
 
 
 def read_mapped(path: str | os.PathLike[str], channel_map: MapSource | None,
-                 read_options: Mapping[str, str | None]) -> tuple[TimeHistory, dict[str, str],
-                                                                   DataReport]:
+                 read_options: Mapping[str, str | None], only: Sequence[str] | None = None
+                 ) -> tuple[TimeHistory, dict[str, str], DataReport]:
     """Read the channels a map selects: its sources present in the file, and the channels
     already named as rigdrive's.
 
@@ -854,6 +856,9 @@ def read_mapped(path: str | os.PathLike[str], channel_map: MapSource | None,
     read_options
         CSV options (``delimiter``, ``decimal``, ``encoding``), as :func:`drivefiles.read` takes
         them.
+    only
+        Of the selection, read only the channels of these rigdrive names (a command that
+        uses no others: the rest are left out, and said to be); None: all of it.
 
     Returns
     -------
@@ -882,6 +887,12 @@ def read_mapped(path: str | os.PathLike[str], channel_map: MapSource | None,
     own = [c.name for c in inventory.channels if is_rigdrive_channel(c.name)
            and names.count(c.name) == 1 and c.name not in mapping.values()
            and c.name not in present]
+    unused_here = []
+    if only is not None:
+        unused_here = [s for s in present if mapping[s] not in only] + [
+            n for n in own if n not in only]
+        present = [s for s in present if mapping[s] in only]
+        own = [n for n in own if n in only]
     selection = present + own
     if not selection:
         raise InputError(
@@ -893,6 +904,9 @@ def read_mapped(path: str | os.PathLike[str], channel_map: MapSource | None,
     ignored = [c.key for c in inventory.channels if c.key not in read]
     notes = [f"read {path}: {history.n_channels} channels, {history.n_samples} samples at "
              f"{history.fs:g} Hz ({history.duration:g} s)"]
+    if unused_here:
+        notes.append(f"not used by this command, not read: {_channel_list(unused_here)}")
+    ignored = [key for key in ignored if key not in unused_here]
     if ignored:
         notes.append(f"not mapped, not read: {_channel_list(ignored)}")
     warnings = []

@@ -246,6 +246,18 @@ def test_load_field_data_reads_and_prepares(tmp_path: Path) -> None:
     assert isinstance(report, DataReport)
 
 
+def test_load_field_data_reads_only_the_channels_asked_for(tmp_path: Path) -> None:
+    path = drivefiles.write_csv(field_history(fs=256.0, unit="g"), tmp_path / "field.csv")
+    prepared, report = load_field_data(path, fs=256.0,
+                                       channel_map="LF=acc_z_FL,RR=acc_z_RR,RF=acc_y_FL",
+                                       only=("acc_z_FL", "acc_z_RR", "acc_z_RL"))
+    assert prepared.names == ("acc_z_FL", "acc_z_RR")
+    assert report.notes[0].startswith(f"read {path}: 2 channels")
+    assert report.notes[1:3] == ("not used by this command, not read: RF",
+                                 "not mapped, not read: LR")
+    assert not report.warnings  # the map's RF entry is in the file: not "unused"
+
+
 def test_load_field_data_reports_a_gap_in_the_time_column(tmp_path: Path) -> None:
     path = tmp_path / "gap.csv"
     rows = [f"{i / 100:.2f},{np.sin(i / 10):.6f}" for i in range(50) if i != 23]

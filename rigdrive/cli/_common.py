@@ -71,13 +71,15 @@ def echo_report(report: Any) -> None:
 
 
 def load_target(path: Path, model: Any, channel_map: str | None, units: str | None = None,
-                **read_options: str | None) -> Any:
-    """Read a TARGET or RESPONSE file for ``model``'s rig, printing what was done to it."""
+                only: Sequence[str] | None = None, **read_options: str | None) -> Any:
+    """Read a TARGET or RESPONSE file for ``model``'s rig (only the channels ``only``, where
+    given), printing what was done to it."""
     from rig_models import CONTROL_CHANNELS
     from rigdrive.preprocess import load_field_data
 
     history, report = load_field_data(path, fs=model.rig.sample_rate, channel_map=channel_map,
-                                      units=units, required=CONTROL_CHANNELS, **read_options)
+                                      units=units, required=CONTROL_CHANNELS, only=only,
+                                      **read_options)
     echo_report(report)
     return history, report
 

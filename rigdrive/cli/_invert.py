@@ -37,7 +37,7 @@ def invert(target: Path, model_file: str, output: Path, band: tuple[float, float
     rig's stroke, velocity and acceleration; otherwise every violation is printed and
     nothing is written.
     """
-    from rig_models import load_model
+    from rig_models import CONTROL_CHANNELS, load_model
     from rigdrive.cli._common import csv_read_options, load_target
     from rigdrive.guards import check_target_span
     from rigdrive.inverse import InversionSettings, Inverter, prepare_kernels
@@ -48,7 +48,8 @@ def invert(target: Path, model_file: str, output: Path, band: tuple[float, float
     inputs: list[str | Path | None] = [target, model_file, channel_map, units]
     check_output_files(output, inputs=inputs)
     rig_model = load_model(model_file)
-    history, _ = load_target(target, rig_model, channel_map, units,
+    # The drive is made of the control channels alone: the others are not read.
+    history, _ = load_target(target, rig_model, channel_map, units, only=CONTROL_CHANNELS,
                              **csv_read_options(csv_sep, decimal))
     check_target_span(history, settings.band, taper)
     result = Inverter(rig_model, settings).invert(history)

@@ -62,6 +62,27 @@ def test_invert_writes_the_drive_of_the_library(run_cli: RunCli, target_csv: Pat
     np.testing.assert_allclose(written.values, expected.values, rtol=0, atol=1e-12)
 
 
+def test_invert_reads_only_the_control_channels(run_cli: RunCli, target: TimeHistory,
+                                                tmp_path: Path) -> None:
+    """A channel the drive is not made of is not read: a clipped one draws no warning, and
+    the drive is the one of the control channels alone."""
+    clipped = np.clip(target.values[0], -1.0, 1.0)
+    extra = TimeHistory(np.vstack([target.values, clipped]), target.fs,
+                        (*target.names, "acc_x_FL"), (*target.units, "m/s^2"))
+    drives, errors = [], []
+    for name, history in (("extra", extra), ("control", target.select(CONTROL_CHANNELS))):
+        source = drivefiles.write_csv(history, tmp_path / f"{name}.csv")
+        output = tmp_path / f"{name}_drive.csv"
+        code, _, err = run_cli(["invert", str(source), "--model", "mid_size_tractor",
+                                "-o", str(output)])
+        assert code == 0, err
+        drives.append(drivefiles.read(output).values)
+        errors.append(err)
+    assert "not used by this command, not read:" in errors[0]
+    assert "acc_x_FL" in errors[0] and "clipped" not in errors[0]
+    np.testing.assert_array_equal(drives[0], drives[1])
+
+
 def test_invert_of_an_over_limit_target_exits_2_and_writes_nothing(
         run_cli: RunCli, target: TimeHistory, tmp_path: Path) -> None:
     loud = target.with_values(target.values * 6.0)
