@@ -335,18 +335,8 @@ def write_rpc3(history: TimeHistory, path: str | os.PathLike[str], *,
         )
     n = history.n_samples
     frames = -(-n // WRITE_PTS_PER_FRAME)
-    groups = -(-n // WRITE_PTS_PER_GROUP)
-    padded = np.empty((history.n_channels, groups * WRITE_PTS_PER_GROUP))
-    padded[:, :n] = history.values
-    padded[:, n:] = history.values[:, -1:]
-    if floating_point:
-        step = np.ones(history.n_channels)
-        stored = padded.astype("<f4")
-    else:
-        step = scales / DEFAULT_INT_FULL_SCALE
-        # |value| <= full scale, so the rounded counts stay within +-INT_FULL_SCALE.
-        np.divide(padded, step[:, np.newaxis], out=padded)
-        stored = np.rint(padded, out=padded).astype("<i2")
+    step = (np.ones(history.n_channels) if floating_point
+            else scales / DEFAULT_INT_FULL_SCALE)
     params: dict[str, str] = {
         "FILE_TYPE": "TIME_HISTORY",
         "TIME_TYPE": time_type,
@@ -375,11 +365,45 @@ def write_rpc3(history: TimeHistory, path: str | os.PathLike[str], *,
         params[f"LOWER_LIMIT.CHAN_{number}"] = repr(-float(scales[number - 1]))
         params[f"MAP.CHAN_{number}"] = str(number)
     header = _encode_header(params, path)
-    data = stored.reshape(history.n_channels, groups, WRITE_PTS_PER_GROUP).transpose(1, 0, 2)
     with atomic_path(path) as temporary, open(temporary, "wb") as stream:
         stream.write(header)
-        np.ascontiguousarray(data).tofile(stream)
+        _write_groups(stream, history.values, None if floating_point else step)
     return path
+
+
+#: Bytes of float64 stored at a time: whole groups in one buffer, used again for each.
+WRITE_BLOCK_BYTES = 1 << 22
+
+
+def _write_groups(stream: Any, values: FloatArray, step: FloatArray | None) -> None:
+    """Write ``values`` ``(channels, n)`` as groups of :data:`WRITE_PTS_PER_GROUP` points,
+    channel after channel in each, the last group padded with each channel's last value:
+    float32 where ``step`` is None, else 16-bit counts of ``step`` (``|value| <= 32752
+    step``).
+
+    A block of groups at a time, through one buffer: no copy of the whole history is made
+    (a fresh page costs a fault).
+    """
+    channels, n = values.shape
+    per_group = WRITE_PTS_PER_GROUP
+    groups = -(-n // per_group)
+    block_groups = max(1, WRITE_BLOCK_BYTES // (channels * per_group * 8))
+    buffer = np.empty((min(block_groups, groups), channels, per_group))
+    for first_group in range(0, groups, block_groups):
+        block = buffer[: min(block_groups, groups - first_group)]
+        start = first_group * per_group
+        whole, rest = divmod(min(n - start, block.shape[0] * per_group), per_group)
+        for row in range(channels):
+            samples = values[row, start:start + whole * per_group + rest]
+            block[:whole, row] = samples[: whole * per_group].reshape(whole, per_group)
+            if rest:
+                block[whole, row, :rest] = samples[whole * per_group:]
+                block[whole, row, rest:] = values[row, -1]
+        if step is None:
+            block.astype("<f4").tofile(stream)
+        else:
+            np.divide(block, step[np.newaxis, :, np.newaxis], out=block)
+            np.rint(block, out=block).astype("<i2").tofile(stream)
 
 
 def nice_full_scale(peak: float) -> float:

@@ -332,6 +332,31 @@ def test_a_file_read_in_blocks_of_groups_reads_as_in_one(
         monkeypatch.undo()
 
 
+@pytest.mark.parametrize("block_groups", [1, 2, 3])
+def test_a_file_written_in_blocks_of_groups_is_the_file_written_in_one(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, block_groups: int) -> None:
+    """Blocks of one to three groups (the last short, the last group padded with each
+    channel's last value): the same bytes as from one block, integer and float data."""
+    from drivefiles import _rpc3
+
+    rng = np.random.default_rng(7)
+    history = TimeHistory(rng.uniform(-0.9, 0.9, size=(3, 4 * 2048 + 5)), 1024.0,
+                          ("a", "b", "c"))
+    for floating in (False, True):
+        one = write_rpc3(history, tmp_path / f"one{floating}.rsp", full_scale=1.0,
+                         floating_point=floating)
+        monkeypatch.setattr(_rpc3, "WRITE_BLOCK_BYTES", block_groups * 3 * 2048 * 8)
+        blocks = write_rpc3(history, tmp_path / f"blocks{floating}.rsp", full_scale=1.0,
+                            floating_point=floating)
+        monkeypatch.undo()
+        header_bytes = 512 * int(read_header_value(one.read_bytes(), "NUM_HEADER_BLOCKS"))
+        assert blocks.read_bytes()[header_bytes:] == one.read_bytes()[header_bytes:]
+        back = read_rpc3(blocks).values
+        assert back.shape == history.values.shape
+        np.testing.assert_allclose(back, history.values, rtol=0,
+                                   atol=1e-7 if floating else 0.5 / 32752)
+
+
 def test_a_file_that_shrinks_after_its_size_was_checked_is_named_truncated(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     from drivefiles import _rpc3
