@@ -9,7 +9,9 @@ the fill and the high-pass are one pass, the chain one, and the zero-phase band 
 forward and one back.
 
 Every kernel is compiled on its first call and cached on disk (``cache=True``), and releases
-the GIL, so that blocks run on several cores.
+the GIL, so that blocks run on several cores. Kernels are compiled with LLVM's SLP vectoriser,
+which packs the four lanes into vector instructions (the low-pass, advance and fade of an hour
+of four channels took 0.30 s without it and 0.05 s with it).
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ from typing import TYPE_CHECKING, Any, TypeVar, cast
 import numba
 import numpy as np
 import numpy.typing as npt
-from numba.core import config as numba_config
+from numba.core import config as _numba_config
 from numba.core.compiler_lock import global_compiler_lock
 
 if TYPE_CHECKING:
@@ -35,6 +37,9 @@ BoolArray = npt.NDArray[np.bool_]
 
 _Function = TypeVar("_Function", bound=Callable[..., Any])
 
+#: numba's switches, set at run time (mypy does not see them).
+numba_config: Any = _numba_config
+
 FLIGHTS_NONE, FLIGHTS_FIND, FLIGHTS_GIVEN = 0, 1, 2
 """What :func:`causal_chain` does about flights: nothing (the linear inverse), find them
 from the tyre forces, or take them as given."""
@@ -42,8 +47,8 @@ from the tyre forces, or take them as given."""
 
 def _kernel(function: _Function) -> _Function:
     # FMA contraction only; no reassociation, so that results do not depend on vector width.
-    dispatcher = numba.njit(cache=True, nogil=True, error_model="numpy",
-                            fastmath={"contract"})(function)
+    dispatcher: Any = numba.njit(cache=True, nogil=True, error_model="numpy",
+                                 fastmath={"contract"})(function)
     compile_scalar = dispatcher.compile
 
     def compile_packed(signature: Any) -> Any:

@@ -200,9 +200,9 @@ def prepare_kernels() -> threading.Thread:
 
     A process pays 0.25-0.35 s for it at its first compiled call (numba loads its typing
     and lowering registries), even with every kernel cached on disk. Started before a
-    command reads its files, it runs while the reading waits on the disk, the checksums and
-    numpy, which free the GIL. A kernel called meanwhile waits for it (numba's compiler
-    lock), so the results do not depend on when it ends.
+    command reads its input, it runs while the reading waits on the disk and numpy, which
+    free the GIL. A kernel called meanwhile waits for it (numba's compiler lock), so the
+    results do not depend on when it ends.
     """
     from rigdrive import _inverse_kernels as kernels
 
