@@ -64,17 +64,7 @@ class TimeHistory:
         if values.ndim != 2:
             raise DriveFileError(
                 f"values must be 2-D (channels, samples), got shape {values.shape}")
-        names = tuple(str(n) for n in self.names)
-        if len(names) != values.shape[0]:
-            raise DriveFileError(
-                f"{values.shape[0]} channels of values but {len(names)} names: {names}"
-            )
-        if len(set(names)) != len(names):
-            duplicates = sorted({n for n in names if names.count(n) > 1})
-            raise DriveFileError(f"channel names must be unique, repeated: {duplicates}")
-        units = tuple(str(u) for u in self.units) if self.units else ("",) * len(names)
-        if len(units) != len(names):
-            raise DriveFileError(f"{len(names)} channels but {len(units)} units")
+        names, units = _checked_labels(self.names, self.units, values.shape[0])
         if values.shape[1] < 1:
             raise DriveFileError("a time history needs at least one sample")
         fs = float(self.fs)
@@ -183,8 +173,28 @@ class TimeHistory:
                 f"missing channels {missing}; available: {', '.join(self.names)}"
             )
         rows = [self.names.index(n) for n in names]
-        return TimeHistory(self.values[rows], self.fs, tuple(names),
-                           tuple(self.units[r] for r in rows), self.meta, copy=False)
+        first = rows[0] if rows else 0
+        if rows == list(range(self.n_channels)):
+            values = self.values
+        elif rows == list(range(first, first + len(rows))):  # rows that lie together: a view
+            values = self.values[first:first + len(rows)]
+        else:
+            values = self.values[rows]
+            values.setflags(write=False)
+        return self._sharing(values, names, [self.units[r] for r in rows])
+
+    def _sharing(self, values: FloatArray, names: Sequence[str],
+                 units: Sequence[str]) -> TimeHistory:
+        """A history of ``values``, this history's own or made of them (read-only): on the
+        same time base, with the same meta, its labels checked but nothing copied or
+        checked again (a copy and a finiteness check of 10 min of 4 channels took 5 ms,
+        and a drive read from a session went through five of them)."""
+        labels = _checked_labels(names, units, values.shape[0])
+        shared = object.__new__(TimeHistory)
+        for field_name, value in (("values", values), ("fs", self.fs), ("names", labels[0]),
+                                  ("units", labels[1]), ("meta", dict(self.meta))):
+            object.__setattr__(shared, field_name, value)
+        return shared
 
     def with_values(self, values: npt.ArrayLike, names: Sequence[str] | None = None,
                     units: Sequence[str] | None = None) -> TimeHistory:
@@ -199,14 +209,13 @@ class TimeHistory:
         units
             New units; None: the history's own, or none where ``names`` are new.
         """
-        return TimeHistory(
-            np.asarray(values, dtype=np.float64),
-            self.fs,
-            tuple(names) if names is not None else self.names,
-            tuple(units) if units is not None else (self.units if names is None else ()),
-            self.meta,
-            copy=values is not self.values,  # its own values are read-only: shared
-        )
+        new_names = tuple(names) if names is not None else self.names
+        new_units = (tuple(units) if units is not None
+                     else (self.units if names is None else ()))
+        if values is self.values:  # its own values are read-only and checked: shared
+            return self._sharing(self.values, new_names, new_units)
+        return TimeHistory(np.asarray(values, dtype=np.float64), self.fs, new_names,
+                           new_units, self.meta)
 
     def renamed(self, mapping: Mapping[str, str]) -> TimeHistory:
         """Return a copy with channels renamed by ``mapping`` (names not in it are kept).
@@ -216,8 +225,7 @@ class TimeHistory:
         mapping
             Old name -> new name.
         """
-        return TimeHistory(self.values, self.fs, tuple(mapping.get(n, n) for n in self.names),
-                           self.units, self.meta, copy=False)
+        return self._sharing(self.values, [mapping.get(n, n) for n in self.names], self.units)
 
     def to_dataframe(self) -> pd.DataFrame:
         """Return a DataFrame: index ``time`` in seconds, one column per channel."""
@@ -287,6 +295,27 @@ COMMON_RATES: tuple[float, ...] = tuple(sorted(
 
 # Decimals tried when looking for the rounding of printed times; past this, float precision.
 _MAX_DECIMALS = 12
+
+
+def _checked_labels(names: Sequence[str], units: Sequence[str], rows: int
+                    ) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """Names (one per row, unique) and units (one per name; none given: empty) as tuples.
+
+    Raises
+    ------
+    DriveFileError
+        If the counts disagree or a name repeats.
+    """
+    checked = tuple(str(n) for n in names)
+    if len(checked) != rows:
+        raise DriveFileError(f"{rows} channels of values but {len(checked)} names: {checked}")
+    if len(set(checked)) != len(checked):
+        duplicates = sorted({n for n in checked if checked.count(n) > 1})
+        raise DriveFileError(f"channel names must be unique, repeated: {duplicates}")
+    spelled = tuple(str(u) for u in units) if units else ("",) * len(checked)
+    if len(spelled) != len(checked):
+        raise DriveFileError(f"{len(checked)} channels but {len(spelled)} units")
+    return checked, spelled
 
 
 def time_unit_factor(unit: str) -> float | None:

@@ -672,7 +672,7 @@ def load_drive(path: str | os.PathLike[str], *, fs: float | None = None,
             for name, unit in zip(drive.names, file_units, strict=True)
             if sources.get(name, name) in full_scale
         }
-    return (TimeHistory(drive.values, drive.fs, drive.names, drive.units, meta),
+    return (TimeHistory(drive.values, drive.fs, drive.names, drive.units, meta, copy=False),
             DataReport(tuple(notes), tuple(warnings)))
 
 

@@ -687,7 +687,7 @@ class Session:
         fs = float(self._manifest["target"]["fs"])
         if history.fs != fs and math.isclose(history.fs, fs, rel_tol=1e-9):
             history = TimeHistory(history.values, fs, history.names, history.units,
-                                  history.meta)
+                                  history.meta, copy=False)
         return history
 
     def target(self) -> TimeHistory:

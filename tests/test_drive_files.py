@@ -294,3 +294,27 @@ def test_a_history_keeps_its_values_from_being_changed_whoever_holds_them() -> N
     assert np.array_equal(picked.values, handed[[2, 0]]) and not picked.values.flags.writeable
     assert adopted.with_values(adopted.values).values is adopted.values
     assert adopted.renamed({"a": "x"}).values is adopted.values
+
+
+def test_a_selection_shares_the_rows_that_lie_together_and_checks_its_names() -> None:
+    """Every channel in order: the same values; rows that lie together: a read-only view of
+    them; other picks: a read-only copy. Labels are checked all the same."""
+    history = TimeHistory(np.arange(12.0).reshape(3, 4), 10.0, ("a", "b", "c"),
+                          ("m", "s", "N"), {"source": "x"})
+    whole = history.select(["a", "b", "c"])
+    assert whole.values is history.values
+    together = history.select(["b", "c"])
+    assert np.shares_memory(together.values, history.values)
+    assert not together.values.flags.writeable
+    assert (together.names, together.units, together.fs) == (("b", "c"), ("s", "N"), 10.0)
+    assert together.meta == history.meta and together.meta is not history.meta
+    np.testing.assert_array_equal(together.values, history.values[1:])
+    apart = history.select(["c", "a"])
+    assert not np.shares_memory(apart.values, history.values)
+    assert not apart.values.flags.writeable
+    with pytest.raises(drivefiles.DriveFileError, match="unique, repeated: \\['a'\\]"):
+        history.select(["a", "a"])
+    with pytest.raises(drivefiles.DriveFileError, match="unique, repeated: \\['c'\\]"):
+        history.renamed({"a": "c"})
+    with pytest.raises(drivefiles.DriveFileError, match="3 channels of values but 2 names"):
+        history.with_values(history.values, names=("x", "y"))
