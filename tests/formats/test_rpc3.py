@@ -311,6 +311,13 @@ def test_channels_read_in_any_order_and_length_match_what_was_written(tmp_path: 
         np.testing.assert_allclose(whole.values, values, rtol=0, atol=tolerance)
 
 
+def four_groups_and_a_few_points(seed: int) -> TimeHistory:
+    """Three channels of 4 groups of 2048 points and 5 more (a part-filled last group)."""
+    rng = np.random.default_rng(seed)
+    return TimeHistory(rng.uniform(-0.9, 0.9, size=(3, 4 * 2048 + 5)), 1024.0,
+                       ("a", "b", "c"))
+
+
 @pytest.mark.parametrize("block_groups", [1, 2, 3])
 def test_a_file_read_in_blocks_of_groups_reads_as_in_one(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch, block_groups: int) -> None:
@@ -318,9 +325,7 @@ def test_a_file_read_in_blocks_of_groups_reads_as_in_one(
     part-filled): every channel and a pick of them read as from one block."""
     from drivefiles import _rpc3
 
-    rng = np.random.default_rng(6)
-    history = TimeHistory(rng.uniform(-0.9, 0.9, size=(3, 4 * 2048 + 5)), 1024.0,
-                          ("a", "b", "c"))
+    history = four_groups_and_a_few_points(seed=6)
     for floating in (False, True):
         path = write_rpc3(history, tmp_path / f"f{floating}.rsp", full_scale=1.0,
                           floating_point=floating)
@@ -339,9 +344,7 @@ def test_a_file_written_in_blocks_of_groups_is_the_file_written_in_one(
     channel's last value): the same bytes as from one block, integer and float data."""
     from drivefiles import _rpc3
 
-    rng = np.random.default_rng(7)
-    history = TimeHistory(rng.uniform(-0.9, 0.9, size=(3, 4 * 2048 + 5)), 1024.0,
-                          ("a", "b", "c"))
+    history = four_groups_and_a_few_points(seed=7)
     for floating in (False, True):
         one = write_rpc3(history, tmp_path / f"one{floating}.rsp", full_scale=1.0,
                          floating_point=floating)
