@@ -32,7 +32,13 @@ from _timing import (
 from scipy import signal
 
 from drivefiles import TimeHistory
-from rig_models import CONTROL_CHANNELS, DRIVE_CHANNELS, drive_frequency_response, load_model
+from rig_models import (
+    CONTROL_CHANNELS,
+    DRIVE_CHANNELS,
+    RigModel,
+    drive_frequency_response,
+    load_model,
+)
 from rigdrive.inverse import (
     Inverter,
     check_limits,
@@ -48,13 +54,14 @@ def target_accelerations(fs: float, duration: float) -> np.ndarray:
     rng = np.random.default_rng(7)
     sos = signal.butter(4, [0.5, 50.0], btype="bandpass", fs=fs, output="sos")
     values = signal.sosfilt(sos, rng.standard_normal((4, int(duration * fs))), axis=-1)
-    return 3.0 * values / values.std(axis=-1, keepdims=True)
+    scaled: np.ndarray = 3.0 * values / values.std(axis=-1, keepdims=True)
+    return scaled
 
 
 class FrameFftInverse:
     """Overlap-add through ``G(f)^-1`` of the model: the frame-wise frequency-domain method."""
 
-    def __init__(self, model, fs: float, frame: int = 1 << 14) -> None:
+    def __init__(self, model: RigModel, fs: float, frame: int = 1 << 14) -> None:
         self.frame = frame
         f = np.fft.rfftfreq(2 * frame, 1.0 / fs)
         response = drive_frequency_response(model, np.maximum(f, 1e-3))
@@ -94,7 +101,7 @@ def timed(function: Callable[[], object]) -> tuple[float, float, float]:
     return wall, cpu, peak
 
 
-def numpy_check_limits(drive: TimeHistory, model) -> list[tuple[str, str, int, int]]:
+def numpy_check_limits(drive: TimeHistory, model: RigModel) -> list[tuple[str, str, int, int]]:
     """The baseline for check_limits: the usage arrays, then each row's worst sample and
     count over one, in numpy."""
     found = []
@@ -106,7 +113,8 @@ def numpy_check_limits(drive: TimeHistory, model) -> list[tuple[str, str, int, i
     return found
 
 
-def numpy_step_within_limits(base: TimeHistory, step: np.ndarray, model, window: float = 0.5,
+def numpy_step_within_limits(base: TimeHistory, step: np.ndarray, model: RigModel,
+                             window: float = 0.5,
                              passes: int = 12, margin: float = 0.97) -> TimeHistory:
     """The baseline for step_within_limits: the same cut-back with the usage arrays and a
     cosine bump by np.convolve, per pass."""
