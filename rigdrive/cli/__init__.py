@@ -120,8 +120,9 @@ def run() -> None:
         code = 1
     atexit._run_exitfuncs()
     try:
-        sys.stdout.flush()
-        sys.stderr.flush()
+        for stream in (sys.stdout, sys.stderr):
+            if stream is not None:  # None where the program was started without it
+                stream.flush()
     except (OSError, ValueError):  # a closed pipe: the interpreter's own exit code for it
         code = 120
     os._exit(code)

@@ -82,6 +82,16 @@ def test_run_calls_the_exit_handlers_before_it_exits(
     assert handlers_run == ["handlers"]
 
 
+@pytest.mark.parametrize("closed", ["stdout", "stderr"])
+def test_run_exits_as_the_command_did_when_started_without_an_output_stream(
+        ended: Callable[[Callable[[], object]], int], monkeypatch: pytest.MonkeyPatch,
+        closed: str) -> None:
+    """Python sets a stream that was closed at start (``>&-``) to None: nothing to flush."""
+    monkeypatch.setattr(sys, closed, None)
+    assert ended(lambda: None) == 0
+    assert ended(exiting(2)) == 2
+
+
 def test_run_leaves_the_exit_to_the_interpreter_while_a_thread_runs(
         ended: Callable[[Callable[[], object]], int]) -> None:
     release = threading.Event()
@@ -118,3 +128,7 @@ def test_the_program_writes_whole_files_and_output_then_exits(tmp_path: Path) ->
                                capture_output=True, text=True, check=False, timeout=120)
     assert completed.returncode == 2
     assert completed.stderr.startswith("rigdrive: error: ")
+    closed = subprocess.run(f"'{sys.executable}' -m rigdrive info '{converted}' >&-",
+                            shell=True, capture_output=True, text=True, check=False,
+                            timeout=120)
+    assert (closed.returncode, closed.stderr) == (0, "")
