@@ -542,10 +542,7 @@ def prepare_field_data(history: TimeHistory, *, fs: float,
             notes.append("renamed " + ", ".join(f"{s} -> {t}" for s, t in renames.items()))
     missing = [name for name in required if name not in history.names]
     if missing:
-        raise InputError(
-            f"missing channels {', '.join(missing)}; available: {', '.join(history.names)}"
-            + ("" if channel_map else " (a channel map renames file channels)")
-        )
+        raise _missing_channels_error(missing, history.names, mapped=bool(channel_map))
     if declared:
         history, declared_notes = declare_units(history, declared,
                                                 {t: s for s, t in mapping.items()})
@@ -559,6 +556,21 @@ def prepare_field_data(history: TimeHistory, *, fs: float,
         history, note = resample(history, fs)
         notes.append(note)
     return history, DataReport(tuple(notes), tuple(warnings))
+
+
+def _missing_channels_error(missing: Sequence[str], available: Sequence[str], *,
+                           mapped: bool) -> InputError:
+    """The error for required channels a file lacks, naming those it has.
+
+    Parameters
+    ----------
+    missing, available
+        rigdrive names.
+    mapped
+        Whether a channel map was given (without one, the message says a map renames).
+    """
+    return InputError(f"missing channels {', '.join(missing)}; available: {', '.join(available)}"
+                      + ("" if mapped else " (a channel map renames file channels)"))
 
 
 def load_field_data(path: str | os.PathLike[str], *, fs: float,
@@ -593,7 +605,7 @@ def load_field_data(path: str | os.PathLike[str], *, fs: float,
     FileNotFoundError
         If the file (or the map file) does not exist.
     """
-    history, mapping, report = read_mapped(path, channel_map, read_options, only)
+    history, mapping, report = read_mapped(path, channel_map, read_options, only, required)
     declared = {**map_file_units(channel_map), **(parse_units(units) if units else {})}
     prepared, prepared_report = prepare_field_data(
         history, fs=fs, channel_map=mapping or None, units=declared or None, required=required
@@ -841,8 +853,8 @@ def write_drive(drive: TimeHistory, path: str | os.PathLike[str], *,
 
 
 def read_mapped(path: str | os.PathLike[str], channel_map: MapSource | None,
-                 read_options: Mapping[str, str | None], only: Sequence[str] | None = None
-                 ) -> tuple[TimeHistory, dict[str, str], DataReport]:
+                 read_options: Mapping[str, str | None], only: Sequence[str] | None = None,
+                 required: Sequence[str] = ()) -> tuple[TimeHistory, dict[str, str], DataReport]:
     """Read the channels a map selects: its sources present in the file, and the channels
     already named as rigdrive's.
 
@@ -859,6 +871,9 @@ def read_mapped(path: str | os.PathLike[str], channel_map: MapSource | None,
     only
         Of the selection, read only the channels of these rigdrive names (a command that
         uses no others: the rest are left out, and said to be); None: all of it.
+    required
+        With ``only``: channels the selection must hold, checked before anything is left out
+        (so that the message lists every channel there is).
 
     Returns
     -------
@@ -869,7 +884,8 @@ def read_mapped(path: str | os.PathLike[str], channel_map: MapSource | None,
     Raises
     ------
     InputError
-        If nothing is selected (the message lists the file's channels).
+        If nothing is selected (the message lists the file's channels), or with ``only``
+        a required channel is missing.
     drivefiles.DriveFileError
         As :func:`drivefiles.read`.
     """
@@ -889,6 +905,10 @@ def read_mapped(path: str | os.PathLike[str], channel_map: MapSource | None,
            and c.name not in present]
     unused_here = []
     if only is not None:
+        chosen = [mapping[s] for s in present] + own  # the selection under rigdrive's names
+        missing = [n for n in required if n not in chosen]
+        if missing:  # named against the whole selection, as if it had been read
+            raise _missing_channels_error(missing, chosen, mapped=bool(channel_map))
         unused_here = [s for s in present if mapping[s] not in only] + [
             n for n in own if n not in only]
         present = [s for s in present if mapping[s] in only]
@@ -900,13 +920,12 @@ def read_mapped(path: str | os.PathLike[str], channel_map: MapSource | None,
             f"(--map FILE=acc_z_FL,...); the file holds {describe_channels(inventory)}"
         )
     history = drivefiles.read(path, selection, **read_options)
-    read = {inventory.find(key).key for key in selection}
+    read = {inventory.find(key).key for key in (*selection, *unused_here)}
     ignored = [c.key for c in inventory.channels if c.key not in read]
     notes = [f"read {path}: {history.n_channels} channels, {history.n_samples} samples at "
              f"{history.fs:g} Hz ({history.duration:g} s)"]
     if unused_here:
         notes.append(f"not used by this command, not read: {_channel_list(unused_here)}")
-    ignored = [key for key in ignored if key not in unused_here]
     if ignored:
         notes.append(f"not mapped, not read: {_channel_list(ignored)}")
     warnings = []

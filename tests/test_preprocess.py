@@ -258,6 +258,23 @@ def test_load_field_data_reads_only_the_channels_asked_for(tmp_path: Path) -> No
     assert not report.warnings  # the map's RF entry is in the file: not "unused"
 
 
+def test_channels_left_out_by_only_are_named_once_and_missing_ones_against_all(
+        tmp_path: Path) -> None:
+    """A channel left out is not also "not mapped"; a required channel the file lacks is
+    named with every channel the selection holds, read or not."""
+    history = field_history(fs=256.0, unit="g").renamed({"LR": "acc_y_RL"})
+    path = drivefiles.write_csv(history, tmp_path / "field.csv")
+    control = ("acc_z_FL", "acc_z_FR", "acc_z_RL", "acc_z_RR")
+    _, report = load_field_data(path, fs=256.0, channel_map="LF=acc_z_FL,RR=acc_z_RR",
+                                only=control)
+    assert report.notes[1:3] == ("not used by this command, not read: acc_y_RL",
+                                 "not mapped, not read: RF")
+    with pytest.raises(InputError, match=r"missing channels acc_z_FR, acc_z_RL; available: "
+                                         r"acc_z_FL, acc_z_RR, acc_y_RL$"):
+        load_field_data(path, fs=256.0, channel_map="LF=acc_z_FL,RR=acc_z_RR",
+                        only=control, required=control)
+
+
 def test_load_field_data_reports_a_gap_in_the_time_column(tmp_path: Path) -> None:
     path = tmp_path / "gap.csv"
     rows = [f"{i / 100:.2f},{np.sin(i / 10):.6f}" for i in range(50) if i != 23]

@@ -156,3 +156,20 @@ def test_tdms_timestamps_and_time_units_give_the_time_base(tmp_path: Path) -> No
         ("road", "LF", SIGNALS["LF"], {"NI_UnitDescription": "g"})])
     history = read_tdms(path)
     assert history.names == ("LF",) and history.fs == FS and history.units == ("g",)
+
+
+def test_channels_left_out_of_a_grouped_file_are_named_once(tmp_path: Path) -> None:
+    """A channel left out (``only``) is named by what selected it and is not also
+    "not mapped" under its group/name key."""
+    from rigdrive.preprocess import load_field_data
+
+    props = {"wf_increment": 1 / FS, "wf_start_offset": 0.0, "unit_string": "m/s^2"}
+    signal = SIGNALS["LF"]
+    path = write_tdms(tmp_path / "f.tdms", [
+        ("front", "LF", signal, props), ("front", "Y", signal, props),
+        ("rear", "LR", signal, props), ("rear", "Y", signal, props),
+        ("rear", "acc_y_RR", signal, props)])
+    _, report = load_field_data(path, fs=FS, channel_map="LF=acc_z_FL,LR=acc_z_RL,front/Y=acc_y_FL",
+                                only=("acc_z_FL", "acc_z_RL"))
+    assert report.notes[1:3] == ("not used by this command, not read: front/Y, acc_y_RR",
+                                 "not mapped, not read: rear/Y")
