@@ -1271,8 +1271,8 @@ def _check_follows(response: TimeHistory, drive: TimeHistory, model: RigModel, w
         return
     measured = response.select(channels).values
     expected = echo(drive)
-    size = _rms(expected) or 1.0
-    mismatch = _rms(measured - expected) / size
+    size = float(np.sqrt(np.mean(expected**2))) or 1.0
+    mismatch = float(np.sqrt(np.mean((measured - expected) ** 2))) / size
     if mismatch > ECHO_MISMATCH:
         raise SessionError(
             f"{where}: the response's {kind} do not follow the drive of {what} (mismatch "
@@ -1295,11 +1295,6 @@ def _check_follows(response: TimeHistory, drive: TimeHistory, model: RigModel, w
                 f"they show {shown:.0%} of the change the model predicts from {name}'s "
                 "drive to this one (a response to its own drive shows about 100 %): it is "
                 "the response to another drive")
-
-
-def _rms(values: npt.NDArray[np.float64]) -> float:
-    """Root mean square of every value (no array of squares is made)."""
-    return math.sqrt(float(np.vdot(values, values)) / values.size)
 
 
 def _json_default(value: Any) -> Any:
