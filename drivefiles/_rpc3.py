@@ -18,9 +18,9 @@ import math
 import os
 import re
 import sys
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 import numpy as np
 import numpy.typing as npt
@@ -221,23 +221,21 @@ def _channel_rows(path: Path, layout: _Layout, rows: Sequence[int],
     a fault; 30 MB of 12 channels read 0.019 s so, 0.014 s by blocks, and 4 of them 0.008 s
     against 0.005 s).
     """
-    per_group, points = layout.pts_per_group, layout.points
+    per_group = layout.pts_per_group
     group_items = layout.channels * per_group
     block_groups = max(1, READ_BLOCK_BYTES // (group_items * layout.dtype.itemsize))
     buffer = np.empty(min(block_groups, layout.groups) * group_items, dtype=layout.dtype)
-    values = np.empty((len(rows), points))
+    values = np.empty((len(rows), layout.points))
     with open(path, "rb", buffering=0) as handle, np.errstate(invalid="ignore"):
         # (a signalling NaN warns; TimeHistory names it)
         handle.seek(layout.data_offset)
-        for first_group in range(0, layout.groups, block_groups):
-            count = min(block_groups, layout.groups - first_group)
+        for count, start, whole, rest in _group_blocks(layout.groups, block_groups, per_group,
+                                                       layout.points):
             block = buffer[: count * group_items]
             if handle.readinto(block.data.cast("B")) != block.nbytes:
                 raise TruncatedFileError(f"{path}: the file ended before its data (it "
                                          "changed while it was read)")
             groups = block.reshape(count, layout.channels, per_group)
-            start = first_group * per_group
-            whole, rest = divmod(max(0, min(count * per_group, points - start)), per_group)
             for i, row in enumerate(rows):
                 scale = 1.0 if scales is None else float(scales[i])
                 out = values[i, start:start + whole * per_group + rest]
@@ -246,6 +244,19 @@ def _channel_rows(path: Path, layout: _Layout, rows: Sequence[int],
                 if rest:
                     np.multiply(groups[whole, row, :rest], scale, out=out[whole * per_group:])
     return values
+
+
+def _group_blocks(groups: int, block_groups: int, per_group: int, points: int
+                  ) -> Iterator[tuple[int, int, int, int]]:
+    """For each block of up to ``block_groups`` groups of ``per_group`` points: how many
+    groups it holds, its first point, and how many whole groups and points more of the
+    ``points`` of the signal it holds (the last block may be short, its last group
+    part-filled, or past the signal's end)."""
+    for first_group in range(0, groups, block_groups):
+        count = min(block_groups, groups - first_group)
+        start = first_group * per_group
+        yield (count, start,
+               *divmod(max(0, min(count * per_group, points - start)), per_group))
 
 
 def inventory_rpc3(path: str | os.PathLike[str]) -> FileInventory:
@@ -375,7 +386,7 @@ def write_rpc3(history: TimeHistory, path: str | os.PathLike[str], *,
 WRITE_BLOCK_BYTES = 1 << 22
 
 
-def _write_groups(stream: Any, values: FloatArray, step: FloatArray | None) -> None:
+def _write_groups(stream: BinaryIO, values: FloatArray, step: FloatArray | None) -> None:
     """Write ``values`` ``(channels, n)`` as groups of :data:`WRITE_PTS_PER_GROUP` points,
     channel after channel in each, the last group padded with each channel's last value:
     float32 where ``step`` is None, else 16-bit counts of ``step`` (``|value| <= 32752
@@ -389,10 +400,8 @@ def _write_groups(stream: Any, values: FloatArray, step: FloatArray | None) -> N
     groups = -(-n // per_group)
     block_groups = max(1, WRITE_BLOCK_BYTES // (channels * per_group * 8))
     buffer = np.empty((min(block_groups, groups), channels, per_group))
-    for first_group in range(0, groups, block_groups):
-        block = buffer[: min(block_groups, groups - first_group)]
-        start = first_group * per_group
-        whole, rest = divmod(min(n - start, block.shape[0] * per_group), per_group)
+    for count, start, whole, rest in _group_blocks(groups, block_groups, per_group, n):
+        block = buffer[:count]
         for row in range(channels):
             samples = values[row, start:start + whole * per_group + rest]
             block[:whole, row] = samples[: whole * per_group].reshape(whole, per_group)
