@@ -44,8 +44,8 @@ def _runs(action: Callable[[], T], repeats: int) -> tuple[float, float, T]:
 
 
 #: What ``rigdrive invert`` loads before it does any work (``python -X importtime``):
-#: scipy.signal (its import alone is 0.6-0.8 s with scipy 1.14-1.17), numba and the compiled
-#: kernels, rigdrive's own modules.
+#: rigdrive's own modules, scipy.fft, numba and the compiled kernels. Not scipy.signal, whose
+#: import alone took 0.6-1.2 s: :mod:`rigdrive.filter_design` designs the filters without it.
 INVERT_LIBRARIES = ("rigdrive.cli", "rigdrive.session", "rigdrive.inverse", "rigdrive.metrics",
                     "rigdrive._inverse_kernels")
 #: What ``rigdrive session step`` loads: the same, and pylife (which brings pandas) for the

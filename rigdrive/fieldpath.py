@@ -61,6 +61,7 @@ from rig_models import (
     RigModel,
 )
 from rigdrive.errors import InputError, SessionError
+from rigdrive.filter_design import butterworth_sections
 from rigdrive.inverse import (
     InversionSettings,
     Inverter,
@@ -495,7 +496,7 @@ def _long_waves(values: FloatArray, step: float, longest: float) -> FloatArray:
 
     rate = 1.0 / step
     cutoff = min(1.0 / longest, 0.4 * rate)
-    sos = signal.butter(2, cutoff, fs=rate, output="sos")
+    sos = butterworth_sections(2, cutoff, rate)
     smooth: FloatArray = signal.sosfiltfilt(sos, values, padtype="even",
                                             padlen=min(values.size - 1, round(3 * longest * rate)))
     return smooth

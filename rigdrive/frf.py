@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
-from scipy import fft, signal
+from scipy import fft
 
 from rig_models import RigModel, drive_frequency_response
 from rigdrive.errors import InputError
@@ -213,6 +213,8 @@ class CrossSpectra:
         if n < nperseg:
             raise InputError(f"{n / fs:g} s of data are shorter than one {segment_seconds:g} s "
                              "segment of the frequency response estimate")
+        from scipy import signal  # imported where used: it costs ~1 s a process
+
         starts = np.arange(0, n - nperseg + 1, nperseg // 2)
         window = signal.get_window("hann", nperseg)
         index = starts[:, None] + np.arange(nperseg)[None, :]
@@ -466,6 +468,8 @@ class FirFilterBank:
 
     def __init__(self, frequencies: FloatArray, response: ComplexArray,
                  band: tuple[float, float]) -> None:
+        from scipy import signal  # imported where used: it costs ~1 s a process
+
         f = np.asarray(frequencies, dtype=np.float64)
         length = 2 * (f.size - 1)
         step = f[1] - f[0]
@@ -486,6 +490,8 @@ class FirFilterBank:
         values
             ``(n_in, n)`` into ``(n_out, n)``.
         """
+        from scipy import signal  # imported where used: it costs ~1 s a process
+
         values = np.asarray(values, dtype=np.float64)
         n = values.shape[-1]
         out = np.zeros((self.taps.shape[0], n))

@@ -32,7 +32,6 @@ from typing import Any, NamedTuple, TypeVar
 
 import numpy as np
 import numpy.typing as npt
-from scipy import signal
 
 from drivefiles import TimeHistory
 from rig_models import (
@@ -47,6 +46,12 @@ from rig_models import (
     static_wheel_loads,
 )
 from rigdrive.errors import DriveLimitError, InputError
+from rigdrive.filter_design import (
+    bilinear_sections,
+    butterworth_poles,
+    butterworth_sections,
+    steady_states,
+)
 from rigdrive.preprocess import normalise_unit
 
 __all__ = [
@@ -184,7 +189,7 @@ def _actuator_section(model: RigModel, fs: float) -> tuple[_Section, tuple[float
         return (1.0, 0.0, 0.0, 1.0, 0.0, 0.0), (0.0, 0.0)
     wn = 2 * np.pi * actuator.natural_frequency
     poles = [complex(p) for p in np.roots([1.0, 2 * actuator.damping_ratio * wn, wn**2])]
-    return _section_constants(_bilinear_sos([], poles, wn**2, fs))
+    return _section_constants(bilinear_sections([], poles, wn**2, fs))
 
 
 def _limits(model: RigModel) -> tuple[float, float, float]:
@@ -435,7 +440,7 @@ def project_into_limits(drive: TimeHistory, model: RigModel, *, margin: float = 
 def _high_pass_section(corner: float, fs: float) -> tuple[_Section, tuple[float, float]]:
     """A second-order Butterworth high-pass at ``corner`` Hz as one section, and its unit
     steady state."""
-    return _section_constants(signal.butter(2, corner, btype="highpass", fs=fs, output="sos"))
+    return _section_constants(butterworth_sections(2, corner, fs, "highpass"))
 
 
 def _windows_around(samples: npt.NDArray[np.intp], reach: int, n_samples: int) -> list[slice]:
@@ -530,13 +535,6 @@ class _ChainCoefficients(NamedTuple):
     sample_rate: float
 
 
-def _bilinear_sos(zeros: Sequence[complex], poles: Sequence[complex], gain: float,
-                  fs: float) -> FloatArray:
-    """Bilinear transform of an analog zpk to second-order sections."""
-    z, p, k = signal.bilinear_zpk(np.asarray(zeros), np.asarray(poles), gain, fs)
-    return np.asarray(signal.zpk2sos(z, p, k), dtype=np.float64)
-
-
 def _trapezoidal(a: FloatArray, b: FloatArray, step: float) -> tuple[FloatArray, FloatArray]:
     """``x' = A x + B u`` by the trapezoidal rule (the bilinear transform in state space):
     ``x[n] = transition x[n-1] + input_gain (u[n-1] + u[n])``."""
@@ -574,13 +572,13 @@ def _pairs(sos: FloatArray) -> Any:
 def _section_constants(sos: FloatArray) -> tuple[_Section, tuple[float, float]]:
     """One section (the first of ``sos``) and its unit steady state, as the kernels take
     them."""
-    return _floats(sos[0]), _floats(signal.sosfilt_zi(sos)[0])
+    return _floats(sos[0]), _floats(steady_states(sos)[0])
 
 
 def _cascade_constants(sos: FloatArray) -> tuple[Any, Any]:
     """A cascade of sections as pairs and the unit steady state of each section, as the
     kernels take them (:func:`~rigdrive._inverse_kernels.zero_phase_four_sections`)."""
-    return _pairs(sos), tuple(_floats(row) for row in signal.sosfilt_zi(sos))
+    return _pairs(sos), tuple(_floats(row) for row in steady_states(sos))
 
 
 def _on_workers(task: Callable[[_Item], _Result], items: Sequence[_Item]) -> list[_Result]:
@@ -675,12 +673,13 @@ class Inverter:
         # x and x' as its states (the trapezoidal rule in state space: the same bilinear
         # transfer functions, and x, x' well scaled). The backward pass of H before them
         # makes the band limit zero-phase.
-        poles = signal.buttap(4)[1] * 2 * np.pi * self.settings.highpass_corner
+        poles = butterworth_poles(4) * 2 * np.pi * self.settings.highpass_corner
         upper = sorted((p for p in poles if p.imag > 0), key=lambda p: p.real)
-        (shaping,) = _bilinear_sos([0.0, 0.0], [upper[0], upper[0].conjugate()], 1.0, fs_core)
+        (shaping,) = bilinear_sections([0.0, 0.0], [upper[0], upper[0].conjugate()], 1.0,
+                                        fs_core)
         integrating = _integrator_stage(upper[1], step)
-        (self._highpass,) = _pairs(_bilinear_sos([0.0] * 4, poles, 1.0, fs_core))
-        lowpass = signal.butter(8, self.settings.lowpass_corner, fs=fs_core, output="sos")
+        (self._highpass,) = _pairs(bilinear_sections([0.0] * 4, poles, 1.0, fs_core))
+        lowpass = butterworth_sections(8, self.settings.lowpass_corner, fs_core)
         self._lowpass, self._lowpass_steady = _cascade_constants(lowpass)
         # The lateral and yaw motion the bars allow, driven through the coupling terms:
         # M_ll q_l'' + D_ll q_l' + K_ll q_l = f_l = -(M_lv q_v'' + D_lv q_v' + K_lv q_v).
@@ -797,6 +796,8 @@ class Inverter:
                            prepared.slope, prepared.window, self._accel_to_vertical, block,
                            self._highpass, r == 1)
         if r > 1:
+            from scipy import signal  # only a decimated core pays scipy.signal's import
+
             block = np.ascontiguousarray(signal.resample_poly(block, 1, r, axis=0))
             kernels.backward_from_rest(block, self._highpass)
         return pad, block
@@ -839,6 +840,8 @@ class Inverter:
             return kernels.lowpass_advance_and_fade(
                 command, self._lowpass, self._lowpass_steady, first, self._advance_taps,
                 prepared.window, out, start, stop - start)
+        from scipy import signal  # only a decimated core pays scipy.signal's import
+
         kernels.zero_phase_four_sections(command, self._lowpass, self._lowpass_steady)
         command = np.ascontiguousarray(signal.resample_poly(command, r, 1, axis=0))
         return kernels.advance_and_fade(command, first, self._advance_taps, prepared.window,

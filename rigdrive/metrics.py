@@ -25,6 +25,7 @@ import numpy.typing as npt
 
 from drivefiles import TimeHistory
 from rigdrive.errors import InputError, UnitError
+from rigdrive.filter_design import butterworth_sections
 
 __all__ = [
     "BAND_FILTER_ORDER", "DEFAULT_BAND", "BandLimitedTarget", "ChannelMetrics", "band_limit",
@@ -125,8 +126,6 @@ def band_limit(values: npt.ArrayLike, fs: float, band: tuple[float, float] = DEF
         If the band is not ``0 < low < high``, lies above the Nyquist frequency, the signals
         are not finite, or have fewer than two samples.
     """
-    from scipy import signal
-
     low, high = _checked_band(band, fs)
     samples = np.asarray(values, dtype=np.float64)
     if not -samples.ndim <= axis < samples.ndim:
@@ -136,7 +135,7 @@ def band_limit(values: npt.ArrayLike, fs: float, band: tuple[float, float] = DEF
         raise InputError(f"band_limit needs at least 2 samples along axis {axis}, got {n_samples}")
     if not np.isfinite(samples).all():
         raise InputError("band_limit needs finite samples; the signal has NaN or inf")
-    sos = signal.butter(BAND_FILTER_ORDER, [low, high], btype="bandpass", fs=fs, output="sos")
+    sos = butterworth_sections(BAND_FILTER_ORDER, (low, high), fs, "bandpass")
     # Edge handling, measured on 60-s segments cut from a long in-band random signal: scipy's
     # default odd extension of 27 samples shifts the padding by twice the end value, a step whose
     # low-edge transient changed the segment by 5-14 % RMS. A mirror (even) extension over a few

@@ -30,6 +30,7 @@ from scipy import signal
 
 from drivefiles import TimeHistory
 from rig_models import ACCELERATION_CHANNELS, DRIVE_CHANNELS, LENGTH_UNIT, RigModel
+from rigdrive.filter_design import butterworth_sections
 from rigdrive.inverse import (
     InversionResult,
     InversionSettings,
@@ -116,9 +117,8 @@ def pan_command(paths: WheelPaths, model: RigModel, speed: float, n_samples: int
                    + paths.at(speed, advanced, 2) / wn**2)
     window = cosine_taper(n_samples, fs, settings.taper)
     faded = remove_linear_trend(command) * window
-    highpass = signal.butter(4, settings.highpass_corner, btype="highpass", fs=fs,
-                             output="sos")
-    lowpass = signal.butter(8, settings.lowpass_corner, fs=fs, output="sos")
+    highpass = butterworth_sections(4, settings.highpass_corner, fs, "highpass")
+    lowpass = butterworth_sections(8, settings.lowpass_corner, fs)
     limited = signal.sosfiltfilt(lowpass, signal.sosfiltfilt(highpass, faded))
     drive: FloatArray = remove_linear_trend(limited) * window
     return drive

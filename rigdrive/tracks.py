@@ -22,11 +22,11 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from scipy import signal
 
 from drivefiles import TimeHistory
 from rig_models import DRIVE_CHANNELS, LENGTH_UNIT, WHEELS, RigModel
 from rigdrive.errors import InputError
+from rigdrive.filter_design import butterworth_sections
 from rigdrive.inverse import cosine_taper
 
 __all__ = [
@@ -332,6 +332,8 @@ def track_drive(model: RigModel, duration: float, *, speed: float = 7.5 / 3.6,
     InputError
         If the duration is not positive or the speed is not positive.
     """
+    from scipy import signal  # imported where used: it costs ~1 s a process
+
     if duration <= 0 or speed <= 0:
         raise InputError(f"duration and speed must be positive, got {duration:g} s, {speed:g} m/s")
     fs = model.rig.sample_rate
@@ -349,7 +351,7 @@ def track_drive(model: RigModel, duration: float, *, speed: float = 7.5 / 3.6,
         side = 0 if name.endswith("L") else 1
         travelled = speed * t + wheelbase - (front_x - model.wheels[name].position[0])
         drive[row] = np.interp(travelled, x, profiles[side])
-    sos = signal.butter(4, band, btype="bandpass", fs=fs, output="sos")
+    sos = butterworth_sections(4, band, fs, "bandpass")
     drive = signal.sosfiltfilt(sos, drive - drive.mean(axis=-1, keepdims=True), axis=-1)
     drive *= cosine_taper(t.size, fs, 2.0)
     return TimeHistory(drive, fs, DRIVE_CHANNELS, (LENGTH_UNIT,) * len(WHEELS),
