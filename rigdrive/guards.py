@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from drivefiles import TimeHistory
+from rigdrive._session_marks import FORMAT, MANIFEST
 from rigdrive.errors import DriveLimitError, InputError
 
 if TYPE_CHECKING:
@@ -115,8 +116,6 @@ def enclosing_session(path: str | os.PathLike[str]) -> Path | None:
     path
         A file or folder.
     """
-    from rigdrive.session import FORMAT, MANIFEST
-
     folder = Path(path).resolve().parent
     for candidate in (folder, *folder.parents):
         manifest = candidate / MANIFEST

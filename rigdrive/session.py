@@ -64,6 +64,7 @@ from rig_models import (
     model_from_dict,
     model_to_dict,
 )
+from rigdrive._session_marks import FORMAT, MANIFEST
 from rigdrive.errors import (
     DriveLimitError,
     InputError,
@@ -92,7 +93,6 @@ __all__ = [
 
 logger = logging.getLogger(__name__)
 
-MANIFEST = "manifest.json"
 TARGET_FILE = "target.rsp"
 DRIVE_FILE = "drive.drv"
 #: A drive given to :meth:`Session.create`, kept in ``identify/`` until the identification run
@@ -102,7 +102,6 @@ RESPONSE_FILE = "response.rsp"
 LOCK_FILE = ".rigdrive.lock"
 IDENTIFY_FOLDER = "identify"
 LEARNED_FILE = "learned.npz"
-FORMAT = "rigdrive-session"
 VERSION = 2
 #: Version 1: the same layout with CSV files.
 READABLE_VERSIONS = (1, 2)

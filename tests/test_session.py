@@ -503,6 +503,15 @@ def test_a_folder_without_a_session_is_refused(tmp_path: Path) -> None:
         Session.open(tmp_path)
 
 
+def test_finding_the_session_a_path_lies_in_does_not_load_the_session(fresh: Path) -> None:
+    """``invert -o`` asks it of every output; loading the loop and its operators cost 0.3 s."""
+    code = ("import sys; from rigdrive.guards import enclosing_session; "
+            f"found = enclosing_session({str(fresh / 'iter_000' / 'x.drv')!r}); "
+            f"assert str(found) == {str(fresh.resolve())!r}, found; "
+            "assert 'rigdrive.session' not in sys.modules, 'rigdrive.session imported'")
+    subprocess.run([sys.executable, "-c", code], check=True)
+
+
 # -- export ---------------------------------------------------------------------------------
 
 def test_export_writes_the_best_drive_as_csv_and_rpc(converged_session_folder: Path,
