@@ -44,13 +44,15 @@ def _runs(action: Callable[[], T], repeats: int) -> tuple[float, float, T]:
 
 
 #: What ``rigdrive invert`` loads before it does any work (``python -X importtime``):
-#: rigdrive's own modules, scipy.fft, numba and the compiled kernels. Not scipy.signal, whose
-#: import alone took 0.6-1.2 s: :mod:`rigdrive.filter_design` designs the filters without it.
-INVERT_LIBRARIES = ("rigdrive.cli", "rigdrive.session", "rigdrive.inverse", "rigdrive.metrics",
-                    "rigdrive._inverse_kernels")
-#: What ``rigdrive session step`` loads: the same, and pylife (which brings pandas) for the
-#: cycle counts of the metrics.
-STEP_LIBRARIES = (*INVERT_LIBRARIES, "pylife.stress.rainflow")
+#: rigdrive's modules for it, numba and the compiled kernels. Not scipy.signal, whose import
+#: alone took 0.6-1.2 s (:mod:`rigdrive.filter_design` designs the filters without it), nor
+#: the session and its loop.
+INVERT_LIBRARIES = ("rigdrive.cli", "rigdrive.cli._invert", "rigdrive.inverse",
+                    "rigdrive.preprocess", "rigdrive.guards", "rigdrive._inverse_kernels")
+#: What ``rigdrive session step`` loads: the same, the session with its loop and operators
+#: (scipy.fft), and pylife (which brings pandas) for the cycle counts of the metrics.
+STEP_LIBRARIES = (*INVERT_LIBRARIES, "rigdrive.cli._session", "rigdrive.session",
+                  "pylife.stress.rainflow")
 
 
 def process_seconds(command: list[str], repeats: int = REPEATS) -> float:

@@ -11,7 +11,7 @@ Then the same step through the command line, as a lab runs it with an external r
 identification run's response, once for the first drive's, and once at iteration 5 (the runs
 between stepped in process), which holds five runs more a step could read; the in-run
 baselines are the process start-up (``rigdrive --version``) and a process that only imports
-the libraries a step loads (scipy.signal, numba, pylife).
+the libraries a step loads (rigdrive's modules, scipy.fft, numba, pylife).
 
 Run: ``.venv/bin/python benchmarks/bench_iteration.py [minutes]``
 """
