@@ -44,16 +44,19 @@ def test_butterworth_poles_are_scipys(order: int) -> None:
 
 @pytest.mark.parametrize("zeros, poles, gain", [
     ([], list(np.roots([1.0, 2 * 0.7 * 377.0, 377.0**2])), 377.0**2),  # an actuator's loop
+    ([], list(np.roots([1.0, 2 * 1.5 * 377.0, 377.0**2])), 377.0**2),  # an over-damped one
     ([0.0, 0.0], [-1.0 + 2.0j, -1.0 - 2.0j], 1.0),  # a shaping section
     ([0.0] * 4, list(signal.buttap(4)[1] * 2 * np.pi * 0.26), 1.0),  # the band's high-pass
     ([-3.0], [-1.0, -20.0, -5.0 + 9.0j, -5.0 - 9.0j, -300.0], 7.0),  # real poles, odd count
+    ([], [-281.9, -3201.2, -1539.7], 1.0),  # real poles paired by nearness to the circle
+    ([-3.0 + 1e-16j], [-1.0 + 1e-15j, -2.0], 1.0),  # real ones with round-off's imaginary part
+    ([], [], 3.0),  # a gain alone
 ])
-def test_bilinear_sections_are_scipys(zeros: list[complex], poles: list[complex],
-                                      gain: float) -> None:
-    """Equal to the last bit where the poles are complex, to one where two real ones pair."""
+def test_bilinear_sections_are_scipys_bit_for_bit(zeros: list[complex], poles: list[complex],
+                                                  gain: float) -> None:
     z, p, k = signal.bilinear_zpk(np.asarray(zeros), np.asarray(poles), gain, 1024.0)
-    np.testing.assert_allclose(bilinear_sections(zeros, poles, gain, 1024.0),
-                               signal.zpk2sos(z, p, k), rtol=2e-16, atol=0)
+    np.testing.assert_array_equal(bilinear_sections(zeros, poles, gain, 1024.0),
+                                  signal.zpk2sos(z, p, k))
 
 
 def test_steady_states_hold_a_constant_input_at_rest() -> None:
@@ -72,11 +75,23 @@ def test_steady_states_hold_a_constant_input_at_rest() -> None:
     (4, (5.0, 50.0), "lowpass", "one corner"),
     (4, 5.0, "notch", "btype"),
     (0, 5.0, "lowpass", "order of 1 or more"),
+    (2.5, 5.0, "lowpass", "whole order"),
 ])
 def test_a_design_out_of_reach_is_refused(order: int, corner: float | tuple[float, float],
                                           btype: str, message: str) -> None:
     with pytest.raises(InputError, match=message):
         butterworth_sections(order, corner, 1024.0, btype)  # type: ignore[arg-type]
+
+
+def test_a_rate_or_sections_out_of_reach_are_refused() -> None:
+    with pytest.raises(InputError, match="sample rate must be positive"):
+        butterworth_sections(4, 5.0, -1024.0)
+    with pytest.raises(InputError, match="sample rate must be positive"):
+        bilinear_sections([], [-1.0], 1.0, 0.0)
+    with pytest.raises(InputError, match="rows of six"):
+        steady_states(np.ones((2, 5)))
+    with pytest.raises(InputError, match="a0 != 0"):
+        steady_states(np.array([[1.0, 0.0, 0.0, 0.0, 0.1, 0.0]]))
 
 
 def test_poles_must_pair_and_outnumber_the_zeros() -> None:
