@@ -1,9 +1,10 @@
 """Butterworth and bilinear second-order sections, designed without importing scipy.signal.
 
-Importing ``scipy.signal`` takes 0.6-1.2 s per process on the 2-core machine (scipy parses
-its functions' docstrings at import to add array-API notes, and ``scipy.signal`` imports
-``scipy.stats``). That is half the budget of a CLI step, for designs that take a
-millisecond. The designs rigdrive needs are written here the way scipy.signal makes them:
+Importing ``scipy.signal`` costs a process 0.7-1.3 s more than ``scipy.fft`` on the 2-core
+machine (scipy parses its functions' docstrings at import to add array-API notes, and
+``scipy.signal`` imports ``scipy.stats``). That is half the budget of a CLI step, for
+designs that take a millisecond. The designs rigdrive needs are written here the way
+scipy.signal makes them:
 
 - :func:`butterworth_sections` is ``butter(order, corner, btype, fs=fs, output="sos")``;
 - :func:`bilinear_sections` is ``zpk2sos(*bilinear_zpk(zeros, poles, gain, fs))``;
@@ -195,7 +196,7 @@ _REAL_TOLERANCE = 100 * np.finfo(np.float64).eps
 
 def _paired_sections(zeros: list[complex], poles: list[complex], gain: float) -> FloatArray:
     """Digital zeros and poles grouped into second-order sections as ``zpk2sos`` groups them
-    ("nearest"), the last section first.
+    ("nearest"), built from the last section back.
 
     The pole nearest the unit circle goes with its conjugate (a real one with the remaining
     real pole nearest the circle), and with the zero nearest it and that zero's conjugate
