@@ -144,7 +144,7 @@ def bilinear_sections(zeros: npt.ArrayLike, poles: npt.ArrayLike, gain: float,
                             [complex(p) for p in digital_poles], digital_gain)
 
 
-def _roots(values: npt.ArrayLike) -> npt.NDArray[np.float64] | ComplexArray:
+def _roots(values: npt.ArrayLike) -> FloatArray | ComplexArray:
     """Zeros or poles as a float array where all are real, else complex: numpy divides
     complex numbers by multiplying by the reciprocal, so a real pole transformed as a
     complex one can come out an ulp off (scipy keeps real roots real, too)."""
