@@ -53,7 +53,7 @@ from rigdrive.rigs._base import RigBackend
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
 
-_N_COORDINATES = len(COORDINATES)
+_N_COORDINATES = len(COORDINATES)  # six: the kernel's derivative is written out for six
 _N_WHEELS = len(WHEELS)
 # The response's rows: the accelerations (which carry sensor noise) first, then the pans.
 _N_ACCELERATIONS = len(ACCELERATION_CHANNELS)
@@ -102,14 +102,17 @@ def _simulate_samples(commands: FloatArray, state: FloatArray, p: _RigParameters
     at RK4 stage ``c`` (0: start, 1: middle, 2: end) of substep ``m`` of output sample ``j`` is
     ``(1 - f) commands[i - 1] + f commands[i]`` with ``i = history_length + j - 1 +
     stage_shift[m, c]`` and ``f = stage_fraction[m, c]``: the piecewise-linear command, delayed.
-    Integer shift and fraction are precomputed once, so block boundaries do not change a bit.
+    Integer shift and fraction are precomputed once, so block boundaries do not change a bit;
+    the last stage of a sample is the first of the next, so its derivative is taken once.
     ``state`` is updated in place; the outputs are written into ``recording`` in place. Every
     parameter is read from ``p`` by name.
     """
     history_length, stage_shift, stage_fraction = (p.history_length, p.stage_shift,
                                                    p.stage_fraction)
     step = p.step
-    inverse_mass, body_stiffness, body_damping = p.inverse_mass, p.body_stiffness, p.body_damping
+    stiffness_acceleration, damping_acceleration = p.stiffness_acceleration, p.damping_acceleration
+    vertical_acceleration, lateral_acceleration = p.vertical_acceleration, p.lateral_acceleration
+    stop_acceleration = p.stop_acceleration
     hub_z, hub_y, static_deflection = p.hub_z, p.hub_y, p.static_deflection
     linear_coefficient, quadratic_coefficient = p.linear_coefficient, p.quadratic_coefficient
     tyre_damping, static_load = p.tyre_damping, p.static_load
@@ -135,7 +138,6 @@ def _simulate_samples(commands: FloatArray, state: FloatArray, p: _RigParameters
     k4 = np.empty(_N_STATE)
     out = np.empty(_N_STATE)
     force = np.empty(_N_WHEELS)
-    generalised = np.empty(_N_COORDINATES)
 
     def pan_velocity(x: FloatArray, w: int) -> float:
         # The valve limits the flow inside a step too, not only at its end; otherwise the
@@ -144,9 +146,11 @@ def _simulate_samples(commands: FloatArray, state: FloatArray, p: _RigParameters
 
     def derivative(x: FloatArray, command: FloatArray, dx: FloatArray,
                    wheel_force: FloatArray) -> None:
+        # The six accelerations (q'' = M^-1 (forces), M^-1 taken into the matrices once) are
+        # summed in locals a0 .. a5, not in an array: stores into an array the compiler cannot
+        # prove apart from the matrices serialise the sums. Both made the kernel ~1.4x faster.
+        a0 = a1 = a2 = a3 = a4 = a5 = 0.0
         # Tyres: vertical force from the deflection, lateral force gated by contact.
-        for c in range(_N_COORDINATES):
-            generalised[c] = 0.0
         for w in range(_N_WHEELS):
             z_hub = 0.0
             z_hub_velocity = 0.0
@@ -173,25 +177,38 @@ def _simulate_samples(commands: FloatArray, state: FloatArray, p: _RigParameters
             if f > 0.0 or not lift_off:
                 lateral -= lateral_stiffness[w] * (y_hub + static_lateral[w])
             vertical = f - static_load[w]
-            for c in range(_N_COORDINATES):
-                generalised[c] += hub_z[w, c] * vertical + hub_y[w, c] * lateral
-        for r in range(_N_COORDINATES):
-            g = generalised[r]
-            for c in range(_N_COORDINATES):
-                g -= body_stiffness[r, c] * x[c] + body_damping[r, c] * x[_N_COORDINATES + c]
-            generalised[r] = g
+            a0 += vertical_acceleration[0, w] * vertical + lateral_acceleration[0, w] * lateral
+            a1 += vertical_acceleration[1, w] * vertical + lateral_acceleration[1, w] * lateral
+            a2 += vertical_acceleration[2, w] * vertical + lateral_acceleration[2, w] * lateral
+            a3 += vertical_acceleration[3, w] * vertical + lateral_acceleration[3, w] * lateral
+            a4 += vertical_acceleration[4, w] * vertical + lateral_acceleration[4, w] * lateral
+            a5 += vertical_acceleration[5, w] * vertical + lateral_acceleration[5, w] * lateral
+        for c in range(_N_COORDINATES):
+            q, v = x[c], x[_N_COORDINATES + c]
+            a0 -= stiffness_acceleration[0, c] * q + damping_acceleration[0, c] * v
+            a1 -= stiffness_acceleration[1, c] * q + damping_acceleration[1, c] * v
+            a2 -= stiffness_acceleration[2, c] * q + damping_acceleration[2, c] * v
+            a3 -= stiffness_acceleration[3, c] * q + damping_acceleration[3, c] * v
+            a4 -= stiffness_acceleration[4, c] * q + damping_acceleration[4, c] * v
+            a5 -= stiffness_acceleration[5, c] * q + damping_acceleration[5, c] * v
         # Front axle end stops: a moment between axle and chassis, i.e. on the alpha row.
         alpha = x[_N_COORDINATES - 1]
+        moment = 0.0
         if alpha > stop_angle:
-            generalised[_N_COORDINATES - 1] -= stop_stiffness * (alpha - stop_angle)
+            moment = stop_stiffness * (alpha - stop_angle)
         elif alpha < -stop_angle:
-            generalised[_N_COORDINATES - 1] -= stop_stiffness * (alpha + stop_angle)
+            moment = stop_stiffness * (alpha + stop_angle)
+        if moment != 0.0:
+            a0 -= stop_acceleration[0] * moment
+            a1 -= stop_acceleration[1] * moment
+            a2 -= stop_acceleration[2] * moment
+            a3 -= stop_acceleration[3] * moment
+            a4 -= stop_acceleration[4] * moment
+            a5 -= stop_acceleration[5] * moment
         for r in range(_N_COORDINATES):
             dx[r] = x[_N_COORDINATES + r]
-            a = 0.0
-            for c in range(_N_COORDINATES):
-                a += inverse_mass[r, c] * generalised[c]
-            dx[_N_COORDINATES + r] = a
+        dx[_N_COORDINATES], dx[_N_COORDINATES + 1], dx[_N_COORDINATES + 2] = a0, a1, a2
+        dx[_N_COORDINATES + 3], dx[_N_COORDINATES + 4], dx[_N_COORDINATES + 5] = a3, a4, a5
         for w in range(_N_WHEELS):
             dx[_PAN + w] = pan_velocity(x, w)
             if has_actuator:
@@ -231,7 +248,13 @@ def _simulate_samples(commands: FloatArray, state: FloatArray, p: _RigParameters
                     state[_PAN_VELOCITY + w] = velocity
             for e in range(_N_STATE):
                 start[e] = state[e]
-            derivative(start, stage_command[0], k1, force)
+            if has_actuator and m == 0 and j > 0:
+                # The previous sample's output was evaluated at this very state and command
+                # (the stages are laid out so, see _RigParameters.from_model).
+                for e in range(_N_STATE):
+                    k1[e] = out[e]
+            else:
+                derivative(start, stage_command[0], k1, force)
             for e in range(_N_STATE):
                 stage_state[e] = start[e] + 0.5 * step * k1[e]
             derivative(stage_state, stage_command[1], k2, force)
@@ -284,10 +307,13 @@ def _simulate_samples(commands: FloatArray, state: FloatArray, p: _RigParameters
 
 @functools.cache
 def _compiled_kernel() -> Callable[..., None]:
-    """Compile :func:`_simulate_samples` once per process (numba's disk cache across them)."""
+    """Compile :func:`_simulate_samples` once per process (numba's disk cache across them),
+    with FMA contraction (10-20 % faster, results within round-off; no reassociation) and
+    numpy's float semantics instead of Python's zero-division checks."""
     import numba
 
-    kernel: Callable[..., None] = numba.njit(cache=True)(_simulate_samples)
+    kernel: Callable[..., None] = numba.njit(cache=True, error_model="numpy",
+                                             fastmath={"contract"})(_simulate_samples)
     return kernel
 
 
@@ -295,9 +321,16 @@ class _RigParameters(NamedTuple):
     """Everything the kernel reads, by name: the plant of a model, the rig's limits and the
     integration's layout (computed once per rig)."""
 
-    inverse_mass: FloatArray
-    body_stiffness: FloatArray
-    body_damping: FloatArray
+    stiffness_acceleration: FloatArray
+    """``M^-1 K`` (6, 6) of the body, the pans' lateral springs left out (the kernel has them)."""
+    damping_acceleration: FloatArray
+    """``M^-1 C`` (6, 6)."""
+    vertical_acceleration: FloatArray
+    """``M^-1 H_z^T`` (6, 4): the coordinates' accelerations per newton of vertical tyre force."""
+    lateral_acceleration: FloatArray
+    """``M^-1 H_y^T`` (6, 4), the same per newton of lateral tyre force."""
+    stop_acceleration: FloatArray
+    """``M^-1 e_alpha`` (6,): the accelerations per newton metre of axle end-stop moment."""
     hub_z: FloatArray
     hub_y: FloatArray
     static_deflection: FloatArray
@@ -338,6 +371,7 @@ class _RigParameters(NamedTuple):
             "w,wi,wj->ij", lateral_stiffness, rig.hub_y, rig.hub_y)
         q_static = np.linalg.lstsq(rig.stiffness + rig.tyre_stiffness_matrix,
                                    gravity_load(model), rcond=None)[0]
+        inverse_mass = np.asarray(np.linalg.inv(rig.mass), dtype=np.float64)
         actuator = model.rig.actuator
         fs = model.rig.sample_rate
         substeps = model.simulation.substeps
@@ -347,10 +381,16 @@ class _RigParameters(NamedTuple):
         offsets = (np.arange(substeps)[:, None] + np.array([0.0, 0.5, 1.0])) / substeps
         offsets = offsets - delay_samples
         shift = np.ceil(offsets)
+        fraction = offsets - shift + 1.0
+        # The end of a sample's last substep is the start of the next sample's first, one
+        # sample on: made so to the bit, so that the kernel may reuse the output derivative.
+        shift[-1, 2], fraction[-1, 2] = shift[0, 0] + 1.0, fraction[0, 0]
         return cls(
-            inverse_mass=np.asarray(np.linalg.inv(rig.mass), dtype=np.float64),
-            body_stiffness=body_stiffness,
-            body_damping=rig.damping.copy(),
+            stiffness_acceleration=inverse_mass @ body_stiffness,
+            damping_acceleration=inverse_mass @ rig.damping,
+            vertical_acceleration=inverse_mass @ rig.hub_z.T,
+            lateral_acceleration=inverse_mass @ rig.hub_y.T,
+            stop_acceleration=np.ascontiguousarray(inverse_mass[:, _N_COORDINATES - 1]),
             hub_z=rig.hub_z.copy(),
             hub_y=rig.hub_y.copy(),
             static_deflection=static_deflection,
@@ -371,7 +411,7 @@ class _RigParameters(NamedTuple):
             stop_stiffness=float(model.simulation.axle_stop_stiffness),
             step=1.0 / (fs * substeps),
             stage_shift=shift.astype(np.int64),
-            stage_fraction=offsets - shift + 1.0,
+            stage_fraction=fraction,
             history_length=2 + math.floor(delay_samples),
         )
 
