@@ -58,7 +58,14 @@ import numpy.typing as npt
 import drivefiles
 from drivefiles import TimeHistory, atomic_path
 from rigdrive.errors import DriveLimitError, InputError
-from rigdrive.metrics import DEFAULT_BAND, band_limit, psd, pseudo_damage, pseudo_damage_by_window
+from rigdrive.metrics import (
+    DEFAULT_BAND,
+    band_limit,
+    psd,
+    pseudo_damage,
+    pseudo_damage_by_window,
+    rms,
+)
 
 if TYPE_CHECKING:
     from rig_models import RigModel
@@ -466,7 +473,7 @@ def edit_target(target: TimeHistory, settings: EditSettings | None = None, *,
                 f"{settings.keep_damage:g} of its damage")
     changed = cut is not None
     edited_history = target.with_values(edited)
-    rms_ratio = _rms(edited_limited) / _rms(limited)
+    rms_ratio = rms(edited_limited) / rms(limited)
     frequencies, psd_change = _psd_change(limited, edited_limited, fs, settings.band)
     limits = None if model is None else _check_limits(target, edited_history, model,
                                                       settings.band, taper)
@@ -545,10 +552,6 @@ def _best_cut(values: FloatArray, rows: Sequence[int], limited: FloatArray,
     return best, rounds
 
 
-def _rms(values: FloatArray) -> FloatArray:
-    return np.asarray(np.sqrt(np.mean(np.square(values), axis=-1)))
-
-
 def _selected_channels(target: TimeHistory,
                        settings: EditSettings) -> tuple[tuple[str, ...], FloatArray]:
     """The channels whose damage is kept, and their band-limited signals."""
@@ -565,7 +568,7 @@ def _selected_channels(target: TimeHistory,
     raw = target.values if names == target.names else \
         target.values[[target.index(c) for c in names]]
     limited = band_limit(raw, target.fs, settings.band)
-    silent = _rms(limited) <= _SILENT_FRACTION * _rms(raw)
+    silent = rms(limited) <= _SILENT_FRACTION * rms(raw)
     if asked is not None and silent.any():
         raise EditError(
             f"channel(s) {', '.join(np.array(names)[silent])} have no content in the band "
@@ -601,7 +604,7 @@ def _join_states(limited: FloatArray, fs: float, grid: int,
         velocity_spectrum = fft.rfft(signal_1d) * integrator
         for offset, spectrum in enumerate((velocity_spectrum, velocity_spectrum * integrator)):
             state = fft.irfft(spectrum, on_grid.shape[-1])
-            states[2 * row + offset] = state / (_rms(state) or 1.0)
+            states[2 * row + offset] = state / (rms(state) or 1.0)
     return states
 
 

@@ -31,7 +31,7 @@ __all__ = [
     "BAND_FILTER_ORDER", "DEFAULT_BAND", "BandLimitedTarget", "ChannelMetrics", "band_limit",
     "compare",
     "damage_ratio", "psd", "psd_ratio_db", "pseudo_damage", "pseudo_damage_by_window",
-    "relative_rms_error", "remove_linear_trend",
+    "relative_rms_error", "remove_linear_trend", "rms",
 ]
 
 FloatArray = npt.NDArray[np.float64]
@@ -188,8 +188,16 @@ def remove_linear_trend(values: FloatArray, axis: int = -1) -> FloatArray:
     return detrended
 
 
-def _rms(values: FloatArray, axis: int) -> FloatArray:
-    """Root mean square along ``axis``, without a squared copy of ``values``."""
+def rms(values: FloatArray, axis: int = -1) -> FloatArray:
+    """Root mean square along ``axis``, without a squared copy of ``values``.
+
+    Parameters
+    ----------
+    values
+        The signals.
+    axis
+        The axis of time.
+    """
     moved = np.moveaxis(values, axis, -1)
     return np.asarray(np.sqrt(np.einsum("...i,...i->...", moved, moved) / moved.shape[-1]))
 
@@ -228,13 +236,13 @@ def relative_rms_error(target: npt.ArrayLike, response: npt.ArrayLike,
         raise InputError(
             f"relative_rms_error needs samples along axis {axis}, got shape {target_values.shape}"
         )
-    target_rms = _rms(target_values, axis)
+    target_rms = rms(target_values, axis)
     silent = np.flatnonzero(target_rms == 0.0)
     if silent.size:
         raise InputError(
             f"target has zero RMS on channel index {silent.tolist()}: relative error undefined"
         )
-    return np.asarray(_rms(target_values - response_values, axis) / target_rms)
+    return np.asarray(rms(target_values - response_values, axis) / target_rms)
 
 
 def _checked_slope(slope: float) -> float:
@@ -497,8 +505,8 @@ class BandLimitedTarget:
         # Named here: relative_rms_error and damage_ratio only know row numbers. A constant
         # target does not filter to exact zeros but to round-off, hence the threshold
         # relative to the raw RMS.
-        limited_rms = _rms(self.limited, axis=-1)
-        raw_rms = _rms(values, axis=-1)
+        limited_rms = rms(self.limited, axis=-1)
+        raw_rms = rms(values, axis=-1)
         silent = [name for name, rms, raw, damage
                   in zip(self.names, limited_rms, raw_rms, self.damage, strict=True)
                   if rms <= _SILENT_FRACTION * raw or damage == 0.0]
