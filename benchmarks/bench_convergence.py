@@ -29,8 +29,13 @@ import multiprocessing
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from drivefiles import TimeHistory
+    from rig_models import RigModel
 
 BELGIAN = (Path(__file__).resolve().parents[1].parent / "shared" / "interop"
            / "kevin0jung_acc_Belgium_road_half_20Kph_Pass02_DATA7.rsp")
@@ -46,7 +51,7 @@ class Outcome:
     draw: int
     target: str
     method: str
-    errors: list[float]  # max RMS error per rig run (None for an identification run)
+    errors: list[float | None]  # max RMS error per rig run (None for an identification run)
     damage: list[float]  # damage ratios of the best run
     step_seconds: float
     lift_off: float
@@ -62,7 +67,7 @@ class Outcome:
         return min(e for e in self.errors if e is not None)
 
 
-def belgian_target(model, duration: float, draw: int):
+def belgian_target(model: RigModel, duration: float, draw: int) -> TimeHistory:
     """The Belgian-block recording as a target: four vertical wheels, x 0.12, at the rig's
     rate, a stretch of ``duration`` chosen by the draw, faded."""
     import drivefiles
@@ -105,7 +110,7 @@ def run_case(job: tuple[int, str, str, float, int]) -> Outcome:
     play_seconds = 0.0
     original_play = rig.play
 
-    def timed_play(drive):
+    def timed_play(drive: TimeHistory) -> TimeHistory:
         nonlocal play_seconds
         start = time.perf_counter()
         response = original_play(drive)

@@ -116,7 +116,8 @@ def main() -> None:
         result = profile_from_target(target, model, SPEED,
                                      ProfileSettings(max_iterations=iterations))
         roads.append((label, result.road, result.max_rms_error))
-    rows = [("A's best drive replayed on B", replay, None)]
+    rows: list[tuple[str, float, float | None]] = [("A's best drive replayed on B", replay,
+                                                    None)]
     start = time.perf_counter()
     floor = error(retarget(road, b_file, SPEED, n_samples=n).drive)
     retarget_seconds = time.perf_counter() - start
@@ -134,8 +135,8 @@ def main() -> None:
             rows.append((f"road from {label}{suffix}", error(drive), fit))
     print(f"  {'drive for B':62s} {'RMS error':>9s} {'x floor':>8s} {'replay /':>8s} "
           f"{'road fit':>8s}")
-    for label, value, fit in rows:
-        fit_text = f"{fit:8.1%}" if fit is not None else ""
+    for label, value, row_fit in rows:
+        fit_text = f"{row_fit:8.1%}" if row_fit is not None else ""
         print(f"  {label:62s} {value:9.1%} {value / floor:8.2f} {replay / value:8.1f} "
               f"{fit_text}")
     print("  (road fit: the identifying model rolling over the road against its source)")

@@ -9,6 +9,7 @@ Run: ``.venv/bin/python benchmarks/bench_rpc3.py``
 
 from __future__ import annotations
 
+import functools
 import tempfile
 from pathlib import Path
 
@@ -42,9 +43,8 @@ def main() -> None:
               f"{megabytes / baseline_read:8.0f} {1.0:8.2f}")
         for label, floating_point in (("SHORT_INTEGER", False), ("FLOATING_POINT", True)):
             write_time = median_seconds(
-                lambda fp=floating_point: write_rpc3(history, rsp, full_scale=1.0,
-                                                     floating_point=fp)
-            )
+                functools.partial(write_rpc3, history, rsp, full_scale=1.0,
+                                  floating_point=floating_point))
             read_time = median_seconds(lambda: read_rpc3(rsp))
             print(f"{'write_rpc3 ' + label:<28} {write_time:7.3f} "
                   f"{megabytes / write_time:8.0f} {write_time / baseline_write:8.2f}")
