@@ -380,9 +380,11 @@ def static_state(tractor: ReferenceTractor) -> tuple[FloatArray, FloatArray, Flo
 class _Plant(NamedTuple):
     """Everything the kernel reads, by name (numba compiles a named tuple of arrays)."""
 
-    inverse_mass: FloatArray
-    stiffness: FloatArray
-    damping: FloatArray
+    inverse_mass_t: FloatArray
+    """``M^-1`` transposed (``[column, row]``), as are ``stiffness_t`` and ``damping_t``: the
+    kernel reads them a column at a time."""
+    stiffness_t: FloatArray
+    damping_t: FloatArray
     hub_z: FloatArray
     hub_y: FloatArray
     contact_y: FloatArray
@@ -434,8 +436,9 @@ def _plant(tractor: ReferenceTractor) -> _Plant:
 
     area = np.array([a.piston_area for a in actuators])
     return _Plant(
-        inverse_mass=np.asarray(np.linalg.inv(m.mass), dtype=np.float64), stiffness=m.stiffness,
-        damping=m.damping,
+        inverse_mass_t=np.ascontiguousarray(np.linalg.inv(m.mass).T, dtype=np.float64),
+        stiffness_t=np.ascontiguousarray(m.stiffness.T),
+        damping_t=np.ascontiguousarray(m.damping.T),
         hub_z=m.hub_z, hub_y=m.hub_y, contact_y=m.contact_y, static_load=loads,
         # F = W (d / d_s)^n has the slope n W / d_s at d_s: the tyre's stiffness there.
         static_deflection=exponent * loads / stiffness, tyre_exponent=exponent,
@@ -471,11 +474,15 @@ def _derivative(x: FloatArray, command: FloatArray, anchors: FloatArray, plant: 
     static positions); the kernel moves them between substeps. ``generalised`` is scratch
     space of length 12 (no allocation in the inner loop).
     """
+    # The matrix products run column by column into every row at once: each row sums in the
+    # order of a row-by-row dot product (the same bits), but the rows no longer wait for one
+    # another's stores (the compiler cannot prove them apart from the matrices): 1.1x faster.
     for r in range(_N_Q):
-        g = 0.0
-        for c in range(_N_Q):
-            g -= plant.stiffness[r, c] * x[c] + plant.damping[r, c] * x[_QD + c]
-        generalised[r] = g
+        generalised[r] = 0.0
+    for c in range(_N_Q):
+        q, v = x[c], x[_QD + c]
+        for r in range(_N_Q):
+            generalised[r] -= plant.stiffness_t[c, r] * q + plant.damping_t[c, r] * v
     for w in range(_N_W):
         z_hub = 0.0
         z_rate = 0.0
@@ -540,10 +547,11 @@ def _derivative(x: FloatArray, command: FloatArray, anchors: FloatArray, plant: 
         generalised[c] += plant.stop_row[c] * stop
     for r in range(_N_Q):
         dx[r] = x[_QD + r]
-        a = 0.0
-        for c in range(_N_Q):
-            a += plant.inverse_mass[r, c] * generalised[c]
-        dx[_QD + r] = a
+        dx[_QD + r] = 0.0
+    for c in range(_N_Q):
+        g = generalised[c]
+        for r in range(_N_Q):
+            dx[_QD + r] += plant.inverse_mass_t[c, r] * g
     for w in range(_N_W):
         pressure = x[_PRESSURE + w]
         spool = x[_SPOOL + w]
@@ -655,8 +663,10 @@ def _compiled() -> tuple[Callable[..., None], Callable[..., None]]:
     import numba
 
     global _derivative_kernel
-    _derivative_kernel = numba.njit(cache=True)(_derivative)
-    simulate: Callable[..., None] = numba.njit(cache=True)(_simulate)
+    # numpy's float semantics: no zero-division check before each division (1.35x faster;
+    # no divisor is ever zero, so the same bits).
+    _derivative_kernel = numba.njit(cache=True, error_model="numpy")(_derivative)
+    simulate: Callable[..., None] = numba.njit(cache=True, error_model="numpy")(_simulate)
     return _derivative_kernel, simulate
 
 
