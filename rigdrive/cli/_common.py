@@ -62,6 +62,19 @@ def csv_read_options(csv_sep: str | None, decimal: str | None) -> dict[str, str 
     return {"delimiter": separator, "decimal": decimal}
 
 
+def echo_written_drive(paths: Sequence[Path], drive: Any, stroke: float) -> None:
+    """Print the files a drive went to, its length and its peak against the stroke.
+
+    The peak is the larger of the maximum and minus the minimum: ``abs(values).max()`` made
+    an array as large as the drive for it (0.14 s for an hour of four drives).
+    """
+    values = drive.values
+    peak = max(float(values.max()), -float(values.min()))
+    click.echo(f"wrote {', '.join(map(str, paths))}: {drive.n_channels} drives, "
+               f"{drive.duration:g} s at {drive.fs:g} Hz, peak {1e3 * peak:.2f} mm of "
+               f"+-{1e3 * stroke:g} mm")
+
+
 def echo_report(report: Any) -> None:
     """Print a DataReport's notes and warnings, indented, on stderr."""
     for note in report.notes:

@@ -38,7 +38,7 @@ def invert(target: Path, model_file: str, output: Path, band: tuple[float, float
     nothing is written.
     """
     from rig_models import CONTROL_CHANNELS, load_model
-    from rigdrive.cli._common import csv_read_options, load_target
+    from rigdrive.cli._common import csv_read_options, echo_written_drive, load_target
     from rigdrive.guards import check_target_span
     from rigdrive.inverse import InversionSettings, Inverter, prepare_kernels
     from rigdrive.preprocess import check_output_files, write_drive
@@ -56,7 +56,4 @@ def invert(target: Path, model_file: str, output: Path, band: tuple[float, float
     paths, drive = write_drive(result.require_within_limits(), output, model=rig_model,
                                rate=rate, allow_any_rate=allow_any_rate, unit=drive_unit,
                                inputs=inputs)
-    peak = abs(drive.values).max()
-    click.echo(f"wrote {', '.join(map(str, paths))}: {drive.n_channels} drives, "
-               f"{drive.duration:g} s at {drive.fs:g} Hz, peak {1e3 * peak:.2f} mm of "
-               f"+-{1e3 * rig_model.rig.stroke:g} mm")
+    echo_written_drive(paths, drive, rig_model.rig.stroke)

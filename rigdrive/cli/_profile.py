@@ -12,6 +12,7 @@ from rigdrive.cli._common import (
     RPC3_SUFFIXES,
     band_option,
     drive_output_option,
+    echo_written_drive,
     map_option,
     rate_options,
     with_options,
@@ -183,10 +184,7 @@ def retarget(road: Path, model_file: str, speed: float, output: Path, target_out
     paths, drive = write_drive(result.inversion.require_within_limits(), output,
                                model=rig_model, rate=rate, allow_any_rate=allow_any_rate,
                                unit=drive_unit, inputs=inputs)
-    peak = abs(drive.values).max()
-    click.echo(f"wrote {', '.join(map(str, paths))}: {drive.n_channels} drives, "
-               f"{drive.duration:g} s at {drive.fs:g} Hz, peak {1e3 * peak:.2f} mm of "
-               f"+-{1e3 * rig_model.rig.stroke:g} mm")
+    echo_written_drive(paths, drive, rig_model.rig.stroke)
     if target_out is not None:
         drivefiles.write(result.predicted, target_out)
         click.echo(f"wrote {target_out}: the predicted field accelerations "
