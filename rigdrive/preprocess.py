@@ -14,7 +14,7 @@ from __future__ import annotations
 import math
 import os
 import tomllib
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Collection, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from fractions import Fraction
 from pathlib import Path
@@ -32,9 +32,11 @@ if TYPE_CHECKING:
 
 __all__ = [
     "DRIVE_UNITS", "MAX_DENOMINATOR", "RATIO_TOLERANCE", "DataReport", "check_output_files",
-    "declare_units", "describe_channels", "find_clipping", "load_drive", "load_field_data",
+    "declare_units", "declared_units", "describe_channels", "find_clipping", "load_drive",
+    "load_field_data",
     "map_file_units", "normalise_unit", "output_files", "parse_channel_map", "parse_units",
-    "prepare_field_data", "read_mapped", "resample", "si_factor", "to_si", "write_drive",
+    "prepare_field_data", "read_mapped", "resample", "si_factor", "to_si", "unused_declarations",
+    "write_drive",
 ]
 
 # unit as written (after normalise_unit) -> (SI unit, factor to SI)
@@ -183,6 +185,34 @@ def parse_units(text_or_path: MapSource) -> dict[str, str]:
             raise UnitError(f"{where}: unit {unit!r} declared for {name!r} is unknown; known: "
                             f"{', '.join(_SI_FACTORS)}")
     return declared
+
+
+def declared_units(channel_map: MapSource | None, units: MapSource | None) -> dict[str, str]:
+    """The units declared for a file: a map file's ``[units]`` table, then ``--units``
+    (which wins where both name a channel).
+
+    Parameters
+    ----------
+    channel_map
+        A channel map as :func:`parse_channel_map` takes it; None: no map.
+    units
+        Declared units as :func:`parse_units` takes them; None: none.
+    """
+    return {**map_file_units(channel_map), **(parse_units(units) if units else {})}
+
+
+def unused_declarations(names: Sequence[str], holds: str) -> str:
+    """The warning for units declared for channels a file does not have.
+
+    Parameters
+    ----------
+    names
+        The declarations' channel names.
+    holds
+        The file's channels, for the message.
+    """
+    return (f"units declared for channels not in the file, not used: {', '.join(names)} "
+            f"(it holds {holds})")
 
 
 def map_file_units(channel_map: MapSource | None) -> dict[str, str]:
@@ -519,7 +549,7 @@ def prepare_field_data(history: TimeHistory, *, fs: float,
     """
     notes: list[str] = []
     warnings: list[str] = []
-    declared = {**map_file_units(channel_map), **(parse_units(units) if units else {})}
+    declared = declared_units(channel_map, units)
     mapping: dict[str, str] = {}
     if channel_map:
         mapping = parse_channel_map(channel_map)
@@ -605,8 +635,9 @@ def load_field_data(path: str | os.PathLike[str], *, fs: float,
     FileNotFoundError
         If the file (or the map file) does not exist.
     """
-    history, mapping, report = read_mapped(path, channel_map, read_options, only, required)
-    declared = {**map_file_units(channel_map), **(parse_units(units) if units else {})}
+    declared = declared_units(channel_map, units)
+    history, mapping, report = read_mapped(path, channel_map, read_options, only, required,
+                                           declared=declared)
     prepared, prepared_report = prepare_field_data(
         history, fs=fs, channel_map=mapping or None, units=declared or None, required=required
     )
@@ -653,8 +684,8 @@ def load_drive(path: str | os.PathLike[str], *, fs: float | None = None,
     FileNotFoundError
         If the file does not exist.
     """
-    history, mapping, report = read_mapped(path, channel_map, read_options)
-    declared = {**map_file_units(channel_map), **(parse_units(units) if units else {})}
+    declared = declared_units(channel_map, units)
+    history, mapping, report = read_mapped(path, channel_map, read_options, declared=declared)
     notes, warnings = list(report.notes), list(report.warnings)
     history = history.renamed(mapping)
     missing = [n for n in DRIVE_CHANNELS if n not in history.names]
@@ -854,7 +885,8 @@ def write_drive(drive: TimeHistory, path: str | os.PathLike[str], *,
 
 def read_mapped(path: str | os.PathLike[str], channel_map: MapSource | None,
                  read_options: Mapping[str, str | None], only: Sequence[str] | None = None,
-                 required: Sequence[str] = ()) -> tuple[TimeHistory, dict[str, str], DataReport]:
+                 required: Sequence[str] = (), *, declared: Collection[str] = ()
+                 ) -> tuple[TimeHistory, dict[str, str], DataReport]:
     """Read the channels a map selects: its sources present in the file, and the channels
     already named as rigdrive's.
 
@@ -874,6 +906,10 @@ def read_mapped(path: str | os.PathLike[str], channel_map: MapSource | None,
     required
         With ``only``: channels the selection must hold, checked before anything is left out
         (so that the message lists every channel there is).
+    declared
+        Channels units are declared for (by the file's or rigdrive's name): those that name
+        no channel of the file are warned about, as map entries are (a typo would otherwise
+        leave its channel in the unit the file gives).
 
     Returns
     -------
@@ -900,6 +936,8 @@ def read_mapped(path: str | os.PathLike[str], channel_map: MapSource | None,
         else:
             unused.append(source)
     names = [c.name for c in inventory.channels]
+    known = {*names, *(c.key for c in inventory.channels), *(mapping[s] for s in present)}
+    undeclarable = [name for name in declared if name not in known]
     own = [c.name for c in inventory.channels if is_rigdrive_channel(c.name)
            and names.count(c.name) == 1 and c.name not in mapping.values()
            and c.name not in present]
@@ -932,6 +970,8 @@ def read_mapped(path: str | os.PathLike[str], channel_map: MapSource | None,
     if unused:
         warnings.append(f"channel map entries not in the file: {', '.join(unused)} "
                         f"(it holds {inventory.describe_names()})")
+    if undeclarable:
+        warnings.append(unused_declarations(undeclarable, inventory.describe_names()))
     return history, {s: mapping[s] for s in present}, DataReport(tuple(notes), tuple(warnings))
 
 

@@ -226,6 +226,22 @@ def test_a_control_channel_without_a_unit_is_refused_unless_declared(
                         channel_map=MAP, required=CONTROL, units="LF_Z=m/s^2")
 
 
+def test_units_declared_for_channels_the_file_does_not_have_are_warned_about(
+        field: TimeHistory, folder: Path) -> None:
+    bare = drivefiles.write_csv(field.with_values(field.values, units=("",) * 4),
+                                folder / "bare_typo.csv")
+    # LF_Z and acc_z_RL name channels (by the file's and by rigdrive's name); LF_ZZ is a typo.
+    history, report = load_field_data(bare, fs=FS, channel_map=MAP, required=CONTROL,
+                                      units="LF_Z=g,RF_Z=g,acc_z_RL=g,RR_Z=g,LF_ZZ=g")
+    unused = [w for w in report.warnings if "units declared for channels not in the file" in w]
+    assert len(unused) == 1 and "not used: LF_ZZ (it holds " in unused[0]
+    assert "LF_Z," in unused[0]  # the file's channels, to find the right name by
+    assert history.units == ("m/s^2",) * 4
+    _, clean = load_field_data(bare, fs=FS, channel_map=MAP, required=CONTROL,
+                               units="LF_Z=g,RF_Z=g,acc_z_RL=g,RR_Z=g")
+    assert not [w for w in clean.warnings if "units declared" in w]
+
+
 def test_tdms_unit_description_and_unknown_units(field: TimeHistory, folder: Path,
                                                  acquisition_files: dict[str, Path]) -> None:
     history = drivefiles.read(acquisition_files["tdms-waveform"], ["Hubs/LF_Z"])

@@ -148,12 +148,20 @@ def convert(source: Path, target: Path, channel_map: str | None, units: str | No
     scales = _parse_full_scale(full_scale) if full_scale is not None else None
     options = csv_read_options(csv_sep, decimal)
     inputs: list[str | Path | None] = [source, channel_map, units]
+    declared = preprocess.declared_units(channel_map, units)
+    sources: dict[str, str] = {}  # rigdrive name -> the file's, for declarations by either
     if channel_map is not None:
-        history, mapping, report = preprocess.read_mapped(source, channel_map, options)
+        history, mapping, report = preprocess.read_mapped(source, channel_map, options,
+                                                          declared=declared)
         history = history.renamed(mapping)
+        sources = {t: s for s, t in mapping.items()}
         echo_report(report)
     else:
         history = drivefiles.read(source, **options)
+        unused = [name for name in declared if name not in history.names]
+        if unused:
+            click.echo("  warning: " + preprocess.unused_declarations(
+                unused, ", ".join(history.names)), err=True)
     if _is_drive(history) and (time_type or "DRIVE").upper() == "DRIVE":
         _convert_drive(source, target, channel_map, units, options, scales, rate,
                        allow_any_rate, drive_unit or "m", inputs)
@@ -163,10 +171,8 @@ def convert(source: Path, target: Path, channel_map: str | None, units: str | No
                          f"drive_* channels); this file holds {', '.join(history.names)}")
     written = preprocess.check_output_files(target, names=history.names, inputs=inputs,
                                             what="the converted file")
-    declared = {**preprocess.map_file_units(channel_map),
-                **(preprocess.parse_units(units) if units else {})}
     if declared:
-        history, notes = preprocess.declare_units(history, declared)
+        history, notes = preprocess.declare_units(history, declared, sources)
         for note in notes:
             click.echo(f"  {note}", err=True)
     if to_si:

@@ -64,6 +64,20 @@ def test_convert_csv_to_drive_file_with_map_and_si(tmp_path: Path,
     assert np.max(back.channel("acc_z_FL")) == pytest.approx(0.5 * GRAVITY, abs=10 / 32752)
 
 
+@pytest.mark.parametrize("channel_map", [None, "LF=acc_z_FL,RF=acc_z_FR"])
+def test_convert_warns_of_units_declared_for_channels_the_file_does_not_have(
+        tmp_path: Path, run_cli: RunCli, channel_map: str | None) -> None:
+    t = np.arange(256) / 256.0
+    bare = drivefiles.write_csv(TimeHistory(np.vstack([np.sin(t), np.cos(t)]), 256.0,
+                                            ("LF", "RF"), ("", "")), tmp_path / "bare.csv")
+    target = tmp_path / "out.csv"
+    code, _, err = run_cli(["convert", str(bare), str(target), "--units", "LF=g,RFF=g",
+                            *(["--map", channel_map] if channel_map else [])])
+    assert code == 0, err
+    assert "warning: units declared for channels not in the file, not used: RFF (it holds " in err
+    assert "in g as declared" in err  # the declaration that names a channel is used
+
+
 def test_convert_rpc3_to_csv_and_back_keeps_values(tmp_path: Path, run_cli: RunCli,
                                                    test1: Path) -> None:
     csv = tmp_path / "t.csv"
