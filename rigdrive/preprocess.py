@@ -35,8 +35,8 @@ __all__ = [
     "declare_units", "declared_units", "describe_channels", "find_clipping", "load_drive",
     "load_field_data",
     "map_file_units", "normalise_unit", "output_files", "parse_channel_map", "parse_units",
-    "prepare_field_data", "read_mapped", "resample", "si_factor", "to_si", "unused_declarations",
-    "write_drive",
+    "prepare_field_data", "read_mapped", "resample", "resolve_declared_units", "si_factor",
+    "to_si", "write_drive",
 ]
 
 # unit as written (after normalise_unit) -> (SI unit, factor to SI)
@@ -201,18 +201,73 @@ def declared_units(channel_map: MapSource | None, units: MapSource | None) -> di
     return {**map_file_units(channel_map), **(parse_units(units) if units else {})}
 
 
-def unused_declarations(names: Sequence[str], holds: str) -> str:
-    """The warning for units declared for channels a file does not have.
+_UNUSED_DECLARATIONS = "units declared for channels not in the file, not used"
+
+
+def resolve_declared_units(inventory: drivefiles.FileInventory, declared: Mapping[str, str],
+                           history_names: Mapping[str, str],
+                           rigdrive_names: Collection[str] = ()
+                           ) -> tuple[dict[str, str], list[str]]:
+    """Declared units under the names a history read from a file gives its channels.
+
+    A declaration may name a channel by rigdrive's name, by the file's name or by its
+    ``Group/Channel`` key, whichever way the map or the history spells it: each is found
+    in the file once, so that one not applied is always one warned about.
 
     Parameters
     ----------
-    names
-        The declarations' channel names.
-    holds
-        The file's channels, for the message.
+    inventory
+        The file's channels.
+    declared
+        Channel -> unit (:func:`declared_units`).
+    history_names
+        Channel key -> the name the history read gives that channel (channels not read are
+        absent).
+    rigdrive_names
+        The rigdrive names the map or the file gives the file's channels.
+
+    Returns
+    -------
+    dict, list of str
+        The units by the history's (or rigdrive's) names, and one warning if some
+        declarations name no channel of the file (the warning names the file's channels).
+
+    Raises
+    ------
+    UnitError
+        If two declarations of one channel differ.
+    drivefiles.ChannelNotFoundError
+        If a declaration names a channel that is in several groups (the message lists the
+        ``Group/Channel`` keys to use).
     """
-    return (f"units declared for channels not in the file, not used: {', '.join(names)} "
-            f"(it holds {holds})")
+    resolved: dict[str, str] = {}
+    unused = []
+    for name, unit in declared.items():
+        if name in rigdrive_names:
+            target = name
+        elif inventory.contains(name):
+            key = inventory.find(name).key
+            if key not in history_names:
+                continue  # in the file, not read by this command
+            target = history_names[key]
+        elif any(c.name == name for c in inventory.channels):
+            inventory.find(name)  # raises: the name is in several groups
+            continue
+        else:
+            unused.append(name)
+            continue
+        if resolved.setdefault(target, unit) != unit:
+            raise UnitError(f"channel {name!r} is declared in {resolved[target]} and {unit}")
+    warnings = [f"{_UNUSED_DECLARATIONS}: {', '.join(unused)} (it holds "
+                f"{inventory.describe_names()})"] if unused else []
+    return resolved, warnings
+
+
+def _with_unused_declarations(error: UnitError, report: DataReport) -> UnitError:
+    """``error`` with the warning about declarations that named no channel, if there is
+    one: a typo in a declaration is the likeliest cause of a unit missing."""
+    unused = [w for w in report.warnings if w.startswith(_UNUSED_DECLARATIONS)]
+    return UnitError(f"{error}; {unused[0]}") if unused else error
 
 
 def map_file_units(channel_map: MapSource | None) -> dict[str, str]:
@@ -635,12 +690,15 @@ def load_field_data(path: str | os.PathLike[str], *, fs: float,
     FileNotFoundError
         If the file (or the map file) does not exist.
     """
-    declared = declared_units(channel_map, units)
-    history, mapping, report = read_mapped(path, channel_map, read_options, only, required,
-                                           declared=declared)
-    prepared, prepared_report = prepare_field_data(
-        history, fs=fs, channel_map=mapping or None, units=declared or None, required=required
-    )
+    history, mapping, report, declared = read_mapped(
+        path, channel_map, read_options, only, required,
+        declared=declared_units(channel_map, units))
+    try:
+        prepared, prepared_report = prepare_field_data(
+            history, fs=fs, channel_map=mapping or None, units=declared or None,
+            required=required)
+    except UnitError as exc:
+        raise _with_unused_declarations(exc, report) from exc
     return prepared, DataReport((*report.notes, *prepared_report.notes),
                                 (*report.warnings, *prepared_report.warnings))
 
@@ -684,8 +742,8 @@ def load_drive(path: str | os.PathLike[str], *, fs: float | None = None,
     FileNotFoundError
         If the file does not exist.
     """
-    declared = declared_units(channel_map, units)
-    history, mapping, report = read_mapped(path, channel_map, read_options, declared=declared)
+    history, mapping, report, declared = read_mapped(
+        path, channel_map, read_options, declared=declared_units(channel_map, units))
     notes, warnings = list(report.notes), list(report.warnings)
     history = history.renamed(mapping)
     missing = [n for n in DRIVE_CHANNELS if n not in history.names]
@@ -701,7 +759,8 @@ def load_drive(path: str | os.PathLike[str], *, fs: float | None = None,
     try:
         drive, unit_notes = to_si(history, required=DRIVE_CHANNELS)
     except UnitError as exc:
-        raise UnitError(f"{path}: drive refused: {exc}") from exc
+        raise _with_unused_declarations(UnitError(f"{path}: drive refused: {exc}"),
+                                        report) from exc
     notes.extend(unit_notes)
     if fs is not None and not math.isclose(drive.fs, fs, rel_tol=1e-9):
         raise InputError(f"{path}: the drive is at {drive.fs:g} Hz, the rig plays {fs:g} Hz; "
@@ -885,8 +944,8 @@ def write_drive(drive: TimeHistory, path: str | os.PathLike[str], *,
 
 def read_mapped(path: str | os.PathLike[str], channel_map: MapSource | None,
                  read_options: Mapping[str, str | None], only: Sequence[str] | None = None,
-                 required: Sequence[str] = (), *, declared: Collection[str] = ()
-                 ) -> tuple[TimeHistory, dict[str, str], DataReport]:
+                 required: Sequence[str] = (), *, declared: Mapping[str, str] | None = None
+                 ) -> tuple[TimeHistory, dict[str, str], DataReport, dict[str, str]]:
     """Read the channels a map selects: its sources present in the file, and the channels
     already named as rigdrive's.
 
@@ -907,15 +966,16 @@ def read_mapped(path: str | os.PathLike[str], channel_map: MapSource | None,
         With ``only``: channels the selection must hold, checked before anything is left out
         (so that the message lists every channel there is).
     declared
-        Channels units are declared for (by the file's or rigdrive's name): those that name
-        no channel of the file are warned about, as map entries are (a typo would otherwise
-        leave its channel in the unit the file gives).
+        Declared units (:func:`declared_units`), resolved by
+        :func:`resolve_declared_units`: those that name no channel of the file are warned
+        about, as map entries are.
 
     Returns
     -------
-    TimeHistory, dict, DataReport
-        The channels under the file's names, the map restricted to what was read, and what
-        was read and left out.
+    TimeHistory, dict, DataReport, dict
+        The channels under the file's names, the map restricted to what was read, what was
+        read and left out, and the declared units under the history's (or rigdrive's)
+        names, as :func:`declare_units` takes them.
 
     Raises
     ------
@@ -936,8 +996,8 @@ def read_mapped(path: str | os.PathLike[str], channel_map: MapSource | None,
         else:
             unused.append(source)
     names = [c.name for c in inventory.channels]
-    known = {*names, *(c.key for c in inventory.channels), *(mapping[s] for s in present)}
-    undeclarable = [name for name in declared if name not in known]
+    rigdrive_names = {*(mapping[s] for s in present),
+                      *(n for n in names if is_rigdrive_channel(n) and names.count(n) == 1)}
     own = [c.name for c in inventory.channels if is_rigdrive_channel(c.name)
            and names.count(c.name) == 1 and c.name not in mapping.values()
            and c.name not in present]
@@ -958,6 +1018,8 @@ def read_mapped(path: str | os.PathLike[str], channel_map: MapSource | None,
             f"(--map FILE=acc_z_FL,...); the file holds {describe_channels(inventory)}"
         )
     history = drivefiles.read(path, selection, **read_options)
+    units, unit_warnings = resolve_declared_units(
+        inventory, declared or {}, {inventory.find(s).key: s for s in selection}, rigdrive_names)
     read = {inventory.find(key).key for key in (*selection, *unused_here)}
     ignored = [c.key for c in inventory.channels if c.key not in read]
     notes = [f"read {path}: {history.n_channels} channels, {history.n_samples} samples at "
@@ -970,9 +1032,9 @@ def read_mapped(path: str | os.PathLike[str], channel_map: MapSource | None,
     if unused:
         warnings.append(f"channel map entries not in the file: {', '.join(unused)} "
                         f"(it holds {inventory.describe_names()})")
-    if undeclarable:
-        warnings.append(unused_declarations(undeclarable, inventory.describe_names()))
-    return history, {s: mapping[s] for s in present}, DataReport(tuple(notes), tuple(warnings))
+    warnings.extend(unit_warnings)
+    return (history, {s: mapping[s] for s in present}, DataReport(tuple(notes), tuple(warnings)),
+            units)
 
 
 def describe_channels(inventory: drivefiles.FileInventory, limit: int = 12) -> str:

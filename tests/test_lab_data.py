@@ -242,6 +242,52 @@ def test_units_declared_for_channels_the_file_does_not_have_are_warned_about(
     assert not [w for w in clean.warnings if "units declared" in w]
 
 
+@pytest.fixture(scope="module")
+def unitless_tdms(field: TimeHistory, folder: Path) -> Path:
+    """The field in g as TDMS group "Hubs" with no unit on any channel."""
+    from nptdms import ChannelObject, TdmsWriter
+
+    path = folder / "unitless.tdms"
+    with TdmsWriter(path) as writer:
+        writer.write_segment([ChannelObject("Hubs", name, values,
+                                            properties={"wf_increment": 1 / FS})
+                              for name, values in zip(field.names, field.values, strict=True)])
+    return path
+
+
+@pytest.mark.parametrize(("group_in_map", "group_in_units"), [(True, False), (False, True)])
+def test_a_declaration_finds_its_channel_whether_it_names_the_group_or_not(
+        unitless_tdms: Path, reference: TimeHistory, group_in_map: bool,
+        group_in_units: bool) -> None:
+    channel_map = ",".join(f"{'Hubs/' if group_in_map else ''}{source}={target}"
+                           for target, source in FILE_NAMES.items())
+    units = ",".join(f"{'Hubs/' if group_in_units else ''}{source}=g"
+                     for source in FILE_NAMES.values())
+    history, report = load_field_data(unitless_tdms, fs=FS, channel_map=channel_map,
+                                      required=CONTROL, units=units)
+    assert not [w for w in report.warnings if "units declared" in w]
+    np.testing.assert_allclose(history.values, reference.values, rtol=1e-6, atol=0)
+
+
+def test_a_unit_missing_names_the_declarations_that_named_no_channel(
+        unitless_tdms: Path) -> None:
+    with pytest.raises(UnitError, match=r"has no unit; declare it.*not used: LF_ZZ"):
+        load_field_data(unitless_tdms, fs=FS, channel_map=MAP, required=CONTROL,
+                        units="LF_ZZ=g,RF_Z=g,LR_Z=g,RR_Z=g")
+
+
+def test_convert_without_a_map_takes_a_declaration_by_group_and_name(
+        unitless_tdms: Path, run_cli: RunCli, tmp_path: Path, field: TimeHistory) -> None:
+    output = tmp_path / "out.csv"
+    code, _, err = run_cli(["convert", str(unitless_tdms), str(output), "--to-si",
+                            "--units", "Hubs/LF_Z=g"])
+    assert code == 0, err
+    assert "LF_Z in g as declared" in err and "units declared for channels" not in err
+    converted = drivefiles.read(output)
+    np.testing.assert_allclose(converted.channel("LF_Z"), field.channel("LF_Z") * GRAVITY,
+                               rtol=1e-6)
+
+
 def test_tdms_unit_description_and_unknown_units(field: TimeHistory, folder: Path,
                                                  acquisition_files: dict[str, Path]) -> None:
     history = drivefiles.read(acquisition_files["tdms-waveform"], ["Hubs/LF_Z"])

@@ -151,21 +151,25 @@ def convert(source: Path, target: Path, channel_map: str | None, units: str | No
     declared = preprocess.declared_units(channel_map, units)
     sources: dict[str, str] = {}  # rigdrive name -> the file's, for declarations by either
     if channel_map is not None:
-        history, mapping, report = preprocess.read_mapped(source, channel_map, options,
-                                                          declared=declared)
+        history, mapping, report, declared = preprocess.read_mapped(source, channel_map, options,
+                                                                    declared=declared)
         history = history.renamed(mapping)
         sources = {t: s for s, t in mapping.items()}
-        echo_report(report)
     else:
         history = drivefiles.read(source, **options)
-        unused = [name for name in declared if name not in history.names]
-        if unused:
-            click.echo("  warning: " + preprocess.unused_declarations(
-                unused, ", ".join(history.names)), err=True)
+        inventory = drivefiles.inventory(source, **options)
+        chosen = inventory.select(None)
+        names = inventory.history_names(chosen, None)
+        declared, warnings = preprocess.resolve_declared_units(
+            inventory, declared,
+            {c.key: n for c, n in zip(chosen, names, strict=True) if n in history.names})
+        report = preprocess.DataReport((), tuple(warnings))
     if _is_drive(history) and (time_type or "DRIVE").upper() == "DRIVE":
+        # Read again as drives are read, which says what it found once.
         _convert_drive(source, target, channel_map, units, options, scales, rate,
                        allow_any_rate, drive_unit or "m", inputs)
         return
+    echo_report(report)
     if drive_unit is not None:
         raise InputError(f"{source}: --drive-unit applies to drives (TIME_TYPE DRIVE or "
                          f"drive_* channels); this file holds {', '.join(history.names)}")

@@ -78,6 +78,19 @@ def test_convert_warns_of_units_declared_for_channels_the_file_does_not_have(
     assert "in g as declared" in err  # the declaration that names a channel is used
 
 
+def test_converting_a_drive_says_what_it_found_once(tmp_path: Path, run_cli: RunCli) -> None:
+    t = np.arange(512) / 256.0
+    values = 1e-3 * np.vstack([np.sin(k * t) for k in (1, 2, 3, 4)])
+    drive = drivefiles.write_csv(
+        TimeHistory(values, 256.0, ("drive_FL", "drive_FR", "drive_RL", "drive_RR"),
+                    ("m",) * 4), tmp_path / "drive.csv")
+    code, _, err = run_cli(["convert", str(drive), str(tmp_path / "out.csv"), "--units",
+                            "drive_XX=mm"])
+    assert code == 0, err
+    assert err.count("units declared for channels not in the file, not used: drive_XX") == 1
+    assert err.count(f"read {drive}") == 1
+
+
 def test_convert_rpc3_to_csv_and_back_keeps_values(tmp_path: Path, run_cli: RunCli,
                                                    test1: Path) -> None:
     csv = tmp_path / "t.csv"
