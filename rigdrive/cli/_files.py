@@ -157,13 +157,15 @@ def convert(source: Path, target: Path, channel_map: str | None, units: str | No
         sources = {t: s for s, t in mapping.items()}
     else:
         history = drivefiles.read(source, **options)
-        inventory = drivefiles.inventory(source, **options)
-        chosen = inventory.select(None)
-        names = inventory.history_names(chosen, None)
-        declared, warnings = preprocess.resolve_declared_units(
-            inventory, declared,
-            {c.key: n for c, n in zip(chosen, names, strict=True) if n in history.names})
-        report = preprocess.DataReport((), tuple(warnings))
+        report = preprocess.DataReport()
+        if declared:  # found in the file as read_mapped finds them
+            inventory = drivefiles.inventory(source, **options)
+            chosen = inventory.select(None)
+            names = inventory.history_names(chosen, None)
+            declared, warnings = preprocess.resolve_declared_units(
+                inventory, declared,
+                {c.key: n for c, n in zip(chosen, names, strict=True) if n in history.names})
+            report = preprocess.DataReport((), tuple(warnings))
     if _is_drive(history) and (time_type or "DRIVE").upper() == "DRIVE":
         # Read again as drives are read, which says what it found once.
         _convert_drive(source, target, channel_map, units, options, scales, rate,
