@@ -14,7 +14,7 @@ from __future__ import annotations
 import math
 import os
 import tomllib
-from collections.abc import Collection, Iterable, Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from fractions import Fraction
 from pathlib import Path
@@ -32,7 +32,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "DRIVE_UNITS", "MAX_DENOMINATOR", "RATIO_TOLERANCE", "DataReport", "check_output_files",
-    "declare_units", "declared_units", "describe_channels", "find_clipping", "load_drive",
+    "declaration_tables", "declare_units", "describe_channels", "find_clipping", "load_drive",
     "load_field_data",
     "map_file_units", "normalise_unit", "output_files", "parse_channel_map", "parse_units",
     "prepare_field_data", "read_mapped", "resample", "resolve_declared_units", "si_factor",
@@ -187,9 +187,10 @@ def parse_units(text_or_path: MapSource) -> dict[str, str]:
     return declared
 
 
-def declared_units(channel_map: MapSource | None, units: MapSource | None) -> dict[str, str]:
-    """The units declared for a file: a map file's ``[units]`` table, then ``--units``
-    (which wins where both name a channel).
+def declaration_tables(channel_map: MapSource | None,
+                       units: MapSource | None) -> tuple[dict[str, str], dict[str, str]]:
+    """The units declared for a file, in rising precedence: a map file's ``[units]`` table,
+    then ``--units``.
 
     Parameters
     ----------
@@ -198,69 +199,83 @@ def declared_units(channel_map: MapSource | None, units: MapSource | None) -> di
     units
         Declared units as :func:`parse_units` takes them; None: none.
     """
-    return {**map_file_units(channel_map), **(parse_units(units) if units else {})}
+    return map_file_units(channel_map), (parse_units(units) if units else {})
 
 
 _UNUSED_DECLARATIONS = "units declared for channels not in the file, not used"
 
 
-def resolve_declared_units(inventory: drivefiles.FileInventory, declared: Mapping[str, str],
+def resolve_declared_units(inventory: drivefiles.FileInventory,
+                           tables: Sequence[Mapping[str, str]],
                            history_names: Mapping[str, str],
-                           rigdrive_names: Collection[str] = ()
+                           rigdrive_keys: Mapping[str, str] | None = None
                            ) -> tuple[dict[str, str], list[str]]:
     """Declared units under the names a history read from a file gives its channels.
 
     A declaration may name a channel by rigdrive's name, by the file's name or by its
     ``Group/Channel`` key, whichever way the map or the history spells it: each is found
-    in the file once, so that one not applied is always one warned about.
+    in the file once, so that one not applied is always one warned about. A later table
+    overrides an earlier one channel by channel, however either spells the channel.
 
     Parameters
     ----------
     inventory
         The file's channels.
-    declared
-        Channel -> unit (:func:`declared_units`).
+    tables
+        Channel -> unit tables (:func:`declaration_tables`), in rising precedence.
     history_names
         Channel key -> the name the history read gives that channel (channels not read are
         absent).
-    rigdrive_names
-        The rigdrive names the map or the file gives the file's channels.
+    rigdrive_keys
+        Rigdrive name -> the key of the file's channel that the map or the file gives it.
 
     Returns
     -------
     dict, list of str
-        The units by the history's (or rigdrive's) names, and one warning if some
-        declarations name no channel of the file (the warning names the file's channels).
+        The units by the history's names, and one warning if some declarations name no
+        channel of the file (the warning names the file's channels).
 
     Raises
     ------
     UnitError
-        If two declarations of one channel differ.
+        If one table declares one channel in two different units.
     drivefiles.ChannelNotFoundError
-        If a declaration names a channel that is in several groups (the message lists the
-        ``Group/Channel`` keys to use).
+        If a declaration names, by a name that is in several groups, a channel that is read
+        (the message lists the ``Group/Channel`` keys to use).
     """
+    rigdrive_keys = rigdrive_keys or {}
     resolved: dict[str, str] = {}
     unused = []
-    for name, unit in declared.items():
-        if name in rigdrive_names:
-            target = name
-        elif inventory.contains(name):
-            key = inventory.find(name).key
+    for table in tables:
+        declared: dict[str, tuple[str, str]] = {}  # history name -> (as declared, unit)
+        for name, unit in table.items():
+            if name in rigdrive_keys:
+                key = rigdrive_keys[name]
+            elif inventory.contains(name):
+                key = inventory.find(name).key
+            else:
+                matches = [c for c in inventory.channels if c.name == name]
+                if not matches:
+                    unused.append(name)
+                elif any(c.key in history_names for c in matches):
+                    inventory.find(name)  # raises: names the Group/Channel keys to use
+                continue  # a name several channels have, none of them read here
             if key not in history_names:
                 continue  # in the file, not read by this command
             target = history_names[key]
-        elif any(c.name == name for c in inventory.channels):
-            inventory.find(name)  # raises: the name is in several groups
-            continue
-        else:
-            unused.append(name)
-            continue
-        if resolved.setdefault(target, unit) != unit:
-            raise UnitError(f"channel {name!r} is declared in {resolved[target]} and {unit}")
+            if target in declared and not _same_unit(declared[target][1], unit):
+                raise UnitError(f"channel {target!r} is declared in {declared[target][1]} (as "
+                                f"{declared[target][0]}) and in {unit} (as {name})")
+            declared[target] = (name, unit)
+        resolved.update({target: unit for target, (_, unit) in declared.items()})
     warnings = [f"{_UNUSED_DECLARATIONS}: {', '.join(unused)} (it holds "
                 f"{inventory.describe_names()})"] if unused else []
     return resolved, warnings
+
+
+def _same_unit(a: str, b: str) -> bool:
+    """Whether two known units are one (``g`` and ``G``, ``m/s^2`` and ``m/s²``)."""
+    return _SI_FACTORS[normalise_unit(a)] == _SI_FACTORS[normalise_unit(b)]
 
 
 def _with_unused_declarations(error: UnitError, report: DataReport) -> UnitError:
@@ -440,12 +455,13 @@ def declare_units(history: TimeHistory, declared: Mapping[str, str],
     units = list(history.units)
     notes = []
     for row, name in enumerate(history.names):
-        candidates = {declared[k] for k in (name, sources.get(name, name)) if k in declared}
+        candidates = [declared[k] for k in dict.fromkeys((name, sources.get(name, name)))
+                      if k in declared]
         if not candidates:
             continue
-        if len(candidates) > 1:
-            raise UnitError(f"channel {name!r} is declared in {' and '.join(sorted(candidates))}")
-        (unit,) = candidates
+        unit = candidates[0]
+        if not all(_same_unit(unit, other) for other in candidates[1:]):
+            raise UnitError(f"channel {name!r} is declared in {' and '.join(candidates)}")
         given = units[row]
         if given and si_factor(given) is not None:
             if _SI_FACTORS[normalise_unit(given)] != _SI_FACTORS[normalise_unit(unit)]:
@@ -604,7 +620,8 @@ def prepare_field_data(history: TimeHistory, *, fs: float,
     """
     notes: list[str] = []
     warnings: list[str] = []
-    declared = declared_units(channel_map, units)
+    map_table, given = declaration_tables(channel_map, units)
+    declared = {**map_table, **given}
     mapping: dict[str, str] = {}
     if channel_map:
         mapping = parse_channel_map(channel_map)
@@ -692,7 +709,7 @@ def load_field_data(path: str | os.PathLike[str], *, fs: float,
     """
     history, mapping, report, declared = read_mapped(
         path, channel_map, read_options, only, required,
-        declared=declared_units(channel_map, units))
+        declared=declaration_tables(channel_map, units))
     try:
         prepared, prepared_report = prepare_field_data(
             history, fs=fs, channel_map=mapping or None, units=declared or None,
@@ -743,7 +760,7 @@ def load_drive(path: str | os.PathLike[str], *, fs: float | None = None,
         If the file does not exist.
     """
     history, mapping, report, declared = read_mapped(
-        path, channel_map, read_options, declared=declared_units(channel_map, units))
+        path, channel_map, read_options, declared=declaration_tables(channel_map, units))
     notes, warnings = list(report.notes), list(report.warnings)
     history = history.renamed(mapping)
     missing = [n for n in DRIVE_CHANNELS if n not in history.names]
@@ -944,7 +961,7 @@ def write_drive(drive: TimeHistory, path: str | os.PathLike[str], *,
 
 def read_mapped(path: str | os.PathLike[str], channel_map: MapSource | None,
                  read_options: Mapping[str, str | None], only: Sequence[str] | None = None,
-                 required: Sequence[str] = (), *, declared: Mapping[str, str] | None = None
+                 required: Sequence[str] = (), *, declared: Sequence[Mapping[str, str]] = ()
                  ) -> tuple[TimeHistory, dict[str, str], DataReport, dict[str, str]]:
     """Read the channels a map selects: its sources present in the file, and the channels
     already named as rigdrive's.
@@ -966,9 +983,9 @@ def read_mapped(path: str | os.PathLike[str], channel_map: MapSource | None,
         With ``only``: channels the selection must hold, checked before anything is left out
         (so that the message lists every channel there is).
     declared
-        Declared units (:func:`declared_units`), resolved by
-        :func:`resolve_declared_units`: those that name no channel of the file are warned
-        about, as map entries are.
+        Tables of declared units in rising precedence (:func:`declaration_tables`),
+        resolved by :func:`resolve_declared_units`: those that name no channel of the file
+        are warned about, as map entries are.
 
     Returns
     -------
@@ -996,8 +1013,9 @@ def read_mapped(path: str | os.PathLike[str], channel_map: MapSource | None,
         else:
             unused.append(source)
     names = [c.name for c in inventory.channels]
-    rigdrive_names = {*(mapping[s] for s in present),
-                      *(n for n in names if is_rigdrive_channel(n) and names.count(n) == 1)}
+    rigdrive_keys = {**{c.name: c.key for c in inventory.channels
+                        if is_rigdrive_channel(c.name) and names.count(c.name) == 1},
+                     **{mapping[s]: inventory.find(s).key for s in present}}
     own = [c.name for c in inventory.channels if is_rigdrive_channel(c.name)
            and names.count(c.name) == 1 and c.name not in mapping.values()
            and c.name not in present]
@@ -1019,7 +1037,7 @@ def read_mapped(path: str | os.PathLike[str], channel_map: MapSource | None,
         )
     history = drivefiles.read(path, selection, **read_options)
     units, unit_warnings = resolve_declared_units(
-        inventory, declared or {}, {inventory.find(s).key: s for s in selection}, rigdrive_names)
+        inventory, declared, {inventory.find(s).key: s for s in selection}, rigdrive_keys)
     read = {inventory.find(key).key for key in (*selection, *unused_here)}
     ignored = [c.key for c in inventory.channels if c.key not in read]
     notes = [f"read {path}: {history.n_channels} channels, {history.n_samples} samples at "

@@ -269,6 +269,40 @@ def test_a_declaration_finds_its_channel_whether_it_names_the_group_or_not(
     np.testing.assert_allclose(history.values, reference.values, rtol=1e-6, atol=0)
 
 
+def test_declarations_spelled_two_ways_and_a_name_of_channels_not_read(
+        field: TimeHistory, folder: Path, reference: TimeHistory) -> None:
+    from nptdms import ChannelObject, TdmsWriter
+
+    path = folder / "two_groups.tdms"
+    objects = [ChannelObject("Hubs", name, values, properties={"wf_increment": 1 / FS})
+               for name, values in zip(field.names, field.values, strict=True)]
+    # A name in two groups, neither of them read: a declaration for it does no harm.
+    objects += [ChannelObject(group, "LF_Y", np.zeros(field.n_samples),
+                              properties={"wf_increment": 1 / FS}) for group in ("Hubs", "Frame")]
+    with TdmsWriter(path) as writer:
+        writer.write_segment(objects)
+    channel_map = ",".join(f"Hubs/{source}={target}" for target, source in FILE_NAMES.items())
+    # One channel declared by key and by name in two spellings of one unit.
+    history, _ = load_field_data(path, fs=FS, channel_map=channel_map, required=CONTROL,
+                                 units="Hubs/LF_Z=g,LF_Z=G,RF_Z=g,LR_Z=g,RR_Z=g,LF_Y=g")
+    np.testing.assert_allclose(history.values, reference.values, rtol=1e-6, atol=0)
+    with pytest.raises(UnitError, match=r"channel 'Hubs/LF_Z' is declared in g \(as Hubs/LF_Z\) "
+                                        r"and in mg \(as LF_Z\)"):
+        load_field_data(path, fs=FS, channel_map=channel_map, required=CONTROL,
+                        units="Hubs/LF_Z=g,LF_Z=mg,RF_Z=g,LR_Z=g,RR_Z=g")
+
+
+def test_units_win_over_the_map_file_however_either_names_the_channel(
+        unitless_tdms: Path, reference: TimeHistory, tmp_path: Path) -> None:
+    map_file = tmp_path / "map.toml"
+    map_file.write_text("[channels]\n" + "\n".join(f'{s} = "{t}"' for t, s in FILE_NAMES.items())
+                        + '\n[units]\nLF_Z = "mg"\nRF_Z = "g"\nLR_Z = "g"\nRR_Z = "g"\n')
+    history, report = load_field_data(unitless_tdms, fs=FS, channel_map=map_file,
+                                      required=CONTROL, units="acc_z_FL=g")
+    np.testing.assert_allclose(history.values, reference.values, rtol=1e-6, atol=0)
+    assert "acc_z_FL in g as declared" in report.notes
+
+
 def test_a_unit_missing_names_the_declarations_that_named_no_channel(
         unitless_tdms: Path) -> None:
     with pytest.raises(UnitError, match=r"has no unit; declare it.*not used: LF_ZZ"):

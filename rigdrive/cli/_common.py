@@ -29,8 +29,9 @@ map_option = click.option(
          "[channels] (and optionally [units]) table.")
 units_option = click.option(
     "--units", metavar="NAME=UNIT,...",
-    help="Declare units the file does not give (or gives as unknown), by file or rigdrive "
-         "channel name: 'LF=g,RF=g', or a TOML file with a [units] table.")
+    help="Declare units the file does not give (or gives as unknown), by the file's channel "
+         "name, its Group/Channel key or rigdrive's name: 'LF=g,RF=g', or a TOML file with a "
+         "[units] table (these win over a map file's [units]).")
 rate_options = (
     click.option("--rate", type=float, default=None, metavar="HZ",
                  help="Resample the drive to this rate (polyphase) before writing."),

@@ -148,22 +148,23 @@ def convert(source: Path, target: Path, channel_map: str | None, units: str | No
     scales = _parse_full_scale(full_scale) if full_scale is not None else None
     options = csv_read_options(csv_sep, decimal)
     inputs: list[str | Path | None] = [source, channel_map, units]
-    declared = preprocess.declared_units(channel_map, units)
+    tables = preprocess.declaration_tables(channel_map, units)
+    declared: dict[str, str] = {}
     sources: dict[str, str] = {}  # rigdrive name -> the file's, for declarations by either
     if channel_map is not None:
         history, mapping, report, declared = preprocess.read_mapped(source, channel_map, options,
-                                                                    declared=declared)
+                                                                    declared=tables)
         history = history.renamed(mapping)
         sources = {t: s for s, t in mapping.items()}
     else:
         history = drivefiles.read(source, **options)
         report = preprocess.DataReport()
-        if declared:  # found in the file as read_mapped finds them
+        if any(tables):  # found in the file as read_mapped finds them
             inventory = drivefiles.inventory(source, **options)
             chosen = inventory.select(None)
             names = inventory.history_names(chosen, None)
             declared, warnings = preprocess.resolve_declared_units(
-                inventory, declared,
+                inventory, tables,
                 {c.key: n for c, n in zip(chosen, names, strict=True) if n in history.names})
             report = preprocess.DataReport((), tuple(warnings))
     if _is_drive(history) and (time_type or "DRIVE").upper() == "DRIVE":
