@@ -21,7 +21,7 @@ from rigdrive.cli._common import (
     units_option,
     with_options,
 )
-from rigdrive.errors import InputError
+from rigdrive.errors import InputError, UnitError
 
 if TYPE_CHECKING:
     from rigdrive.rigs import RigBackend
@@ -98,7 +98,12 @@ def start(directory: Path, model_file: str, target: Path,
     history, report = load_target(target, rig_model, channel_map, units)
     given = None
     if first_drive is not None:
-        given, drive_report = load_drive(first_drive, fs=rig_model.rig.sample_rate)
+        try:
+            given, drive_report = load_drive(first_drive, fs=rig_model.rig.sample_rate)
+        except UnitError as exc:
+            raise UnitError(f"{exc}; here --units and --map are the target's: give the first "
+                            f"drive its units with `rigdrive convert {first_drive} DRIVE.drv "
+                            f"--units drive_FL=UNIT,...` and start from DRIVE.drv") from exc
         echo_report(drive_report)
     created = Session.create(directory, rig_model, history, settings,
                              target_source=str(target), target_report=report.as_dict(),

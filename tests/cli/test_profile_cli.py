@@ -317,11 +317,15 @@ def test_session_start_refuses_a_first_drive_that_does_not_fit(
     over = drivefiles.write_csv(drive.with_values(drive.values * 3.0), tmp_path / "loud.csv")
     fast = drivefiles.write_csv(TimeHistory(drive.values, 2048.0, drive.names, drive.units),
                                 tmp_path / "fast.csv")
+    unitless = drivefiles.write_csv(drive.with_values(drive.values, units=("",) * 4),
+                                    tmp_path / "unitless.csv")
     before = sorted(tmp_path.iterdir())
     for target_path, first, extra, fragments in (
             (shorter, drive_file, [], ("drive.drv", "samples", "sample by sample")),
             (target_file, over, [], ("loud.csv", "exceeds the rig's limits")),
-            (target_file, fast, [], ("fast.csv", "2048 Hz", "the rig plays 1024 Hz"))):
+            (target_file, fast, [], ("fast.csv", "2048 Hz", "the rig plays 1024 Hz")),
+            (target_file, unitless, [], ("unitless.csv", "has no unit",
+                                         "rigdrive convert", "--units drive_FL=UNIT"))):
         code, _, err = run_cli(["session", "start", str(tmp_path / "session"), "--model",
                                 "mid_size_tractor", "--target", str(target_path),
                                 "--first-drive", str(first), *extra])
