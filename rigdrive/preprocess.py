@@ -33,8 +33,8 @@ if TYPE_CHECKING:
 __all__ = [
     "DRIVE_UNITS", "MAX_DENOMINATOR", "RATIO_TOLERANCE", "DataReport", "check_output_files",
     "declaration_tables", "declare_units", "describe_channels", "find_clipping", "load_drive",
-    "load_field_data",
-    "map_file_units", "normalise_unit", "output_files", "parse_channel_map", "parse_units",
+    "load_field_data", "map_file_units", "names_by_key", "normalise_unit", "output_files",
+    "parse_channel_map", "parse_units",
     "prepare_field_data", "read_mapped", "resample", "resolve_declared_units", "si_factor",
     "to_si", "write_drive",
 ]
@@ -203,6 +203,22 @@ def declaration_tables(channel_map: MapSource | None,
 
 
 _UNUSED_DECLARATIONS = "units declared for channels not in the file, not used"
+
+
+def names_by_key(inventory: drivefiles.FileInventory, history: TimeHistory) -> dict[str, str]:
+    """Channel key -> its name in ``history``, the whole file as ``drivefiles.read`` reads it
+    (a bare name where it is unique, else ``Group/Channel``).
+
+    Parameters
+    ----------
+    inventory
+        The file's channels.
+    history
+        The file, read whole.
+    """
+    chosen = inventory.select(None)
+    names = inventory.history_names(chosen, None)
+    return {c.key: n for c, n in zip(chosen, names, strict=True) if n in history.names}
 
 
 def resolve_declared_units(inventory: drivefiles.FileInventory,

@@ -88,12 +88,23 @@ def edit(target: Path, output: Path, keep_damage: float, channels: str | None,
 
     history = drivefiles.read(target)
     if channel_map is not None:
-        mapping = preprocess.parse_channel_map(channel_map)
-        unused = [name for name in mapping if name not in history.names]
+        # Map entries by the file's name or its Group/Channel key, as every command takes them.
+        inventory = drivefiles.inventory(target)
+        in_history = preprocess.names_by_key(inventory, history)
+        renames, unused = {}, []
+        for source, name in preprocess.parse_channel_map(channel_map).items():
+            if not inventory.contains(source) and any(c.name == source
+                                                      for c in inventory.channels):
+                inventory.find(source)  # raises: the name is in several groups
+            key = inventory.find(source).key if inventory.contains(source) else None
+            if key in in_history:
+                renames[in_history[key]] = name
+            else:
+                unused.append(source)
         if unused:
             click.echo(f"  warning: channel map entries not in {target}: {', '.join(unused)}",
                        err=True)
-        history = history.renamed(mapping)
+        history = history.renamed(renames)
 
     result = edit_target(history, settings, model=rig_model, taper=taper,
                          on_progress=lambda line: click.echo(f"  {line}", err=True))

@@ -161,11 +161,8 @@ def convert(source: Path, target: Path, channel_map: str | None, units: str | No
         report = preprocess.DataReport()
         if any(tables):  # found in the file as read_mapped finds them
             inventory = drivefiles.inventory(source, **options)
-            chosen = inventory.select(None)
-            names = inventory.history_names(chosen, None)
             declared, warnings = preprocess.resolve_declared_units(
-                inventory, tables,
-                {c.key: n for c, n in zip(chosen, names, strict=True) if n in history.names})
+                inventory, tables, preprocess.names_by_key(inventory, history))
             report = preprocess.DataReport((), tuple(warnings))
     if _is_drive(history) and (time_type or "DRIVE").upper() == "DRIVE":
         # Read again as drives are read, which says what it found once.

@@ -82,6 +82,25 @@ def test_edit_writes_short_target_summary_and_intervals(tmp_path: Path, field: P
     assert f"wrote {short}, {tmp_path / 'short.csv.kept.csv'}, {short}.edit.json, {plot}" in out
 
 
+@pytest.mark.parametrize("group", ["Hubs/", ""])
+def test_edit_takes_map_entries_by_group_and_name(tmp_path: Path, field: Path, run_cli: RunCli,
+                                                  group: str) -> None:
+    from nptdms import ChannelObject, TdmsWriter
+
+    history = drivefiles.read(field)
+    tdms = tmp_path / "field.tdms"
+    with TdmsWriter(tdms) as writer:
+        writer.write_segment([ChannelObject("Hubs", name, values, properties={
+            "wf_increment": 1 / FS, "unit_string": "g"})
+            for name, values in zip(history.names, history.values, strict=True)])
+    channel_map = ",".join(f"{group}{entry}" for entry in MAP.split(","))
+    code, _, err = run_cli(["edit", str(tdms), "-o", str(tmp_path / "short.csv"), "--map",
+                            channel_map])
+    assert code == 0, err
+    assert "channel map entries not in" not in err
+    assert drivefiles.read(tmp_path / "short.csv").names == CONTROL_CHANNELS
+
+
 def test_json_output_and_selected_channels(tmp_path: Path, field: Path,
                                            run_cli: RunCli) -> None:
     code, out, err = run_cli(["edit", str(field), "-o", str(tmp_path / "short.rsp"), "--map",
