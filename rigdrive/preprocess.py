@@ -31,12 +31,11 @@ if TYPE_CHECKING:
     from rig_models import RigModel
 
 __all__ = [
-    "DRIVE_UNITS", "MAX_DENOMINATOR", "RATIO_TOLERANCE", "DataReport", "check_output_files",
-    "declaration_tables", "declare_units", "describe_channels", "find_clipping", "load_drive",
-    "load_field_data", "map_file_units", "names_by_key", "normalise_unit", "output_files",
-    "parse_channel_map", "parse_units",
-    "prepare_field_data", "read_mapped", "resample", "resolve_declared_units", "si_factor",
-    "to_si", "write_drive",
+    "DRIVE_UNITS", "MAX_DENOMINATOR", "RATIO_TOLERANCE", "DataReport", "channel_key",
+    "check_output_files", "declaration_tables", "declare_units", "describe_channels",
+    "find_clipping", "load_drive", "load_field_data", "map_file_units", "names_by_key",
+    "normalise_unit", "output_files", "parse_channel_map", "parse_units", "prepare_field_data",
+    "read_mapped", "resample", "resolve_declared_units", "si_factor", "to_si", "write_drive",
 ]
 
 # unit as written (after normalise_unit) -> (SI unit, factor to SI)
@@ -203,6 +202,29 @@ def declaration_tables(channel_map: MapSource | None,
 
 
 _UNUSED_DECLARATIONS = "units declared for channels not in the file, not used"
+
+
+def channel_key(inventory: drivefiles.FileInventory, name: str) -> str | None:
+    """The ``Group/Channel`` key of the file's channel that ``name`` (a channel name or a
+    key) names; None where no channel is so named.
+
+    Parameters
+    ----------
+    inventory
+        The file's channels.
+    name
+        What a map or a declaration calls the channel.
+
+    Raises
+    ------
+    drivefiles.ChannelNotFoundError
+        If the name alone is in several groups (the message lists the keys to use).
+    """
+    if inventory.contains(name):
+        return inventory.find(name).key
+    if any(c.name == name for c in inventory.channels):
+        inventory.find(name)  # raises: the name is in several groups
+    return None
 
 
 def names_by_key(inventory: drivefiles.FileInventory, history: TimeHistory) -> dict[str, str]:
@@ -1020,12 +1042,11 @@ def read_mapped(path: str | os.PathLike[str], channel_map: MapSource | None,
     """
     inventory = drivefiles.inventory(path, **read_options)
     mapping = parse_channel_map(channel_map) if channel_map else {}
-    present, unused = [], []
+    present: list[str] = []
+    unused: list[str] = []
     for source in mapping:
-        if inventory.contains(source):
+        if channel_key(inventory, source) is not None:
             present.append(source)
-        elif any(c.name == source for c in inventory.channels):
-            inventory.find(source)  # raises: the name is in several groups
         else:
             unused.append(source)
     names = [c.name for c in inventory.channels]

@@ -93,10 +93,7 @@ def edit(target: Path, output: Path, keep_damage: float, channels: str | None,
         in_history = preprocess.names_by_key(inventory, history)
         renames, unused = {}, []
         for source, name in preprocess.parse_channel_map(channel_map).items():
-            if not inventory.contains(source) and any(c.name == source
-                                                      for c in inventory.channels):
-                inventory.find(source)  # raises: the name is in several groups
-            key = inventory.find(source).key if inventory.contains(source) else None
+            key = preprocess.channel_key(inventory, source)
             if key in in_history:
                 renames[in_history[key]] = name
             else:
