@@ -804,15 +804,21 @@ def pan_excess(drive: FloatArray, section: Section, start: tuple[float, float], 
 
 @_inline
 def _integrate_zero_phase(x: FloatArray, step: float, section: Section,
-                          steady: tuple[float, float]) -> None:  # pragma: no cover - compiled
-    """``x <- sosfiltfilt(section, cumsum(x) step, axis=0, padtype=None)`` in place, on
-    ``(n, 4)``: the running integral feeds the forward pass directly."""
+                          steady: tuple[float, float],
+                          lag: float) -> None:  # pragma: no cover - compiled
+    """``x <- sosfiltfilt(section, J(x), axis=0, padtype=None)`` in place, on ``(n, 4)``, ``J``
+    the running integral with ``lag`` of the current sample left out: ``step (sum(x[:k + 1])
+    - lag x[k])`` (0: to the current sample, 1: to the one before, 0.5: trapezoidal). It
+    feeds the forward pass directly."""
     n = x.shape[0]
-    total = _scale(step, _load(x, 0))
+    running = _scale(step, _load(x, 0))
+    total = _scale(1.0 - lag, running)
     z0, z1 = _scale(steady[0], total), _scale(steady[1], total)
     for k in range(n):
         if k > 0:
-            total = _axpy(step, _load(x, k), total)
+            current = _scale(step, _load(x, k))
+            running = _add(running, current)
+            total = _axpy(-lag, current, running)
         y, z0, z1 = _section(section, total, z0, z1)
         _store(x, k, y)
     last = _load(x, n - 1)
@@ -856,9 +862,16 @@ def limit_correction(velocity_excess: FloatArray, acceleration_excess: FloatArra
     if n < 2:
         command[:] = 0.0
         return
-    _integrate_zero_phase(acceleration_excess, step, acceleration_pass, acceleration_steady)
-    _integrate_zero_phase(acceleration_excess, step, acceleration_pass, acceleration_steady)
-    _integrate_zero_phase(velocity_excess, step, velocity_pass, velocity_steady)
+    # numpy.gradient of a running integral to the current sample is the mean of that sample
+    # and the next (half a sample early), of one to the sample before the mean of that and
+    # the current (half a sample late). Taking one of each for the acceleration, and the
+    # trapezoidal integral for the velocity, centres the correction on its excess: one
+    # sample over is taken out 1/2 there and 1/4 either side, where two integrals to the
+    # current sample put 1/2 on the sample before and only 1/4 on it (a pass then took out a
+    # third of the excess, and the guard needed twice the passes).
+    _integrate_zero_phase(acceleration_excess, step, acceleration_pass, acceleration_steady, 0.0)
+    _integrate_zero_phase(acceleration_excess, step, acceleration_pass, acceleration_steady, 1.0)
+    _integrate_zero_phase(velocity_excess, step, velocity_pass, velocity_steady, 0.5)
     pan = velocity_excess
     for k in range(n):
         _store(pan, k, _scale(-1.0, _add(_load(pan, k), _load(acceleration_excess, k))))

@@ -584,9 +584,13 @@ def test_project_into_limits_windows_match_the_whole_record_correction(
     # The whole record, in scipy and numpy.
     acc_sos = signal.butter(2, PROJECTION_CORNERS[0], btype="highpass", fs=FS, output="sos")
     vel_sos = signal.butter(2, PROJECTION_CORNERS[1], btype="highpass", fs=FS, output="sos")
+    # The acceleration's integrals run to the current sample and to the one before, the
+    # velocity's is trapezoidal: each centred on the excess as numpy.gradient sees it.
     rate = signal.sosfiltfilt(acc_sos, np.cumsum(excess_a.T, axis=-1) / FS, axis=-1)
-    pan = -signal.sosfiltfilt(acc_sos, np.cumsum(rate, axis=-1) / FS, axis=-1)
-    pan -= signal.sosfiltfilt(vel_sos, np.cumsum(excess_v.T, axis=-1) / FS, axis=-1)
+    pan = -signal.sosfiltfilt(acc_sos, (np.cumsum(rate, axis=-1) - rate) / FS, axis=-1)
+    velocity = excess_v.T
+    pan -= signal.sosfiltfilt(vel_sos, (np.cumsum(velocity, axis=-1) - velocity / 2) / FS,
+                              axis=-1)
     actuator = rig.actuator
     assert actuator is not None
     wn = 2 * np.pi * actuator.natural_frequency
@@ -605,6 +609,42 @@ def test_project_into_limits_windows_match_the_whole_record_correction(
     outside = np.ones(drive.n_samples, dtype=bool)
     outside[window] = False
     assert np.abs(whole[:, outside]).max() < 1e-7 * scale
+
+
+@pytest.mark.parametrize("quantity", ["velocity", "acceleration"])
+def test_limit_correction_is_centred_on_its_excess(quantity: str) -> None:
+    """One sample over: the correction's pan motion, as numpy.gradient measures it (as the
+    limit check does), takes out half of it at that very sample and a quarter either side.
+    Running integrals to the current sample alone put the half on the sample before, and a
+    pass then took out only a third of a short excess."""
+    from rigdrive import _inverse_kernels as kernels
+    from rigdrive.inverse import PROJECTION_CORNERS, _high_pass_section
+
+    n, at = round(8 * FS), round(4 * FS)
+    excess = {q: np.zeros((n, 4)) for q in ("velocity", "acceleration")}
+    excess[quantity][at, 1] = 1.0
+    command = np.empty((n, 4))
+    kernels.limit_correction(excess["velocity"], excess["acceleration"], 1 / FS,
+                             *_high_pass_section(PROJECTION_CORNERS[1], FS),
+                             *_high_pass_section(PROJECTION_CORNERS[0], FS), (0.0, 0.0), command)
+    motion = np.gradient(command[:, 1], 1 / FS)  # no position loop: the pan is the command
+    if quantity == "acceleration":
+        motion = np.gradient(motion, 1 / FS)
+    assert int(np.argmin(motion)) == at
+    # (the high-passes take a few per cent of a single sample: 0.484 measured)
+    assert motion[at - 1:at + 2] == pytest.approx([-0.25, -0.5, -0.25], rel=0.08)
+    assert np.abs(command[:, [0, 2, 3]]).max() == 0.0
+
+
+def test_one_projection_pass_takes_a_lone_burst_inside_the_margin(nominal: RigModel) -> None:
+    """Each pass takes out 1.3 times the excess where it is, so a lone burst at 1.8 times
+    the limit is inside the margin after one (0.93 of the limit measured; 1.09 when the
+    correction landed a sample early)."""
+    from rigdrive.inverse import PROJECTION_TOLERANCE
+
+    drive = _burst_drive(nominal, 30.0, at=15.0)
+    out = project_into_limits(drive, nominal, passes=1)
+    assert limit_usage(out, nominal)["acceleration"].max() <= 0.95 + PROJECTION_TOLERANCE
 
 
 def test_a_single_sample_drive_has_no_motion_to_limit(nominal: RigModel) -> None:
