@@ -963,10 +963,22 @@ class Inverter:
             If a control channel is missing, its unit is not an acceleration, or the rate
             differs from the rig's.
         """
+        drive = self.drive(target, control_channels)
+        return InversionResult(drive, check_limits(drive, self.model))
+
+    def drive(self, target: TimeHistory,
+              control_channels: Sequence[str] = CONTROL_CHANNELS) -> TimeHistory:
+        """The drive of :meth:`invert`, not checked against the limits: for a caller that
+        checks it as it writes it (:func:`rigdrive.preprocess.write_drive` with a model).
+
+        Raises
+        ------
+        InputError
+            As :meth:`invert`.
+        """
         drive = self.inverse(self.control_values(target, control_channels))
-        history = TimeHistory(drive, self.fs, DRIVE_CHANNELS, (LENGTH_UNIT,) * len(DRIVE_CHANNELS),
-                              {"model": self.model.name, "kind": "drive"}, copy=False)
-        return InversionResult(history, check_limits(history, self.model))
+        return TimeHistory(drive, self.fs, DRIVE_CHANNELS, (LENGTH_UNIT,) * len(DRIVE_CHANNELS),
+                           {"model": self.model.name, "kind": "drive"}, copy=False)
 
     def control_values(self, history: TimeHistory,
                        control_channels: Sequence[str] = CONTROL_CHANNELS) -> FloatArray:

@@ -975,8 +975,15 @@ def write_drive(drive: TimeHistory, path: str | os.PathLike[str], *,
         temporaries = [renames.enter_context(drivefiles.atomic_path(p)) for p in paths]
         if suffix in drivefiles.RPC3_EXTENSIONS:
             scales = None if full_scale is None else np.multiply(full_scale, factor).tolist()
-            drivefiles.write_rpc3(written, temporaries[0], full_scale=scales,
-                                  time_type="DRIVE", allow_any_rate=True)
+            try:
+                drivefiles.write_rpc3(written, temporaries[0], full_scale=scales,
+                                      time_type="DRIVE", allow_any_rate=True)
+            except drivefiles.FullScaleError:
+                # Beyond the stroke (the full scale): every limit it leaves, not the first value.
+                if model is None or not (violations := check_limits(drive, model)):
+                    raise
+                raise DriveLimitError(f"{path}: the drive exceeds the rig's limits: "
+                                      + "; ".join(map(str, violations))) from None
         elif suffix == ".dac":
             for name, temporary in zip(drive.names, temporaries, strict=True):
                 drivefiles.write_dac(written.select([name]), temporary)

@@ -72,6 +72,21 @@ def test_a_drive_at_another_rate_or_without_drive_channels_is_refused(
     np.testing.assert_array_equal(read.values, drive.values)
 
 
+def test_write_drive_beyond_the_stroke_names_every_limit_it_leaves(
+        drive: TimeHistory, nominal: RigModel, tmp_path: Path) -> None:
+    """The stroke is the RPC III full scale: a drive beyond it cannot be written, and the
+    refusal lists its limit violations under the path asked for, not the writer's first value
+    under the temporary name."""
+    path = tmp_path / "d.drv"
+    too_big = drive.with_values(drive.values * 100)  # 0.2 m on a 0.125 m stroke
+    with pytest.raises(DriveLimitError, match=r"d\.drv: the drive exceeds the rig's limits"
+                       ) as raised:
+        write_drive(too_big, path, model=nominal)
+    message = str(raised.value)
+    assert "|stroke|" in message and "|acceleration|" in message and ".part" not in message
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_rpc3_drive_keeps_its_full_scale_in_metres(drive: TimeHistory, tmp_path: Path) -> None:
     path = drivefiles.write_rpc3(drive.with_values(drive.values * 1e3, units=("mm",) * 4),
                                  tmp_path / "d.drv", full_scale=125.0, time_type="DRIVE")

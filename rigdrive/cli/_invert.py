@@ -52,8 +52,8 @@ def invert(target: Path, model_file: str, output: Path, band: tuple[float, float
     history, _ = load_target(target, rig_model, channel_map, units, only=CONTROL_CHANNELS,
                              **csv_read_options(csv_sep, decimal))
     check_target_span(history, settings.band, taper)
-    result = Inverter(rig_model, settings).invert(history)
-    paths, drive = write_drive(result.require_within_limits(), output, model=rig_model,
-                               rate=rate, allow_any_rate=allow_any_rate, unit=drive_unit,
-                               inputs=inputs)
+    # Checked once, against the limits as written (resampled and quantised).
+    paths, drive = write_drive(Inverter(rig_model, settings).drive(history), output,
+                               model=rig_model, rate=rate, allow_any_rate=allow_any_rate,
+                               unit=drive_unit, inputs=inputs)
     echo_written_drive(paths, drive, rig_model.rig.stroke)

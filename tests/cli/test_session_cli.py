@@ -93,6 +93,7 @@ def test_invert_of_an_over_limit_target_exits_2_and_writes_nothing(
     assert out == ""
     assert_one_error_line(code, err, "exceeds", "drive_")
     assert any(q in err for q in ("|stroke|", "|velocity|", "|acceleration|"))
+    assert ".part" not in err  # the file asked for, not the temporary
     assert not output.exists()
     assert list(tmp_path.iterdir()) == [source]  # no temporary left behind either
 
