@@ -971,6 +971,13 @@ class Inverter:
         """The drive of :meth:`invert`, not checked against the limits: for a caller that
         checks it as it writes it (:func:`rigdrive.preprocess.write_drive` with a model).
 
+        Parameters
+        ----------
+        target
+            Hub accelerations in m/s^2 at the rig's rate.
+        control_channels
+            The four vertical hub channels, in FL, FR, RL, RR order.
+
         Raises
         ------
         InputError
