@@ -15,7 +15,8 @@ from drivefiles._errors import FileAccessError
 def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
     """Yield a temporary path beside ``path``; on success it is synced and renamed to ``path``.
 
-    On any exception the temporary file is removed and ``path`` is left as it was.
+    On any exception the temporary file is removed, ``path`` is left as it was, and the
+    folders made for it are removed again where they are still empty.
 
     Parameters
     ----------
@@ -30,6 +31,11 @@ def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
     target = Path(path)
     if target.is_dir():
         raise FileAccessError(f"{target}: cannot write: it is a folder")
+    made = []  # the folders this call makes, deepest first
+    folder = target.parent
+    while not folder.exists():
+        made.append(folder)
+        folder = folder.parent
     try:
         target.parent.mkdir(parents=True, exist_ok=True)
         handle, name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".part",
@@ -42,6 +48,7 @@ def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
     umask = os.umask(0)
     os.umask(umask)
     os.chmod(temporary, 0o666 & ~umask)
+    renamed = False
     try:
         yield temporary
         with open(temporary, "rb+") as written:
@@ -50,6 +57,13 @@ def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
             os.replace(temporary, target)
         except OSError as exc:
             raise FileAccessError(f"{target}: cannot write: {exc.strerror or exc}") from exc
+        renamed = True
     finally:
         with contextlib.suppress(FileNotFoundError):
             temporary.unlink()
+        if not renamed:
+            for empty in made:
+                try:
+                    empty.rmdir()
+                except OSError:  # something else is in it now: it stays, and so do its parents
+                    break

@@ -955,7 +955,17 @@ def write_drive(drive: TimeHistory, path: str | os.PathLike[str], *,
     if unit not in DRIVE_UNITS:
         raise InputError(f"drive unit must be one of {', '.join(DRIVE_UNITS)}, got {unit!r}")
     paths = check_output_files(path, names=drive.names, inputs=inputs)
+
+    def refuse(violations: Sequence[object], what: str) -> None:
+        if violations:
+            raise DriveLimitError(f"{path}: {what}: " + "; ".join(map(str, violations)))
+
     if rate is not None:
+        if model is not None and not math.isclose(rate, drive.fs, rel_tol=1e-9):
+            # Checked at its own rate too: at a lower one the position loop and the differences
+            # see less of the fast motion (at 256 Hz 0.6 of a 50 Hz acceleration).
+            refuse(check_limits(drive, model), "the drive exceeds the rig's limits at "
+                   f"{drive.fs:g} Hz, before it is resampled")
         drive, _ = resample(drive, rate)
     suffix = paths[0].suffix.lower()
     if suffix in drivefiles.RPC3_EXTENSIONS and not allow_any_rate and not any(
@@ -978,12 +988,12 @@ def write_drive(drive: TimeHistory, path: str | os.PathLike[str], *,
             try:
                 drivefiles.write_rpc3(written, temporaries[0], full_scale=scales,
                                       time_type="DRIVE", allow_any_rate=True)
-            except drivefiles.FullScaleError:
+            except drivefiles.FullScaleError as error:
                 # Beyond the stroke (the full scale): every limit it leaves, not the first value.
-                if model is None or not (violations := check_limits(drive, model)):
-                    raise
-                raise DriveLimitError(f"{path}: the drive exceeds the rig's limits: "
-                                      + "; ".join(map(str, violations))) from None
+                if model is not None:
+                    refuse(check_limits(drive, model), "the drive exceeds the rig's limits")
+                named = str(error).replace(str(temporaries[0]), str(path), 1)
+                raise drivefiles.FullScaleError(named) from None
         elif suffix == ".dac":
             for name, temporary in zip(drive.names, temporaries, strict=True):
                 drivefiles.write_dac(written.select([name]), temporary)
@@ -995,12 +1005,8 @@ def write_drive(drive: TimeHistory, path: str | os.PathLike[str], *,
                              drive.names, (LENGTH_UNIT,) * drive.n_channels, dict(drive.meta),
                              copy=False)
         if model is not None:
-            violations = check_limits(played, model)
-            if violations:
-                raise DriveLimitError(
-                    f"{path}: the drive as written exceeds the rig's limits (checked on the "
-                    f"{suffix} file as it reads back): "
-                    + "; ".join(str(v) for v in violations))
+            refuse(check_limits(played, model), "the drive as written exceeds the rig's "
+                   f"limits (checked on the {suffix} file as it reads back)")
     return paths, played
 
 

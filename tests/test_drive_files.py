@@ -13,7 +13,7 @@ import drivefiles
 from drivefiles import TimeHistory
 from rig_models import DRIVE_CHANNELS, RigModel
 from rigdrive.errors import DriveLimitError, InputError, UnitError
-from rigdrive.preprocess import load_drive, write_drive
+from rigdrive.preprocess import load_drive, resample, write_drive
 
 RunCli = Callable[[list[str]], tuple[int, str, str]]
 
@@ -84,6 +84,56 @@ def test_write_drive_beyond_the_stroke_names_every_limit_it_leaves(
         write_drive(too_big, path, model=nominal)
     message = str(raised.value)
     assert "|stroke|" in message and "|acceleration|" in message and ".part" not in message
+    assert list(tmp_path.iterdir()) == []
+
+
+def _fast_over_limit_drive(nominal: RigModel) -> TimeHistory:
+    """2 s at the rig's rate, over the pan acceleration limit (1.4 times) with 40 Hz alone:
+    stroke and velocity well inside."""
+    from rigdrive.inverse import limit_usage
+
+    fs = nominal.rig.sample_rate
+    t = np.arange(int(2 * fs)) / fs
+    burst = np.zeros((4, t.size))
+    burst[0] = np.exp(-0.5 * ((t - 1.0) / 0.05) ** 2) * np.sin(2 * np.pi * 40.0 * t)
+    drive = TimeHistory(burst, fs, DRIVE_CHANNELS, ("m",) * 4)
+    return drive.with_values(burst * 1.4 / limit_usage(drive, nominal)["acceleration"].max())
+
+
+def test_write_drive_resampled_down_is_checked_at_its_own_rate_too(
+        nominal: RigModel, tmp_path: Path) -> None:
+    """At 256 Hz the position loop and the differences see 0.6 of a 50 Hz acceleration, so a
+    drive over the limit at the rig's rate can look inside it as written: it is refused."""
+    from rigdrive.inverse import limit_usage
+
+    drive = _fast_over_limit_drive(nominal)
+    resampled, _ = resample(drive, 256.0)
+    assert limit_usage(resampled, nominal)["acceleration"].max() < 1.0  # the blind spot
+    with pytest.raises(DriveLimitError, match=r"d\.drv: the drive exceeds the rig's limits at "
+                       r"1024 Hz, before it is resampled: drive_FL: \|acceleration\|"):
+        write_drive(drive, tmp_path / "d.drv", model=nominal, rate=256.0)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_refused_drive_leaves_no_folder_made_for_it(nominal: RigModel,
+                                                      tmp_path: Path) -> None:
+    with pytest.raises(DriveLimitError, match="as written exceeds"):
+        write_drive(_fast_over_limit_drive(nominal), tmp_path / "new" / "deeper" / "d.drv",
+                    model=nominal)
+    assert list(tmp_path.iterdir()) == []
+    kept = tmp_path / "kept"
+    kept.mkdir()
+    with pytest.raises(DriveLimitError):
+        write_drive(_fast_over_limit_drive(nominal), kept / "dac" / "d.dac", model=nominal)
+    assert list(tmp_path.iterdir()) == [kept] and list(kept.iterdir()) == []
+
+
+def test_a_drive_beyond_a_given_full_scale_is_refused_under_its_own_name(
+        drive: TimeHistory, tmp_path: Path) -> None:
+    with pytest.raises(drivefiles.FullScaleError, match=r"^\S*d\.drv: channel 'drive_FL'"
+                       ) as raised:
+        write_drive(drive, tmp_path / "d.drv", full_scale=0.001)
+    assert ".part" not in str(raised.value)
     assert list(tmp_path.iterdir()) == []
 
 
