@@ -869,6 +869,14 @@ def limit_correction(velocity_excess: FloatArray, acceleration_excess: FloatArra
     # sample over is taken out 1/2 there and 1/4 either side, where two integrals to the
     # current sample put 1/2 on the sample before and only 1/4 on it (a pass then took out a
     # third of the excess, and the guard needed twice the passes).
+    if n >= 3:
+        # numpy.gradient's acceleration at an end sample is half the second difference one
+        # sample in, which the correction there moves: what is over at the end is taken out
+        # one sample in, twice over (an excess at the ends was left as it was).
+        for end, inner in ((0, 1), (n - 1, n - 2)):
+            _store(acceleration_excess, inner, _axpy(2.0, _load(acceleration_excess, end),
+                                                     _load(acceleration_excess, inner)))
+            _store(acceleration_excess, end, (0.0, 0.0, 0.0, 0.0))
     _integrate_zero_phase(acceleration_excess, step, acceleration_pass, acceleration_steady, 0.0)
     _integrate_zero_phase(acceleration_excess, step, acceleration_pass, acceleration_steady, 1.0)
     _integrate_zero_phase(velocity_excess, step, velocity_pass, velocity_steady, 0.5)

@@ -636,6 +636,25 @@ def test_limit_correction_is_centred_on_its_excess(quantity: str) -> None:
     assert np.abs(command[:, [0, 2, 3]]).max() == 0.0
 
 
+@pytest.mark.parametrize("end", [0, -1])
+def test_limit_correction_takes_out_an_acceleration_excess_at_an_end(end: int) -> None:
+    """numpy.gradient's acceleration at an end sample is half the second difference one
+    sample in: the correction moves that, and takes the excess out (0.96-0.99 measured; it
+    was left as it was when the correction went where an inner excess goes)."""
+    from rigdrive import _inverse_kernels as kernels
+    from rigdrive.inverse import PROJECTION_CORNERS, _high_pass_section
+
+    n = round(4 * FS)
+    excess_v, excess_a = np.zeros((n, 4)), np.zeros((n, 4))
+    excess_a[end, 2] = 1.0
+    command = np.empty((n, 4))
+    kernels.limit_correction(excess_v, excess_a, 1 / FS,
+                             *_high_pass_section(PROJECTION_CORNERS[1], FS),
+                             *_high_pass_section(PROJECTION_CORNERS[0], FS), (0.0, 0.0), command)
+    acceleration = np.gradient(np.gradient(command[:, 2], 1 / FS), 1 / FS)
+    assert acceleration[end] == pytest.approx(-1.0, abs=0.06)
+
+
 def test_one_projection_pass_takes_a_lone_burst_inside_the_margin(nominal: RigModel) -> None:
     """Each pass takes out 1.3 times the excess where it is, so a lone burst at 1.8 times
     the limit is inside the margin after one (0.93 of the limit measured; 1.09 when the
