@@ -391,12 +391,11 @@ def tikhonov_inverse(response: ComplexArray, relative: float = TIKHONOV) -> Comp
     return inverse
 
 
-#: :meth:`FrequencyFilter.apply` pads by this many periods ``1 / df`` of the response's
-#: frequency step: the response interpolated linearly between its frequencies reaches that
-#: far in time, its tails falling as ``1 / t^2`` beyond. Measured with a 0.1 Hz step and the
-#: adaptive operator's band roll-off, against a 32-fold padding: 9e-4 on 20 s of faded noise,
-#: 4e-4 on 120 s, 1.6e-4 on 600 s (padding by the length alone: 6e-2 on 5 s, 2e-3 on 20 s;
-#: by the length and never less than this, 4e-5 on 600 s for twice the FFT length).
+#: :meth:`FrequencyFilter.apply` pads by at least this many periods ``1 / df`` of the
+#: response's frequency step: the response interpolated linearly between its frequencies
+#: reaches that far in time, its tails falling as ``1 / t^2`` beyond. Measured with a 0.1 Hz
+#: step and the adaptive operator's band roll-off, against a 32-fold padding: within 7e-4 on
+#: 5-120 s of signal (padding by the length alone: 6e-2 on 5 s, 2e-3 on 20 s).
 WRAP_PERIODS = 3.0
 
 
@@ -421,10 +420,9 @@ class FrequencyFilter:
         self.band, self.roll_off = band, roll_off
 
     def apply(self, values: FloatArray, fs: float) -> FloatArray:
-        """Filter signals, zero-padded so that next to nothing wraps around: by
-        :data:`WRAP_PERIODS` periods of the response's finest frequency step (how far in time
-        the interpolated response reaches; a zero-phase response reaching ``R`` either side
-        wraps onto none of ``n`` samples in ``n + R``).
+        """Filter signals, zero-padded so that next to nothing wraps around: by their own
+        length or by :data:`WRAP_PERIODS` periods of the response's finest frequency step
+        (how far in time the interpolated response reaches), whichever is longer.
 
         Parameters
         ----------
@@ -437,7 +435,7 @@ class FrequencyFilter:
         n = values.shape[-1]
         step = np.diff(self.frequencies)
         reach = math.ceil(WRAP_PERIODS * fs / step.min()) if step.size else 0
-        n_fft = fft.next_fast_len(n + reach, real=True)
+        n_fft = fft.next_fast_len(n + max(n, reach), real=True)
         spectrum = fft.rfft(values, n_fft, axis=-1, workers=-1)
         f = np.asarray(np.fft.rfftfreq(n_fft, 1.0 / fs), dtype=np.float64)
         weight = band_weight(f, self.band, self.roll_off)

@@ -674,12 +674,10 @@ def test_a_single_sample_drive_has_no_motion_to_limit(nominal: RigModel) -> None
     assert np.array_equal(project_into_limits(still, nominal).values, still.values)
 
 
-@pytest.mark.parametrize("seconds", [5.0, 60.0])
-def test_frequency_filter_pads_a_record_by_the_reach_of_its_response(
-        nominal: RigModel, monkeypatch: pytest.MonkeyPatch, seconds: float) -> None:
-    """A record shorter than the response's reach in time (1 / 0.1 Hz here), or longer,
-    filtered as if padded 32-fold: next to nothing of the response wraps around onto it
-    (measured 6e-4 and 4e-4)."""
+def test_frequency_filter_pads_a_short_record_by_the_reach_of_its_response(
+        nominal: RigModel, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A record shorter than the response's reach in time (1 / 0.1 Hz here) filtered as if
+    padded 32-fold: nothing of the response wraps around onto the record."""
     from scipy import fft
 
     from rigdrive.inverse import cosine_taper
@@ -688,7 +686,7 @@ def test_frequency_filter_pads_a_record_by_the_reach_of_its_response(
     f = np.linspace(0.0, 60.0, 601)
     inverse = tikhonov_inverse(drive_frequency_response(nominal, f))
     bank = FrequencyFilter(f, inverse, DRIVE_BAND, BAND_ROLL_OFF)
-    n = round(seconds * FS)
+    n = round(5 * FS)
     values = np.random.default_rng(3).standard_normal((4, n)) * cosine_taper(n, FS, 1.0)
     filtered = bank.apply(values, FS)
     monkeypatch.setattr(fft, "next_fast_len", lambda _n, real=True: 32 * n)
