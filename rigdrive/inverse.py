@@ -353,8 +353,9 @@ PROJECTION_OVERSHOOT = 1.3
 #: below 1e-7 of the correction, so each pass filters only the windows around the excesses.
 PROJECTION_REACH = 3.0
 #: Excesses smaller than this share of the limit (beyond the margin) are left: they are
-#: inside the cut of :func:`step_within_limits` that follows, and each pass takes only about
-#: a third of what is left, so chasing them would cost passes over the whole drive.
+#: inside the cut of :func:`step_within_limits` that follows, and after the first each pass
+#: takes only about half of what is left (0.5-0.6 of the largest excess stays, on a 10-min
+#: step's drive), so chasing them would cost passes over the whole drive.
 PROJECTION_TOLERANCE = 0.01
 
 

@@ -567,7 +567,7 @@ def test_project_into_limits_changes_a_drive_only_around_its_excess(
 def test_project_into_limits_windows_match_the_whole_record_correction(
         nominal: RigModel) -> None:
     """The correction worked out around an excess inside the drive is the one over the whole
-    record (scipy's filters, as the projection was first written): what the window leaves out
+    record (scipy's filters and numpy's running sums): what the window leaves out
     is below 1e-7 of it."""
     from rigdrive import _inverse_kernels as kernels
     from rigdrive.inverse import PROJECTION_CORNERS, _actuator_section, _high_pass_section
