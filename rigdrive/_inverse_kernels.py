@@ -862,13 +862,6 @@ def limit_correction(velocity_excess: FloatArray, acceleration_excess: FloatArra
     if n < 2:
         command[:] = 0.0
         return
-    # numpy.gradient of a running integral to the current sample is the mean of that sample
-    # and the next (half a sample early), of one to the sample before the mean of that and
-    # the current (half a sample late). Taking one of each for the acceleration, and the
-    # trapezoidal integral for the velocity, centres the correction on its excess: one
-    # sample over is taken out 1/2 there and 1/4 either side, where two integrals to the
-    # current sample put 1/2 on the sample before and only 1/4 on it (a pass then took out a
-    # third of the excess, and the guard needed twice the passes).
     if n >= 3:
         # numpy.gradient's acceleration at an end sample is half the second difference one
         # sample in, which the correction there moves: what is over at the end is taken out
@@ -877,6 +870,13 @@ def limit_correction(velocity_excess: FloatArray, acceleration_excess: FloatArra
             _store(acceleration_excess, inner, _axpy(2.0, _load(acceleration_excess, end),
                                                      _load(acceleration_excess, inner)))
             _store(acceleration_excess, end, (0.0, 0.0, 0.0, 0.0))
+    # numpy.gradient of a running integral to the current sample is the mean of that sample
+    # and the next (half a sample early), of one to the sample before the mean of that and
+    # the current (half a sample late). Taking one of each for the acceleration, and the
+    # trapezoidal integral for the velocity, centres the correction on its excess: one
+    # sample over is taken out 1/2 there and 1/4 either side, where two integrals to the
+    # current sample put 1/2 on the sample before and only 1/4 on it (a pass then took out a
+    # third of the excess, and the guard needed twice the passes).
     _integrate_zero_phase(acceleration_excess, step, acceleration_pass, acceleration_steady, 0.0)
     _integrate_zero_phase(acceleration_excess, step, acceleration_pass, acceleration_steady, 1.0)
     _integrate_zero_phase(velocity_excess, step, velocity_pass, velocity_steady, 0.5)

@@ -908,8 +908,9 @@ def write_drive(drive: TimeHistory, path: str | os.PathLike[str], *,
     one file per channel (:func:`output_files`); CSV as it is. The drive is resampled
     first when ``rate`` is given. Every file is written under a temporary name and read back;
     with a ``model``, the limits are checked on the drive as read back (resampled, quantised,
-    converted from ``unit``), and only a drive inside them takes the place of ``path``:
-    nothing over a limit, nothing half-way, nothing over an input is written.
+    converted from ``unit``), and at its own rate too before it is resampled, and only a
+    drive inside them takes the place of ``path``: nothing over a limit, nothing half-way,
+    nothing over an input is written.
 
     Parameters
     ----------
