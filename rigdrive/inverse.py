@@ -974,10 +974,8 @@ class Inverter:
 
         Parameters
         ----------
-        target
-            Hub accelerations in m/s^2 at the rig's rate.
-        control_channels
-            The four vertical hub channels, in FL, FR, RL, RR order.
+        target, control_channels
+            As :meth:`invert`.
 
         Raises
         ------
