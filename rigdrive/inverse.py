@@ -603,12 +603,34 @@ class _Scratch(threading.local):
     def __init__(self) -> None:
         self._arrays: dict[str, npt.NDArray[Any]] = {}
 
-    def take(self, name: str, rows: int, dtype: type = np.float64) -> npt.NDArray[Any]:
-        """A ``(rows, 4)`` buffer of ``dtype``, C-contiguous, its contents undefined."""
+    def take(self, name: str, rows: int, dtype: type = np.float64, *,
+             sparse: bool = False) -> npt.NDArray[Any]:
+        """A ``(rows, 4)`` buffer of ``dtype``, C-contiguous, its contents undefined.
+
+        ``sparse``: for a buffer written only here and there (the pans around flights), memory
+        that takes a page only where it is written (:func:`_sparse_empty`).
+        """
         array = self._arrays.get(name)
         if array is None or array.shape[0] < rows:
-            array = self._arrays[name] = np.empty((rows, 4), dtype=dtype)
+            array = self._arrays[name] = (_sparse_empty if sparse else np.empty)((rows, 4),
+                                                                                  dtype)
         return array[:rows]
+
+
+def _sparse_empty(shape: tuple[int, int], dtype: type) -> npt.NDArray[Any]:
+    """A zeroed array of anonymous memory in small pages, which the system gives only where
+    it is written.
+
+    numpy asks for huge pages for a large array, and one write then takes 2 MiB: the pans
+    kept around 0.04 % of an hour's samples in flight took 110 MiB of an hour's inversion
+    so, against 20 MiB in small pages.
+    """
+    import mmap
+
+    memory = mmap.mmap(-1, max(1, shape[0] * shape[1] * np.dtype(dtype).itemsize))
+    if hasattr(mmap, "MADV_NOHUGEPAGE"):  # Linux; elsewhere the default pages
+        memory.madvise(mmap.MADV_NOHUGEPAGE)
+    return np.frombuffer(memory, dtype=dtype, count=shape[0] * shape[1]).reshape(shape)
 
 
 @dataclass(frozen=True, eq=False)
@@ -828,7 +850,8 @@ class Inverter:
             full[offset:offset + hi - lo] = flights[:, lo:hi].T
             airborne[:] = full[::r]
         # Written (and read) only around flights.
-        pan, pan_rate = scratch.take("pan", core.shape[0]), scratch.take("rate", core.shape[0])
+        pan = scratch.take("pan", core.shape[0], sparse=True)
+        pan_rate = scratch.take("rate", core.shape[0], sparse=True)
         flying = kernels.causal_chain(core, self._chain, command, mode, airborne, pan, pan_rate,
                                       self._flight_gap)
         if flying:
@@ -907,7 +930,8 @@ class Inverter:
             rows = core.shape[0]
             airborne = scratch.take("airborne", rows, np.bool_)
             kernels.causal_chain(core, self._chain, core, kernels.FLIGHTS_FIND, airborne,
-                                 scratch.take("pan", rows), scratch.take("rate", rows),
+                                 scratch.take("pan", rows, sparse=True),
+                                 scratch.take("rate", rows, sparse=True),
                                  self._flight_gap)
             kernels.join_flights(airborne, self._flight_gap)
             mask = np.repeat(airborne, self.decimation, axis=0)

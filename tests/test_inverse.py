@@ -143,6 +143,26 @@ def test_blocks_and_workers_do_not_show_in_the_drive(random_drive: Drive,
         np.testing.assert_allclose(many, one, rtol=0, atol=1e-6 * np.abs(one).max())
 
 
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc/self/statm")
+def test_sparse_scratch_takes_memory_only_where_it_is_written() -> None:
+    """The pans around flights are kept in memory that takes small pages where written: one
+    value every 2 MiB of a 256 MiB buffer takes 128 pages of 4 KiB, not 128 huge pages."""
+    from rigdrive.inverse import _sparse_empty
+
+    def resident() -> int:
+        with open("/proc/self/statm") as statm:
+            return int(statm.read().split()[1]) * 4096
+
+    rows = 256 * 2**20 // 32  # (rows, 4) float64
+    before = resident()
+    buffer = _sparse_empty((rows, 4), np.float64)
+    assert buffer.shape == (rows, 4) and buffer.flags.c_contiguous and buffer.flags.writeable
+    buffer[:: 2**16] = 1.0  # one row in each 2 MiB
+    grown = resident() - before
+    assert grown < 16 * 2**20, f"{grown / 2**20:.0f} MiB resident for 128 writes"
+    assert buffer.sum() == 4 * 128
+
+
 def test_importing_the_inverse_does_not_load_numba() -> None:
     code = ("import sys, rigdrive.inverse; from rig_models import load_model; "
             "rigdrive.inverse.Inverter(load_model('mid_size_tractor')); "
