@@ -253,14 +253,14 @@ def mirrored_lanes(rows: FloatArray, pad: int, lanes: FloatArray) -> None:  # pr
 
 @_inline
 def _prepared_sample(source: FloatArray, i: int, mean: FloatArray, slope: FloatArray,
-                     window: FloatArray, mixing: FloatArray,
+                     fade: FloatArray, mixing: FloatArray,
                      centre: float) -> Lanes:  # pragma: no cover - compiled
-    """``mixing @ (window * (source - line))[:, i]``."""
+    """``mixing @ (window * (source - line))[:, i]`` (the window of :func:`_window_at`)."""
     a = (source[0, i] - mean[0] - slope[0] * (i - centre),
          source[1, i] - mean[1] - slope[1] * (i - centre),
          source[2, i] - mean[2] - slope[2] * (i - centre),
          source[3, i] - mean[3] - slope[3] * (i - centre))
-    w = window[i]
+    w = _window_at(fade, source.shape[1], i)
     return (w * (mixing[0, 0] * a[0] + mixing[0, 1] * a[1] + mixing[0, 2] * a[2]
                  + mixing[0, 3] * a[3]),
             w * (mixing[1, 0] * a[0] + mixing[1, 1] * a[1] + mixing[1, 2] * a[2]
@@ -273,7 +273,7 @@ def _prepared_sample(source: FloatArray, i: int, mean: FloatArray, slope: FloatA
 
 @_kernel
 def fill_block(source: FloatArray, first: int, count: int, offset: int, mean: FloatArray,
-               slope: FloatArray, window: FloatArray, mixing: FloatArray, block: FloatArray,
+               slope: FloatArray, fade: FloatArray, mixing: FloatArray, block: FloatArray,
                highpass: Pair, backward: bool) -> None:  # pragma: no cover - compiled
     """One block of the prepared target, time-major and mapped onto the vertical coordinates:
     ``block[offset + k] = mixing @ (window * (source - line))[:, first + k]`` for
@@ -288,7 +288,7 @@ def fill_block(source: FloatArray, first: int, count: int, offset: int, mean: Fl
         k = j - offset
         value = zero
         if 0 <= k < count:
-            value = _prepared_sample(source, first + k, mean, slope, window, mixing, centre)
+            value = _prepared_sample(source, first + k, mean, slope, fade, mixing, centre)
         if backward:
             value, z = _pair(highpass, value, z)
         _store(block, j, value)
@@ -532,10 +532,24 @@ def _advanced(taps: Lanes, y0: Lanes, y1: Lanes, y2: Lanes,
 
 
 @_inline
-def _fade_into(out: FloatArray, k: int, window: FloatArray, value: Lanes, centre: float,
+def _window_at(fade: FloatArray, n: int, k: int) -> float:  # pragma: no cover - compiled
+    """Sample ``k`` of the window of ``n`` samples that rises along ``fade``, stays at one
+    and falls along ``fade`` reversed (``rigdrive.inverse.cosine_taper``): no array of the
+    signal's length."""
+    rise = fade.shape[0]
+    if k < rise:
+        return float(fade[k])
+    if k >= n - rise:
+        return float(fade[n - 1 - k])
+    return 1.0
+
+
+@_inline
+def _fade_into(out: FloatArray, k: int, fade: FloatArray, value: Lanes, centre: float,
                total: Lanes, moment: Lanes) -> tuple[Lanes, Lanes]:  # pragma: no cover
-    """``out[:, k] = window[k] * value``; the running sums of it and of it times ``t``."""
-    faded = _scale(window[k], value)
+    """``out[:, k] = window[k] * value`` (:func:`_window_at`); the running sums of it and of
+    it times ``t``."""
+    faded = _scale(_window_at(fade, out.shape[1], k), value)
     for w in range(4):
         out[w, k] = faded[w]
     return _add(total, faded), _axpy(k - centre, faded, moment)
@@ -551,7 +565,7 @@ def _sums(total: Lanes, moment: Lanes) -> FloatArray:  # pragma: no cover - comp
 
 
 @_kernel
-def advance_and_fade(drive: FloatArray, first: int, taps: Lanes, window: FloatArray,
+def advance_and_fade(drive: FloatArray, first: int, taps: Lanes, fade: FloatArray,
                      out: FloatArray, out_first: int, count: int
                      ) -> FloatArray:  # pragma: no cover - compiled
     """``out[:, out_first + m] = window * sum_i taps[i] drive[first + m - 1 + i]`` for
@@ -565,14 +579,14 @@ def advance_and_fade(drive: FloatArray, first: int, taps: Lanes, window: FloatAr
         i = first + m - 1
         value = _advanced(taps, _load(drive, i), _load(drive, i + 1), _load(drive, i + 2),
                           _load(drive, i + 3))
-        total, moment = _fade_into(out, out_first + m, window, value, centre, total, moment)
+        total, moment = _fade_into(out, out_first + m, fade, value, centre, total, moment)
     return _sums(total, moment)
 
 
 @_kernel
 def lowpass_advance_and_fade(x: FloatArray, sections: tuple[Pair, Pair],
                              steady: tuple[tuple[float, float], ...], first: int, taps: Lanes,
-                             window: FloatArray, out: FloatArray, out_first: int,
+                             fade: FloatArray, out: FloatArray, out_first: int,
                              count: int) -> FloatArray:  # pragma: no cover - compiled
     """:func:`zero_phase_four_sections` of ``x`` (in place forward) whose backward pass writes what
     :func:`advance_and_fade` would make of it straight into ``out``; the same sums."""
@@ -591,33 +605,37 @@ def lowpass_advance_and_fade(x: FloatArray, sections: tuple[Pair, Pair],
         y, v = _pair(sections[1], y, v)
         m = j - first + 1
         if 0 <= m < count:
-            total, moment = _fade_into(out, out_first + m, window,
+            total, moment = _fade_into(out, out_first + m, fade,
                                        _advanced(taps, y, y1, y2, y3), centre, total, moment)
         y3, y2, y1 = y2, y1, y
     return _sums(total, moment)
 
 
 @_kernel
-def window_moments(window: FloatArray) -> tuple[float, float, float]:  # pragma: no cover
-    """``sum(w)``, ``sum(w t)``, ``sum(w t^2)`` with ``t`` centred on the signal."""
-    centre = (window.shape[0] - 1) / 2.0
+def window_moments(fade: FloatArray, n: int) -> tuple[float, float, float]:  # pragma: no cover
+    """``sum(w)``, ``sum(w t)``, ``sum(w t^2)`` of the window (:func:`_window_at`) of ``n``
+    samples, with ``t`` centred on the signal."""
+    centre = (n - 1) / 2.0
     m0, m1, m2 = 0.0, 0.0, 0.0
-    for k in range(window.shape[0]):
+    for k in range(n):
         t = k - centre
-        m0 += window[k]
-        m1 += window[k] * t
-        m2 += window[k] * t * t
+        w = _window_at(fade, n, k)
+        m0 += w
+        m1 += w * t
+        m2 += w * t * t
     return m0, m1, m2
 
 
 @_kernel
-def remove_faded_line(out: FloatArray, window: FloatArray, offset: FloatArray,
+def remove_faded_line(out: FloatArray, fade: FloatArray, offset: FloatArray,
                       slope: FloatArray, first: int, stop: int) -> None:  # pragma: no cover
-    """``out[r, k] -= window[k] (offset[r] + slope[r] t_k)`` for ``first <= k < stop``."""
-    centre = (out.shape[1] - 1) / 2.0
+    """``out[r, k] -= window[k] (offset[r] + slope[r] t_k)`` for ``first <= k < stop`` (the
+    window of :func:`_window_at`)."""
+    n = out.shape[1]
+    centre = (n - 1) / 2.0
     for r in range(out.shape[0]):
         for k in range(first, stop):
-            out[r, k] -= window[k] * (offset[r] + slope[r] * (k - centre))
+            out[r, k] -= _window_at(fade, n, k) * (offset[r] + slope[r] * (k - centre))
 
 
 # -- rig limits ---------------------------------------------------------------------------------

@@ -469,12 +469,17 @@ def cosine_taper(n_samples: int, fs: float, duration: float) -> FloatArray:
         Length of each fade, s (at most half the window).
     """
     window = np.ones(n_samples)
-    n_fade = min(round(duration * fs), n_samples // 2)
-    if n_fade > 0:
-        ramp = 0.5 * (1.0 - np.cos(np.pi * np.arange(n_fade) / n_fade))
-        window[:n_fade] = ramp
-        window[n_samples - n_fade:] = ramp[::-1]
+    rise = _cosine_rise(n_samples, fs, duration)
+    if rise.size:
+        window[:rise.size] = rise
+        window[n_samples - rise.size:] = rise[::-1]
     return window
+
+
+def _cosine_rise(n_samples: int, fs: float, duration: float) -> FloatArray:
+    """The rising fade of :func:`cosine_taper` alone (what the kernels take)."""
+    n_fade = min(round(duration * fs), n_samples // 2)
+    return 0.5 * (1.0 - np.cos(np.pi * np.arange(n_fade) / max(n_fade, 1)))
 
 
 _Lanes = tuple[float, float, float, float]
@@ -636,12 +641,12 @@ def _sparse_empty(shape: tuple[int, int], dtype: type) -> npt.NDArray[Any]:
 @dataclass(frozen=True, eq=False)
 class _Prepared:
     """A target ready for the blocks: values (4, n), per row the least-squares line's mean
-    and slope (per sample, about the middle), and the fade (n,)."""
+    and slope (per sample, about the middle), and the rise of the fade at either end."""
 
     values: FloatArray
     mean: FloatArray
     slope: FloatArray
-    window: FloatArray
+    fade: FloatArray
 
 
 class Inverter:
@@ -816,7 +821,7 @@ class Inverter:
         length += -length % r
         block = scratch.take("block", length)
         kernels.fill_block(prepared.values, lo, hi - lo, pad - (start - lo), prepared.mean,
-                           prepared.slope, prepared.window, self._accel_to_vertical, block,
+                           prepared.slope, prepared.fade, self._accel_to_vertical, block,
                            self._highpass, r == 1)
         if r > 1:
             from scipy import signal  # only a decimated core pays scipy.signal's import
@@ -863,12 +868,12 @@ class Inverter:
         if r == 1:
             return kernels.lowpass_advance_and_fade(
                 command, self._lowpass, self._lowpass_steady, first, self._advance_taps,
-                prepared.window, out, start, stop - start)
+                prepared.fade, out, start, stop - start)
         from scipy import signal  # only a decimated core pays scipy.signal's import
 
         kernels.zero_phase_four_sections(command, self._lowpass, self._lowpass_steady)
         command = np.ascontiguousarray(signal.resample_poly(command, r, 1, axis=0))
-        return kernels.advance_and_fade(command, first, self._advance_taps, prepared.window,
+        return kernels.advance_and_fade(command, first, self._advance_taps, prepared.fade,
                                         out, start, stop - start)
 
     def _band_limited_inverse(self, prepared: _Prepared,
@@ -886,10 +891,10 @@ class Inverter:
                                                     start, stop, scratch), n))
         # window * (drive - a - b t) with a, b such that the faded result has zero mean and
         # no linear trend (and, by the window, rests at both ends).
-        m0, m1, m2 = kernels.window_moments(prepared.window)
+        m0, m1, m2 = kernels.window_moments(prepared.fade, n)
         offset, slope = np.linalg.solve(np.array([[m0, m1], [m1, m2]]), sums)
         self._map_blocks(lambda start, stop: kernels.remove_faded_line(
-            out, prepared.window, offset, slope, start, stop), n)
+            out, prepared.fade, offset, slope, start, stop), n)
         return out
 
     # -- public ---------------------------------------------------------------------------
@@ -907,7 +912,7 @@ class Inverter:
         # An offset or drift of the sensors must not become a pulse at the fades.
         mean, slope = kernels.linear_trend(values)
         return _Prepared(values, mean, slope,
-                         cosine_taper(values.shape[1], self.fs, self.settings.taper))
+                         _cosine_rise(values.shape[1], self.fs, self.settings.taper))
 
     def flights(self, accelerations: npt.ArrayLike) -> npt.NDArray[np.bool_]:
         """Where the target ``accelerations`` leave each tyre unloaded, (4, n) bool: what

@@ -143,6 +143,26 @@ def test_blocks_and_workers_do_not_show_in_the_drive(random_drive: Drive,
         np.testing.assert_allclose(many, one, rtol=0, atol=1e-6 * np.abs(one).max())
 
 
+@pytest.mark.parametrize(("n", "taper"), [(2, 1.0), (9, 0.0), (1023, 0.3), (4097, 1.0),
+                                         (3000, 4.0)])
+def test_the_kernels_fade_with_the_window_of_cosine_taper(n: int, taper: float) -> None:
+    """The kernels take only the fade's rise and make the window of ``cosine_taper`` from it,
+    sample for sample (including a rise of half the signal and none)."""
+    from rigdrive import _inverse_kernels as kernels
+    from rigdrive.inverse import _cosine_rise, cosine_taper
+
+    fs = 1024.0
+    window = cosine_taper(n, fs, taper)
+    rise = _cosine_rise(n, fs, taper)
+    faded = np.zeros((4, n))
+    kernels.remove_faded_line(faded, rise, np.ones(4), np.zeros(4), 0, n)
+    np.testing.assert_array_equal(-faded, np.tile(window, (4, 1)))
+    t = np.arange(n) - (n - 1) / 2
+    np.testing.assert_allclose(kernels.window_moments(rise, n),
+                               [window.sum(), window @ t, window @ t**2], rtol=1e-12,
+                               atol=1e-9)
+
+
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc/self/statm")
 def test_sparse_scratch_takes_memory_only_where_it_is_written() -> None:
     """The pans around flights are kept in memory that takes small pages where written: one
