@@ -52,8 +52,9 @@ def invert(target: Path, model_file: str, output: Path, band: tuple[float, float
     history, _ = load_target(target, rig_model, channel_map, units, only=CONTROL_CHANNELS,
                              **csv_read_options(csv_sep, decimal))
     check_target_span(history, settings.band, taper)
+    inverted = Inverter(rig_model, settings).drive(history)
+    del history  # its memory takes the drive as it reads back (an hour of four: 113 MiB)
     # Checked once, against the limits as written (resampled and quantised).
-    paths, drive = write_drive(Inverter(rig_model, settings).drive(history), output,
-                               model=rig_model, rate=rate, allow_any_rate=allow_any_rate,
-                               unit=drive_unit, inputs=inputs)
+    paths, drive = write_drive(inverted, output, model=rig_model, rate=rate,
+                               allow_any_rate=allow_any_rate, unit=drive_unit, inputs=inputs)
     echo_written_drive(paths, drive, rig_model.rig.stroke)
