@@ -64,6 +64,25 @@ def process_seconds(command: list[str], repeats: int = REPEATS) -> float:
         lambda: subprocess.run(command, check=True, capture_output=True), repeats)
 
 
+def peak_resident_mib(command: list[str]) -> float:
+    """The largest resident memory (MiB) of one run of ``command`` as a new process: what it
+    took from the system, memory maps included (``tracemalloc`` sees numpy's allocations
+    only). Linux and macOS report it; elsewhere NaN."""
+    import importlib.util
+    import subprocess
+    import sys
+
+    if importlib.util.find_spec("resource") is None:  # Windows
+        return float("nan")
+    probe = ("import resource, subprocess, sys; "
+             "subprocess.run(sys.argv[1:], check=True, capture_output=True); "
+             "print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)")
+    run = subprocess.run([sys.executable, "-c", probe, *command], check=True,
+                         capture_output=True, text=True)
+    # ru_maxrss is in KiB on Linux, in bytes on macOS.
+    return int(run.stdout) / (2**20 if sys.platform == "darwin" else 2**10)
+
+
 def start_up_seconds(libraries: tuple[str, ...],
                      repeats: int = REPEATS) -> tuple[float, float]:
     """The median wall time (s) of ``rigdrive --version`` (the interpreter, click, rigdrive's

@@ -10,7 +10,7 @@ checks on ten minutes of drive, against the same computation in numpy (the usage
 then argmax and count), and the cut-back step against the same passes with
 np.convolve for the smoothing. Last, ``rigdrive invert`` of an hour of 8 channels as an RPC III
 file, the whole process, against the process start-up (``rigdrive --version``) and a process
-that only imports the libraries it loads.
+that only imports the libraries it loads, and the process's peak resident memory.
 
 Run: ``.venv/bin/python benchmarks/bench_inverse.py [hours]``
 """
@@ -26,6 +26,7 @@ from _timing import (
     INVERT_LIBRARIES,
     REPEATS,
     median_wall_and_cpu,
+    peak_resident_mib,
     process_seconds,
     start_up_seconds,
 )
@@ -151,7 +152,8 @@ def main() -> None:
         lambda: inverter.inverse(accelerations, unilateral=False))
     fft, fft_cpu, fft_memory = timed(lambda: baseline(accelerations))
     print(f"  rigdrive inverse (flight-aware)  : {ours:7.3f} s  CPU {ours_cpu:6.3f} s   "
-          f"peak {ours_memory:7.1f} MiB (input itself {accelerations.nbytes / 2**20:.0f} MiB)")
+          f"peak {ours_memory:7.1f} MiB (input itself {accelerations.nbytes / 2**20:.0f} MiB; "
+          "the pans' sparse maps around flights are not traced)")
     print(f"  rigdrive inverse (linear, paper) : {linear:7.3f} s  CPU {linear_cpu:6.3f} s   "
           f"peak {linear_memory:7.1f} MiB")
     print(f"  frame-wise FFT inverse (linear)  : {fft:7.3f} s  CPU {fft_cpu:6.3f} s   "
@@ -199,12 +201,14 @@ def cli_invert(hours: float) -> None:
         source = Path(folder) / "hour.rsp"
         drivefiles.write(target, source)
         size = source.stat().st_size / 2**20
-        whole = process_seconds([rigdrive, "invert", str(source), "--model",
-                                 "mid_size_tractor", "-o", str(Path(folder) / "drive.drv")])
+        command = [rigdrive, "invert", str(source), "--model", "mid_size_tractor", "-o",
+                   str(Path(folder) / "drive.drv")]
+        whole = process_seconds(command)
+        resident = peak_resident_mib(command)
     startup, libraries = start_up_seconds(INVERT_LIBRARIES)
     print(f"`rigdrive invert` of {hours:g} h x {target.n_channels} channels (RPC III, "
           f"{size:.0f} MiB), median of "
-          f"{REPEATS}: {whole:.2f} s")
+          f"{REPEATS}: {whole:.2f} s, peak resident memory {resident:.0f} MiB")
     print(f"  baselines: `rigdrive --version` {startup:.2f} s; importing the libraries it loads "
           f"{libraries:.2f} s; so {whole - startup:.2f} s after start-up, "
           f"{whole - libraries:.2f} s after the imports")
