@@ -623,16 +623,20 @@ class _Scratch(threading.local):
 
 
 def _sparse_empty(shape: tuple[int, int], dtype: type) -> npt.NDArray[Any]:
-    """A zeroed array of anonymous memory in small pages, which the system gives only where
-    it is written.
+    """A zeroed array of private anonymous memory in small pages, which the system gives only
+    where it is written.
 
-    numpy asks for huge pages for a large array, and one write then takes 2 MiB: the pans
-    kept around 0.04 % of an hour's samples in flight took 110 MiB of an hour's inversion
-    so, against 20 MiB in small pages.
+    numpy asks for huge pages for a large array, and one write then takes 2 MiB: on the
+    demo's hour (a wheel in flight in 5.5 % of the samples) the pans kept around flights
+    took 110 MiB of the inversion so, against 30 MiB in small pages.
     """
     import mmap
 
-    memory = mmap.mmap(-1, max(1, shape[0] * shape[1] * np.dtype(dtype).itemsize))
+    size = max(1, shape[0] * shape[1] * np.dtype(dtype).itemsize)
+    if hasattr(mmap, "MAP_PRIVATE"):  # POSIX: private (the default map is shared memory)
+        memory = mmap.mmap(-1, size, flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS)
+    else:
+        memory = mmap.mmap(-1, size)
     if hasattr(mmap, "MADV_NOHUGEPAGE"):  # Linux; elsewhere the default pages
         memory.madvise(mmap.MADV_NOHUGEPAGE)
     return np.frombuffer(memory, dtype=dtype, count=shape[0] * shape[1]).reshape(shape)
