@@ -277,8 +277,9 @@ def fill_block(source: FloatArray, first: int, count: int, offset: int, mean: Fl
                highpass: Pair, backward: bool) -> None:  # pragma: no cover - compiled
     """One block of the prepared target, time-major and mapped onto the vertical coordinates:
     ``block[offset + k] = mixing @ (window * (source - line))[:, first + k]`` for
-    ``k < count``, zero elsewhere (the tapered target rests outside its span); with
-    ``backward`` also through the high-pass from the last sample to the first, from rest."""
+    ``k < count``, zero elsewhere (the tapered target rests outside its span), the window
+    made from ``fade`` (:func:`_window_at`); with ``backward`` also through the high-pass
+    from the last sample to the first, from rest."""
     centre = (source.shape[1] - 1) / 2.0
     n = block.shape[0]
     zero = (0.0, 0.0, 0.0, 0.0)
@@ -569,9 +570,10 @@ def advance_and_fade(drive: FloatArray, first: int, taps: Lanes, fade: FloatArra
                      out: FloatArray, out_first: int, count: int
                      ) -> FloatArray:  # pragma: no cover - compiled
     """``out[:, out_first + m] = window * sum_i taps[i] drive[first + m - 1 + i]`` for
-    ``m < count`` (a fractional advance by cubic Lagrange taps, then the fade); returns the
-    faded stretch's sums ``(2, 4)`` of ``value`` and ``value * t`` (``t`` centred on the
-    whole signal), for the trend removal."""
+    ``m < count`` (a fractional advance by cubic Lagrange taps, then the fade, its window
+    made from ``fade`` as :func:`_window_at` does); returns the faded stretch's sums
+    ``(2, 4)`` of ``value`` and ``value * t`` (``t`` centred on the whole signal), for the
+    trend removal."""
     centre = (out.shape[1] - 1) / 2.0
     total = (0.0, 0.0, 0.0, 0.0)
     moment = (0.0, 0.0, 0.0, 0.0)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import os
 import subprocess
 import sys
 from collections.abc import Callable
@@ -143,35 +144,68 @@ def test_blocks_and_workers_do_not_show_in_the_drive(random_drive: Drive,
         np.testing.assert_allclose(many, one, rtol=0, atol=1e-6 * np.abs(one).max())
 
 
-@pytest.mark.parametrize(("n", "taper"), [(2, 1.0), (9, 0.0), (1023, 0.3), (4097, 1.0),
-                                         (3000, 4.0)])
+IDENTITY_SECTION = (1.0, 0.0, 0.0, 1.0, 0.0, 0.0)
+IDENTITY_PAIR = (IDENTITY_SECTION, IDENTITY_SECTION)
+
+
+@pytest.mark.parametrize(("n", "taper"), [(2, 1.0), (3, 1.0), (9, 0.0), (1023, 0.3),
+                                         (3000, 4.0), (3001, 4.0), (4097, 1.0)])
 def test_the_kernels_fade_with_the_window_of_cosine_taper(n: int, taper: float) -> None:
     """The kernels take only the fade's rise and make the window of ``cosine_taper`` from it,
-    sample for sample (including a rise of half the signal and none)."""
+    sample for sample (a rise of none, of a few samples, of half the signal): where the
+    target is faded (``fill_block``), where the drive is (``advance_and_fade`` and
+    ``lowpass_advance_and_fade``, through filters that pass it unchanged), where its line is
+    taken out (``remove_faded_line``), and in the window's moments."""
+    import math
+
     from rigdrive import _inverse_kernels as kernels
     from rigdrive.inverse import _cosine_rise, cosine_taper
 
     fs = 1024.0
     window = cosine_taper(n, fs, taper)
     rise = _cosine_rise(n, fs, taper)
-    faded = np.zeros((4, n))
-    kernels.remove_faded_line(faded, rise, np.ones(4), np.zeros(4), 0, n)
-    np.testing.assert_array_equal(-faded, np.tile(window, (4, 1)))
+    signal = np.random.default_rng(n).standard_normal((4, n + 3))
+    expected = window * signal[:, :n]
+
+    block = np.empty((n, 4))
+    kernels.fill_block(signal[:, :n].copy(), 0, n, 0, np.zeros(4), np.zeros(4), rise,
+                       np.eye(4), block, IDENTITY_PAIR, False)
+    np.testing.assert_array_equal(block.T, expected)
+    faded = np.empty((4, n))
+    # Sample m is advanced from the four at first + m - 1 ...: with taps (0, 1, 0, 0), the
+    # second of them.
+    ahead = np.ascontiguousarray(np.vstack([np.zeros((1, 4)), signal.T]))
+    kernels.advance_and_fade(ahead, 1, (0.0, 1.0, 0.0, 0.0), rise, faded, 0, n)
+    np.testing.assert_array_equal(faded, expected)
+    faded = np.empty((4, n))
+    kernels.lowpass_advance_and_fade(np.ascontiguousarray(signal.T[:n]),
+                                     (IDENTITY_PAIR, IDENTITY_PAIR), ((0.0, 0.0),) * 4, 1,
+                                     (1.0, 0.0, 0.0, 0.0), rise, faded, 0, n)
+    np.testing.assert_array_equal(faded, expected)
+    line = np.zeros((4, n))
+    kernels.remove_faded_line(line, rise, np.ones(4), np.zeros(4), 0, n)
+    np.testing.assert_array_equal(-line, np.tile(window, (4, 1)))
+
     t = np.arange(n) - (n - 1) / 2
-    np.testing.assert_allclose(kernels.window_moments(rise, n),
-                               [window.sum(), window @ t, window @ t**2], rtol=1e-12,
-                               atol=1e-9)
+    exact = [math.fsum(window), math.fsum(window * t), math.fsum(window * t * t)]
+    scale = [math.fsum(window), math.fsum(np.abs(window * t)), math.fsum(window * t * t)]
+    error = np.abs(np.subtract(kernels.window_moments(rise, n), exact))
+    assert np.all(error <= 1e-12 * np.array(scale)), (error, scale)
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc/self/statm")
 def test_sparse_scratch_takes_memory_only_where_it_is_written() -> None:
     """The pans around flights are kept in memory that takes small pages where written: one
-    value every 2 MiB of a 256 MiB buffer takes 128 pages of 4 KiB, not 128 huge pages."""
+    value every 2 MiB of a 256 MiB buffer takes 128 pages, not 128 huge pages."""
+    import os
+
     from rigdrive.inverse import _sparse_empty
+
+    page = os.sysconf("SC_PAGE_SIZE")
 
     def resident() -> int:
         with open("/proc/self/statm") as statm:
-            return int(statm.read().split()[1]) * 4096
+            return int(statm.read().split()[1]) * page
 
     rows = 256 * 2**20 // 32  # (rows, 4) float64
     before = resident()
@@ -179,8 +213,24 @@ def test_sparse_scratch_takes_memory_only_where_it_is_written() -> None:
     assert buffer.shape == (rows, 4) and buffer.flags.c_contiguous and buffer.flags.writeable
     buffer[:: 2**16] = 1.0  # one row in each 2 MiB
     grown = resident() - before
-    assert grown < 16 * 2**20, f"{grown / 2**20:.0f} MiB resident for 128 writes"
-    assert buffer.sum() == 4 * 128
+    assert grown < 128 * max(page, 64 * 2**10) + 8 * 2**20, (
+        f"{grown / 2**20:.0f} MiB resident for 128 writes")
+    assert buffer[:: 2**16].sum() == 4 * 128
+
+
+@pytest.mark.skipif(not hasattr(os, "fork"), reason="needs os.fork")
+def test_sparse_scratch_is_private_memory() -> None:
+    """A forked process that writes into a sparse buffer does not write into its parent's
+    (an anonymous map is shared memory unless it is asked to be private)."""
+    from rigdrive.inverse import _sparse_empty
+
+    buffer = _sparse_empty((1024, 4), np.float64)
+    child = os.fork()
+    if child == 0:  # pragma: no cover - the child
+        buffer[5, 0] = 42.0
+        os._exit(0)
+    os.waitpid(child, 0)
+    assert buffer[5, 0] == 0.0
 
 
 def test_importing_the_inverse_does_not_load_numba() -> None:
