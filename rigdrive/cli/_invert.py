@@ -53,7 +53,7 @@ def invert(target: Path, model_file: str, output: Path, band: tuple[float, float
                              **csv_read_options(csv_sep, decimal))
     check_target_span(history, settings.band, taper)
     inverted = Inverter(rig_model, settings).drive(history)
-    del history  # its memory takes the drive as it reads back (an hour of four: 113 MiB)
+    del history  # the drive read back takes its memory (the write's peak: 113 MiB less an hour)
     # Checked once, against the limits as written (resampled and quantised).
     paths, drive = write_drive(inverted, output, model=rig_model, rate=rate,
                                allow_any_rate=allow_any_rate, unit=drive_unit, inputs=inputs)
