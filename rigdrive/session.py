@@ -949,7 +949,8 @@ class Session:
 
     def _check_new(self, response: TimeHistory, loop: DriveIteration) -> str:
         """Refuse a response that says nothing new: one the session holds already (by the
-        checksum of its control channels, whatever else it carries) or the target itself.
+        checksum of its control channels, whatever else it carries), the identification
+        run's included, or the target itself.
 
         Returns the response's checksum.
         """
@@ -961,20 +962,29 @@ class Session:
             raise SessionError(
                 f"{self.path}: the response's control channels are the target's: hand in "
                 "what the rig measured (no rig reproduces the target exactly)")
-        for entry, record in zip(self.entries, loop.records, strict=True):
-            if not record.measured:
-                continue
-            if entry.response_checksum:
-                known = entry.response_checksum
-            else:  # written before checksums were kept
-                assert record.response is not None
-                known = control_checksum(record.response)
+        for what, known in self._measured_checksums(loop):
             if known == checksum:
                 raise SessionError(
-                    f"{self.path}: the response is the one of iteration {entry.iteration} "
-                    f"again (same control channels, sha256 {checksum[:12]}...): every rig "
-                    "run gives a new response")
+                    f"{self.path}: the response is {what} again (same control channels, sha256 "
+                    f"{checksum[:12]}...): every rig run gives a new response")
         return checksum
+
+    def _measured_checksums(self, loop: DriveIteration) -> Iterator[tuple[str, str]]:
+        """The checksum of the control channels of every response the session holds, with
+        what it was the response to; computed where a response was stored before checksums
+        were kept (a response is read only then)."""
+        def computed(run: IterationRecord | IdentificationRun) -> str:
+            assert run.response is not None
+            return control_checksum(run.response)
+
+        identification = loop.identification
+        if identification is not None and identification.measured:
+            yield ("the identification run's",
+                   (self.identification or {}).get("checksum") or computed(identification))
+        for entry, record in zip(self.entries, loop.records, strict=True):
+            if record.measured:
+                yield (f"the one of iteration {entry.iteration}",
+                       entry.response_checksum or computed(record))
 
     def run(self, rig: RigBackend,
             on_step: Callable[[IterationEntry, StepResult], None] | None = None) -> StepResult:

@@ -979,6 +979,25 @@ def test_an_identification_step_writes_the_first_drive_and_what_was_learnt(
         reopened.step(drivefiles.read(folder / "identify" / "response.rsp"))
 
 
+def test_the_identification_response_is_refused_for_a_later_drive(
+        tmp_path: Path, nominal: RigModel, truth: RigModel, make_rig: MakeRig,
+        make_target: Callable[..., tuple[TimeHistory, TimeHistory]]) -> None:
+    """On a target as long as the identification run, a response file of accelerations
+    alone (no echo of the drive to check) from the identification run, handed in again for
+    the first drive, is refused by its checksum: learnt, it would pair the first drive with
+    another drive's response."""
+    from rigdrive.learning import IDENTIFICATION_SECONDS
+
+    target, _ = make_target(truth, IDENTIFICATION_SECONDS)
+    folder = tmp_path / "session"
+    session = Session.create(folder, nominal, target, IterationSettings(max_iterations=3))
+    assert session.identification_drive().n_samples == target.n_samples
+    identified = hand_response(session, make_rig(truth), tmp_path).select(
+        ACCELERATION_CHANNELS)
+    session.step(identified)
+    _refused(folder, identified, SessionError, "the identification run's again")
+
+
 def test_a_session_stepped_by_hand_and_reopened_makes_the_drives_of_a_run(
         identifying_folder: Path, truth: RigModel, make_rig: MakeRig, tmp_path: Path) -> None:
     """One loop alive through `session run` and a loop rebuilt from the folder (and its
