@@ -15,6 +15,7 @@ from rigdrive.cli._common import (
     echo_written_drive,
     map_option,
     rate_options,
+    units_option,
     with_options,
 )
 
@@ -36,6 +37,7 @@ taper_option = click.option("--taper", type=float, default=1.0, show_default=Tru
 @click.option("-o", "--output", type=click.Path(path_type=Path, dir_okay=False), required=True,
               help=f"Road file: .csv, or RPC III ({RPC3_SUFFIXES}); a sidecar .json beside.")
 @map_option
+@units_option
 @band_option
 @taper_option
 @click.option("--max-iter", type=int, default=None,
@@ -52,7 +54,7 @@ taper_option = click.option("--taper", type=float, default=1.0, show_default=Tru
               help="Longitudinal tyre stiffness: with force_x_FL..RR channels in the target, "
                    "the contact points are corrected by F/k (eqs. 2.21-2.22).")
 def profile(source: Path, model_file: str, speed: float, output: Path,
-            channel_map: str | None, band: tuple[float, float], taper: float,
+            channel_map: str | None, units: str | None, band: tuple[float, float], taper: float,
             max_iter: int | None, rms_tolerance: float, max_gradient: float | None,
             step: float | None, longitudinal_stiffness: float | None) -> None:
     """Identify the road under a tractor: SOURCE is a target file (open loop, then the
@@ -72,7 +74,7 @@ def profile(source: Path, model_file: str, speed: float, output: Path,
     )
 
     rig_model = load_model(model_file)
-    check_road_output(output, [source, channel_map, model_file])
+    check_road_output(output, [source, channel_map, units, model_file])
     from_session = source.is_dir()
     settings = ProfileSettings(
         band=(band[0], band[1]), taper=taper,
@@ -87,14 +89,14 @@ def profile(source: Path, model_file: str, speed: float, output: Path,
                    f"{record.max_rms_error:.2%}")
 
     if from_session:
-        if longitudinal_stiffness is not None or channel_map:
-            raise click.UsageError("--longitudinal-stiffness and --map are for a target file; "
-                                   f"{source} is a session folder")
+        if longitudinal_stiffness is not None or channel_map or units:
+            raise click.UsageError("--longitudinal-stiffness, --map and --units are for a "
+                                   f"target file; {source} is a session folder")
         result = profile_from_session(source, rig_model, metres_per_second, settings, on_step)
     else:
         from rigdrive.cli._common import load_target
 
-        target, _ = load_target(source, rig_model, channel_map)
+        target, _ = load_target(source, rig_model, channel_map, units)
         longitudinal = (None if longitudinal_stiffness is None
                         else _longitudinal(target, longitudinal_stiffness))
         result = profile_from_target(target, rig_model, metres_per_second, settings,

@@ -197,6 +197,39 @@ def test_profile_refuses_bad_requests_in_one_line(run_cli: RunCli, field_target:
     assert not list(tmp_path.iterdir())
 
 
+def test_profile_takes_the_units_a_target_file_does_not_give(
+        run_cli: RunCli, field_target: Path, tmp_path: Path) -> None:
+    """A target without units is refused, naming --units, and read with them: the road is
+    the one of the same target with its units in the file."""
+    target = drivefiles.read(field_target)
+    bare = drivefiles.write_csv(TimeHistory(target.values, target.fs, target.names,
+                                            ("",) * target.n_channels), tmp_path / "bare.csv")
+    args = ["profile", str(bare), "--model", "mid_size_tractor", "--speed", str(SPEED_KMH),
+            "--max-iter", "1", "-o", str(tmp_path / "road.csv")]
+    code, _, err = run_cli(args)
+    assert_one_error_line(code, err, "has no unit", "--units acc_z_FL=UNIT")
+    units = ",".join(f"{name}={unit}" for name, unit in zip(target.names, target.units,
+                                                             strict=True))
+    code, _, err = run_cli([*args, "--units", units])
+    assert code == 0, err
+    expected = profile_from_target(target, load_model("mid_size_tractor"), SPEED_KMH / 3.6,
+                                   ProfileSettings(max_iterations=1)).road
+    np.testing.assert_array_equal(read_road(tmp_path / "road.csv").elevation,
+                                  expected.elevation)
+
+
+@pytest.mark.parametrize("extra", [["--map", "a=acc_z_FL"], ["--units", "acc_z_FL=g"],
+                                   ["--longitudinal-stiffness", "2e5"]])
+def test_profile_of_a_session_refuses_what_is_for_a_target_file(
+        run_cli: RunCli, converged_session_folder: Path, tmp_path: Path,
+        extra: list[str]) -> None:
+    code, _, err = run_cli(["profile", str(converged_session_folder), "--model",
+                            "mid_size_tractor", "--speed", "7.5", "-o", str(tmp_path / "r.csv"),
+                            *extra])
+    assert code == 2 and extra[0] in err and "is a session folder" in err
+    assert not list(tmp_path.iterdir())
+
+
 def test_profile_never_overwrites_its_source(run_cli: RunCli, field_target: Path,
                                              tmp_path: Path) -> None:
     source = tmp_path / "field.csv"
