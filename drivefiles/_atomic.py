@@ -8,7 +8,7 @@ import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 
-from drivefiles._errors import FileAccessError
+from drivefiles._errors import DriveFileError, FileAccessError
 
 
 @contextlib.contextmanager
@@ -16,7 +16,9 @@ def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
     """Yield a temporary path beside ``path``; on success it is synced and renamed to ``path``.
 
     On any exception the temporary file is removed, ``path`` is left as it was, and the
-    folders made for it are removed again where they are still empty.
+    folders made for it are removed again where they are still empty. A file-layer error
+    from the body that names the temporary is raised again naming ``path``: a writer names
+    the file it was given, and the user asked for ``path``.
 
     Parameters
     ----------
@@ -50,7 +52,12 @@ def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
     os.chmod(temporary, 0o666 & ~umask)
     renamed = False
     try:
-        yield temporary
+        try:
+            yield temporary
+        except DriveFileError as error:
+            if str(temporary) not in str(error):
+                raise
+            raise type(error)(str(error).replace(str(temporary), str(target))) from None
         with open(temporary, "rb+") as written:
             os.fsync(written.fileno())
         try:

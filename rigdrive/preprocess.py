@@ -989,12 +989,11 @@ def write_drive(drive: TimeHistory, path: str | os.PathLike[str], *,
             try:
                 drivefiles.write_rpc3(written, temporaries[0], full_scale=scales,
                                       time_type="DRIVE", allow_any_rate=True)
-            except drivefiles.FullScaleError as error:
+            except drivefiles.FullScaleError:
                 # Beyond the stroke (the full scale): every limit it leaves, not the first value.
                 if model is not None:
                     refuse(check_limits(drive, model), "the drive exceeds the rig's limits")
-                named = str(error).replace(str(temporaries[0]), str(path), 1)
-                raise drivefiles.FullScaleError(named) from None
+                raise  # naming the file asked for (atomic_path)
         elif suffix == ".dac":
             for name, temporary in zip(drive.names, temporaries, strict=True):
                 drivefiles.write_dac(written.select([name]), temporary)

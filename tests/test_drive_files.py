@@ -137,6 +137,21 @@ def test_a_drive_beyond_a_given_full_scale_is_refused_under_its_own_name(
     assert list(tmp_path.iterdir()) == []
 
 
+def test_a_file_error_inside_atomic_path_names_the_file_asked_for(tmp_path: Path) -> None:
+    """A writer names the path it is given, the temporary: atomic_path raises the error again
+    under the file asked for, of the same type; one that names no temporary passes as it is."""
+    asked = tmp_path / "new" / "x.rsp"
+    with pytest.raises(drivefiles.FullScaleError) as raised, \
+            drivefiles.atomic_path(asked) as temporary:
+        raise drivefiles.FullScaleError(f"{temporary}: channel 'a' beyond its full scale")
+    assert str(raised.value) == f"{asked}: channel 'a' beyond its full scale"
+    other = drivefiles.FileFormatError("no file named")
+    with pytest.raises(drivefiles.FileFormatError) as passed, drivefiles.atomic_path(asked):
+        raise other
+    assert passed.value is other
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_rpc3_drive_keeps_its_full_scale_in_metres(drive: TimeHistory, tmp_path: Path) -> None:
     path = drivefiles.write_rpc3(drive.with_values(drive.values * 1e3, units=("mm",) * 4),
                                  tmp_path / "d.drv", full_scale=125.0, time_type="DRIVE")
