@@ -1,7 +1,8 @@
 """Speed and memory of the time-domain inversion: one hour of four channels at 1024 Hz.
 
 Baseline in the same run: a frame-wise FFT inversion of the same signal, overlap-add through
-the inverted frequency response of the same model (frames of 16 s, batched numpy FFTs).
+the inverted frequency response of the same model (frames of 16 s; scipy.fft on every core,
+the 4 x 4 inverse applied in place, 0.5 s where numpy's FFTs and an einsum took 0.9 s).
 
 Prints the median wall time of three runs of each (after a warm-up, which also loads the
 compiled kernels), the CPU time of the same runs (the machine may be shared: CPU time is what
@@ -30,7 +31,7 @@ from _timing import (
     process_seconds,
     start_up_seconds,
 )
-from scipy import signal
+from scipy import fft, signal
 
 from drivefiles import TimeHistory
 from rig_models import (
@@ -71,7 +72,7 @@ class FrameFftInverse:
         inverse[inside] = np.linalg.inv(response[inside])
         # Make the non-causal inverse causal with half a frame of delay, undone at the end.
         shift = np.exp(-2j * np.pi * f * (frame / 2) / fs)
-        self.inverse = inverse * shift[:, None, None]
+        self.inverse = np.ascontiguousarray((inverse * shift[:, None, None]).transpose(1, 2, 0))
 
     def __call__(self, accelerations: np.ndarray) -> np.ndarray:
         n = accelerations.shape[1]
@@ -79,10 +80,15 @@ class FrameFftInverse:
         n_frames = -(-n // frame)
         padded = np.zeros((4, n_frames * frame))
         padded[:, :n] = accelerations
-        frames = padded.reshape(4, n_frames, frame)
-        spectra = np.fft.rfft(frames, 2 * frame, axis=-1)  # (4, frames, f)
-        drives = np.fft.irfft(np.einsum("fij,jkf->ikf", self.inverse, spectra), 2 * frame,
-                              axis=-1)
+        spectra = fft.rfft(padded.reshape(4, n_frames, frame), 2 * frame, axis=-1,
+                           workers=-1)  # (4, frames, f)
+        products = np.empty_like(spectra)
+        term = np.empty_like(spectra[0])
+        for i in range(4):  # products[i] = sum_j inverse[i, j] spectra[j], no temporaries
+            np.multiply(self.inverse[i, 0], spectra[0], out=products[i])
+            for j in range(1, 4):
+                products[i] += np.multiply(self.inverse[i, j], spectra[j], out=term)
+        drives = fft.irfft(products, 2 * frame, axis=-1, workers=-1)
         out = np.zeros((4, (n_frames + 1) * frame))
         out[:, : n_frames * frame] += drives[:, :, :frame].reshape(4, -1)
         out[:, frame:] += drives[:, :, frame:].reshape(4, -1)
